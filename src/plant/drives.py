@@ -1,0 +1,65 @@
+"""Homopolar linear drives: thrust shape, six-step commutation and cogging (eq. 11).
+
+The electrical angle of drive i is ``2 pi x_i / electrical_period`` plus
+``rear_drive_shift`` for the rear drives 3 and 4 (IV.B). The light barriers of
+each drive report the 60 deg sector of its own angle; sector k is centred on
+the angle k * 60 deg, so the rest positions of the cogging (angle 0) lie in the
+middle of sector 0 and a sector changes every 1 cm.
+
+Commutation state c (0..5) energizes the phase pair whose thrust peaks at the
+angle c * 60 deg: ``k_theta,prop(x) = k_peak cos(angle - c * 60 deg)``. With c
+equal to the sector the angle stays within +-30 deg of the peak, so the mean
+thrust is sin(30 deg)/(pi/6) = 0.955 of the peak and ripples with one sector
+(1 cm); every sector of lag costs thrust, three reverse it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .parameters import PlantParameters
+
+SECTOR = np.pi / 3.0  # 60 deg electrical
+REAR = np.array([0.0, 0.0, 1.0, 1.0])  # drives 3 and 4 are the rear drives
+
+
+def sector(angle: np.ndarray) -> np.ndarray:
+    """Light-barrier sector 0..5 of an electrical angle (sector k centred on k*60 deg)."""
+    return np.floor(angle / SECTOR + 0.5).astype(np.int64) % 6
+
+
+class DriveModel:
+    """The four drives; arrays have the corners on the last axis."""
+
+    def __init__(self, p: PlantParameters) -> None:
+        self.wavenumber = 2.0 * np.pi / p.electrical_period  # rad/m
+        self.offsets = REAR * p.rear_drive_shift  # electrical angle at x_i = 0, rad
+        self.cogging_scales = 1.0 + REAR * (p.cogging_rear_ratio - 1.0)
+        self.k_peak = p.thrust_constant
+        self.cog1, self.cog2 = p.cogging_fundamental, p.cogging_second_harmonic
+
+    def electrical_angle(self, x_drive: np.ndarray) -> np.ndarray:
+        """Electrical angle of the drives at their x displacements (m), rad."""
+        return self.wavenumber * x_drive + self.offsets
+
+    @staticmethod
+    def commutation(comm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """cos and sin of the peak angle c * 60 deg of commutation states ``comm``."""
+        peak = SECTOR * np.asarray(comm)
+        return np.cos(peak), np.sin(peak)
+
+    def thrust(self, x_drive: np.ndarray, theta_prop: np.ndarray,
+               commutation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """Eq. 11: F_prop,i = k_theta,prop(x_i) Theta_prop,i + F_cog(x_i), N per drive."""
+        return self.thrust_at(self.electrical_angle(x_drive), theta_prop, commutation)
+
+    def thrust_at(self, angle: np.ndarray, theta_prop: np.ndarray,
+                  commutation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """Thrust at electrical angles, N per drive.
+
+        k_theta,prop = k_peak cos(angle - c 60 deg) for the `commutation` of state c;
+        F_cog = -(A1 sin(angle) + A2 sin(2 angle)), restoring towards angle 0.
+        """
+        sin, cos = np.sin(angle), np.cos(angle)
+        shape = self.k_peak * (cos * commutation[0] + sin * commutation[1])
+        cogging = -self.cogging_scales * sin * (self.cog1 + 2.0 * self.cog2 * cos)
+        return shape * theta_prop + cogging

@@ -1,0 +1,96 @@
+"""The plant's interface: one table of variables (shared/DESIGN.md section 3).
+
+The same table names the pure-Python `Plant`'s inputs and outputs and drives the
+FMU adapter and its modelDescription. Index i = 1..4 is the corner convention of
+`transforms` (front-left, front-right, rear-right, rear-left).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from .parameters import PlantParameters
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One interface variable: FMI name, causality, type, unit, description, start."""
+
+    name: str
+    causality: str  # "input", "output" or "parameter"
+    type: str  # "Real", "Integer", "Boolean" or "String"
+    unit: str
+    description: str
+    start: Any = None
+
+
+def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
+             start: Any = None) -> list[Variable]:
+    names = ("front-left", "front-right", "rear-right", "rear-left")
+    return [Variable(f"{stem}[{i}]", causality, type_, unit, f"{text}, corner {i} ({where})",
+                     start) for i, where in enumerate(names, start=1)]
+
+
+DOFS = ("x", "y", "z", "alpha", "beta", "gamma", "delta")
+DOF_UNITS = ("m", "m", "m", "rad", "rad", "rad", "rad")
+DOF_TEXT = ("feed position", "lateral position", "vertical position (down, = mean gap "
+            "deviation)", "roll about x", "pitch about y", "yaw about z",
+            "torsion of the frame (front relative to rear half)")
+
+INPUTS: list[Variable] = [
+    *_corners("u_lev", "input", "Real", "V", "converter command of the levitation magnet (eq. 10)",
+              0.0),
+    *_corners("u_prop", "input", "Real", "V", "converter command of the linear drive", 0.0),
+    *_corners("comm", "input", "Integer", "", "commutation state 0..5 of the drive", 0),
+    Variable("payload_mass", "input", "Real", "kg", "mass of the load on the platform", 0.0),
+    Variable("payload_x", "input", "Real", "m", "load position forward of the centre", 0.0),
+    Variable("payload_y", "input", "Real", "m", "load position right of the centre", 0.0),
+]
+
+REAL_OUTPUTS: list[Variable] = [
+    *_corners("d_meas", "output", "Real", "m", "gap sensor reading incl. noise and rail-joint "
+              "error"),
+    *_corners("i_meas", "output", "Real", "A", "coil current reported by the converter"),
+    Variable("x_meas", "output", "Real", "m", "optical incremental position (1 cm steps)"),
+    *_corners("d", "output", "Real", "m", "true air gap"),
+    *[Variable(n, "output", "Real", u, t) for n, u, t in zip(DOFS, DOF_UNITS, DOF_TEXT)],
+    *[Variable(f"v_{n}", "output", "Real", f"{u}/s", f"rate of {n}")
+      for n, u in zip(DOFS, DOF_UNITS)],
+    *_corners("F_mag", "output", "Real", "N", "levitation magnet force (attraction)"),
+    Variable("F_prop", "output", "Real", "N", "net thrust of the four drives incl. cogging"),
+    Variable("F_drag", "output", "Real", "N", "iron-loss drag F = P_fe/v"),
+    Variable("P_cu_lev", "output", "Real", "W", "copper loss of the levitation coils"),
+    Variable("P_electronics", "output", "Real", "W", "static levitation electronics"),
+    Variable("P_lev", "output", "Real", "W", "levitation input power (electronics + coils, "
+             "Fig. 9)"),
+    Variable("P_fe_lev", "output", "Real", "W", "iron (eddy-current) loss of the magnets"),
+    Variable("P_cu_prop", "output", "Real", "W", "copper loss of the drives"),
+    Variable("P_fe_prop", "output", "Real", "W", "iron loss of the drives"),
+    Variable("P_periphery", "output", "Real", "W", "electronic periphery"),
+    Variable("P_total", "output", "Real", "W", "total power consumption"),
+]
+INTEGER_OUTPUTS: list[Variable] = _corners("sector", "output", "Integer", "",
+                                           "light-barrier sector 0..5 of the drive")
+BOOLEAN_OUTPUTS: list[Variable] = [
+    Variable("contact", "output", "Boolean", "", "a corner touches the rail or rests on its skid")]
+OUTPUTS = REAL_OUTPUTS + INTEGER_OUTPUTS + BOOLEAN_OUTPUTS
+
+INITIAL_CONDITIONS = ("levitating", "skids")
+
+
+def parameter_variables(defaults: PlantParameters = PlantParameters()) -> list[Variable]:
+    """Every field of the parameter record, plus the initial condition."""
+    out = []
+    for f in dataclasses.fields(defaults):
+        value = getattr(defaults, f.name)
+        type_ = ("String" if isinstance(value, str) else
+                 "Integer" if isinstance(value, int) else "Real")
+        unit = "" if type_ != "Real" else "1" if f.metadata["unit"] == "-" else f.metadata["unit"]
+        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value))
+    out.append(Variable("initial_condition", "parameter", "String", "",
+                        "'levitating' at the operating point or resting on the 'skids'",
+                        "levitating"))
+    out.append(Variable("initial_x", "parameter", "Real", "m", "initial feed position", 0.0))
+    out.append(Variable("initial_speed", "parameter", "Real", "m/s", "initial feed speed", 0.0))
+    return out

@@ -1,0 +1,49 @@
+"""Hybrid levitation magnets and their current-controlled coils (paper III.B, eq. 3-10).
+
+Force convention: ``F`` is the attraction of a magnet towards its rail (up, i.e.
+closing the gap), per magnet, N. ``theta`` is the coil MMF in ampere-turns (A),
+zero at the zero-power operating point where the permanent magnets alone carry
+``magnet_force_nominal`` at ``nominal_gap``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .parameters import PlantParameters
+
+
+class MagnetModel:
+    """Force laws of one magnet type; the arrays may have any shape (e.g. nodes x corners)."""
+
+    def __init__(self, p: PlantParameters) -> None:
+        self.nonlinear = p.magnet_model == "nonlinear"
+        self.f0, self.d0 = p.magnet_force_nominal, p.nominal_gap
+        self.k_theta, self.k_d = p.k_theta, p.k_d
+        self.pm_mmf, self.d_pm = p.pm_mmf, p.pm_equivalent_gap
+        self.k_rel = p.reluctance_constant
+
+    def linear(self, theta: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """Eq. 5: F = F0 + k_theta dTheta + k_d dd (valid near the operating point), N."""
+        return self.f0 + self.k_theta * theta + self.k_d * (gap - self.d0)
+
+    def reluctance(self, theta: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """F = k (Theta_pm + Theta)^2 / (d + d_pm)^2, N.
+
+        ``k`` and ``Theta_pm`` follow from F0, k_theta and k_d at (0, d0), so its
+        linearization there is eq. 5. A gap below zero (pad deflection in rail
+        contact) counts as zero: the magnet cannot come closer than touching.
+        """
+        mmf = self.pm_mmf + theta
+        return self.k_rel * mmf * mmf / (np.maximum(gap, 0.0) + self.d_pm) ** 2
+
+    def force(self, theta: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """Force of the selected model; a magnet only attracts, so F >= 0, N."""
+        if self.nonlinear:
+            return self.reluctance(theta, gap)
+        return np.maximum(self.linear(theta, gap), 0.0)
+
+    def mmf_for_force(self, force: np.ndarray, gap: np.ndarray) -> np.ndarray:
+        """Coil MMF at which the selected model gives ``force`` at ``gap``, A."""
+        if self.nonlinear:
+            return np.sqrt(force / self.k_rel) * (gap + self.d_pm) - self.pm_mmf
+        return (force - self.f0 - self.k_d * (gap - self.d0)) / self.k_theta

@@ -1,0 +1,331 @@
+"""The vehicle plant: state, inputs, outputs and the step of one communication interval.
+
+State s (22): q (7, eq. 1), q' (7), coil MMFs Theta_lev (4, A), drive MMFs
+Theta_prop (4, A). Its right-hand side splits into a linear part (mechanics of
+eq. 2 with the linear magnet model eq. 5, eddy-current and iron-loss damping,
+torsion, lateral guidance, coils eq. 10, drive current loops) and a nonlinear
+generalized force: thrust and cogging of eq. 11, the deviation of the chosen
+magnet law from eq. 5, and the contacts. `step` integrates the linear part
+exactly and the nonlinear force by Gauss quadrature (`integrator`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import fsolve
+
+from . import limits, losses
+from .drives import DriveModel, sector
+from .integrator import ExponentialQuadrature
+from .interface import INITIAL_CONDITIONS, REAL_OUTPUTS
+from .magnets import MagnetModel
+from .mechanics import Kinematics, Payload, gravity_force, linear_matrices, mass_matrix
+from .parameters import PlantParameters
+from .sensors import GapSensors, incremental_position
+from .transforms import LEVITATION_DOFS, N_DOF
+
+N_STATE = 22
+Q, V, TH_LEV, TH_PROP = slice(0, 7), slice(7, 14), slice(14, 18), slice(18, 22)
+N_INPUT = 9  # u_lev (4), u_prop (4), 1 (constant forces)
+
+MAX_SUBSTEP = 1e-3  # s: keeps e^{-t/T} of the 1 ms coils smooth for the quadrature
+MAX_TRAVEL = 0.01  # m per substep: 60 deg electrical of thrust and cogging ripple
+CONTACT_MARGIN = 2e-4  # m: closer than this to rail or skid, contacts are integrated
+CONTACT_OMEGA_STEP = 0.5  # omega_contact * substep: stability of the explicit quadrature
+
+REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
+REAL_OUTPUT_INDEX = {name: i for i, name in enumerate(REAL_OUTPUT_NAMES)}
+
+
+class InputError(ValueError):
+    """A plant input or step size is not finite or out of range."""
+
+
+@dataclass
+class PlantInputs:
+    """Inputs of one communication step (names as in shared/DESIGN.md section 3)."""
+
+    u_lev: np.ndarray = field(default_factory=lambda: np.zeros(4))  # V
+    u_prop: np.ndarray = field(default_factory=lambda: np.zeros(4))  # V
+    comm: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=np.int64))  # 0..5
+    payload_mass: float = 0.0  # kg
+    payload_x: float = 0.0  # m
+    payload_y: float = 0.0  # m
+
+    def check(self) -> None:
+        """Raise `InputError` naming the first bad input."""
+        comm = np.asarray(self.comm)
+        if (np.isfinite(self.u_lev).all() and np.isfinite(self.u_prop).all()
+                and comm.shape == (4,) and comm.dtype.kind in "iu"
+                and comm.min() >= 0 and comm.max() <= 5
+                and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
+            if len(self.u_lev) == 4 and len(self.u_prop) == 4:
+                return
+        self._explain()
+
+    def _explain(self) -> None:
+        for name in ("u_lev", "u_prop"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.shape != (4,):
+                raise InputError(f"{name} must have 4 entries, got shape {values.shape}")
+            bad = np.flatnonzero(~np.isfinite(values))
+            if bad.size:
+                raise InputError(f"{name}[{bad[0] + 1}] must be finite, got {values[bad[0]]!r}")
+        comm = np.asarray(self.comm)
+        if comm.shape != (4,):
+            raise InputError(f"comm must have 4 entries, got shape {comm.shape}")
+        for i, c in enumerate(comm, start=1):
+            if not float(c).is_integer() or not 0 <= c <= 5:
+                raise InputError(f"comm[{i}] must be an integer 0..5, got {c!r}")
+        for name in ("payload_mass", "payload_x", "payload_y"):
+            if not math.isfinite(getattr(self, name)):
+                raise InputError(f"{name} must be finite, got {getattr(self, name)!r}")
+
+    @property
+    def payload(self) -> Payload:
+        return Payload(self.payload_mass, self.payload_x, self.payload_y)
+
+
+class PlantOutputs:
+    """Outputs after a step: Real outputs in `REAL_OUTPUT_NAMES` order, sectors, contact."""
+
+    __slots__ = ("real", "sector", "contact")
+
+    def __init__(self, real: np.ndarray, sector_: np.ndarray, contact: bool) -> None:
+        self.real, self.sector, self.contact = real, sector_, contact
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.real[REAL_OUTPUT_INDEX[name]])
+
+    def as_dict(self) -> dict[str, float | int | bool]:
+        out: dict[str, float | int | bool] = dict(zip(REAL_OUTPUT_NAMES, self.real.tolist()))
+        out.update({f"sector[{i}]": int(s) for i, s in enumerate(self.sector, start=1)})
+        out["contact"] = bool(self.contact)
+        return out
+
+
+class LinearPart:
+    """A, B, E of s' = A s + B (u_lev, u_prop, 1) + E n(s) for one payload."""
+
+    def __init__(self, p: PlantParameters, kin: Kinematics, payload: Payload) -> None:
+        m = mass_matrix(p, payload)
+        m_inv = np.linalg.inv(m)
+        damping, stiffness = linear_matrices(p, kin)
+        stiffness = stiffness + p.k_d * kin.gap.T @ kin.gap  # eq. 5: k_d dd, negative stiffness
+        f_const = gravity_force(p, payload) - kin.gap.T @ np.full(4, p.magnet_force_nominal)
+        a = np.zeros((N_STATE, N_STATE))
+        a[Q, V] = np.eye(N_DOF)
+        a[V, Q] = -m_inv @ stiffness
+        a[V, V] = -m_inv @ damping
+        a[V, TH_LEV] = -p.k_theta * m_inv @ kin.gap.T  # eq. 5: k_theta dTheta pulls up
+        a[TH_LEV, TH_LEV] = -np.eye(4) / p.coil_time_constant  # eq. 10
+        a[TH_PROP, TH_PROP] = -np.eye(4) / p.drive_time_constant
+        b = np.zeros((N_STATE, N_INPUT))
+        b[TH_LEV, 0:4] = np.eye(4) * p.coil_turns * p.converter_gain / p.coil_time_constant
+        b[TH_PROP, 4:8] = (np.eye(4) * p.drive_turns * p.drive_converter_gain
+                           / p.drive_time_constant)
+        b[V, 8] = m_inv @ f_const
+        e = np.zeros((N_STATE, N_DOF))
+        e[V] = m_inv
+        self.mass, self.a, self.b, self.e = m, a, b, e
+        # contact: stiffest corner mode and the damping that gives the set ratio on it
+        corner_compliance = np.linalg.eigvalsh(kin.gap @ m_inv @ kin.gap.T).max()
+        self.contact_omega = math.sqrt(p.contact_stiffness * corner_compliance)
+        self.contact_damping = limits.contact_damping(p, 1.0 / corner_compliance)
+        self._steps: dict[float, ExponentialQuadrature] = {}
+
+    def stepper(self, h: float) -> ExponentialQuadrature:
+        if h not in self._steps:
+            if len(self._steps) > 16:
+                self._steps.clear()
+            self._steps[h] = ExponentialQuadrature(self.a, self.b, self.e, h)
+        return self._steps[h]
+
+
+class Plant:
+    """The conveyor vehicle: reset, step by communication intervals, or evaluate the rhs.
+
+    Parameters
+    ----------
+    params : PlantParameters, optional
+        Physical data; defaults to the documented estimates.
+    """
+
+    def __init__(self, params: PlantParameters | None = None) -> None:
+        self.params = params if params is not None else PlantParameters()
+        p = self.params
+        self.kin = Kinematics.of(p)
+        self.magnets = MagnetModel(p)
+        self.drives = DriveModel(p)
+        self.sensors = GapSensors(p)
+        self._gap_t = np.ascontiguousarray(self.kin.gap.T)
+        # local coordinates of the nonlinear forces: drive x (4) and gaps (4); magnets pull up
+        self._to_local = np.ascontiguousarray(np.vstack([self.kin.drive_x, self.kin.gap]).T)
+        self._from_local = np.vstack([self.kin.drive_x, -self.kin.gap])
+        self._magnet_x_t = np.ascontiguousarray(self.kin.magnet_x.T)
+        self._linear: dict[Payload, LinearPart] = {}
+        self.reset()
+
+    # ----- model -----
+    def linear_part(self, payload: Payload) -> LinearPart:
+        """Linear matrices for a payload (cached: a payload change rebuilds them once)."""
+        if payload not in self._linear:
+            payload.check(self.params)
+            if len(self._linear) > 8:
+                self._linear.clear()
+            self._linear[payload] = LinearPart(self.params, self.kin, payload)
+        return self._linear[payload]
+
+    def local_forces(self, states: np.ndarray, commutation: tuple[np.ndarray, np.ndarray],
+                     contacts: bool, contact_damping: float) -> np.ndarray:
+        """Nonlinear local forces (r, 8) for states (r, 22), N.
+
+        Columns 0-3: thrust and cogging of the drives along x (eq. 11); columns 4-7:
+        the magnets' pull beyond the linear part's eq. 5 (the reluctance law's
+        deviation, or the clipping of eq. 5 at zero force), less the contact forces.
+        """
+        local = states[:, Q] @ self._to_local  # drive x displacements, gap deviations
+        forces = np.empty_like(local)
+        forces[:, :4] = self.drives.thrust(local[:, :4], states[:, TH_PROP], commutation)
+        gap = self.params.nominal_gap + local[:, 4:]
+        theta = states[:, TH_LEV]
+        forces[:, 4:] = self.magnets.force(theta, gap) - self.magnets.linear(theta, gap)
+        if contacts:
+            rate = states[:, V] @ self._gap_t
+            forces[:, 4:] -= limits.contact_force(self.params, gap, rate, contact_damping)
+        return forces
+
+    def nonlinear_force(self, states: np.ndarray, commutation: tuple[np.ndarray, np.ndarray],
+                        contacts: bool, contact_damping: float) -> np.ndarray:
+        """Generalized nonlinear forces (r, 7), N and N m (through the point Jacobians)."""
+        return self.local_forces(states, commutation, contacts, contact_damping) @ self._from_local
+
+    def rhs(self, t: float, state: np.ndarray, inputs: PlantInputs) -> np.ndarray:
+        """Pure right-hand side s' = f(t, s, inputs) for a reference integrator."""
+        inputs.check()
+        lin = self.linear_part(inputs.payload)
+        s = np.asarray(state, dtype=float)
+        commutation = self.drives.commutation(inputs.comm)
+        n = self.nonlinear_force(s[None, :], commutation, True, lin.contact_damping)
+        return lin.a @ s + lin.b @ self._input_vector(inputs) + lin.e @ n[0]
+
+    @staticmethod
+    def _input_vector(inputs: PlantInputs) -> np.ndarray:
+        return np.concatenate((inputs.u_lev, inputs.u_prop, (1.0,))).astype(float)
+
+    # ----- simulation -----
+    def reset(self, initial: str = "levitating", x: float = 0.0, speed: float = 0.0,
+              payload: Payload = Payload()) -> PlantOutputs:
+        """Start levitating at the operating point (static coil MMFs) or resting on the skids.
+
+        Levitating: all gaps at the nominal gap, coil MMFs that balance gravity,
+        cogging and drag at (x, speed) in z, alpha, beta and delta (zero for a
+        centred mass). Skids: static rest on the four skids with zero coil current.
+        """
+        if initial not in INITIAL_CONDITIONS:
+            raise InputError(f"initial condition must be one of {INITIAL_CONDITIONS}, "
+                             f"got {initial!r}")
+        for name, value in (("initial x", x), ("initial speed", speed)):
+            if not math.isfinite(value):
+                raise InputError(f"{name} must be finite, got {value!r}")
+        lin = self.linear_part(payload)
+        self.payload = payload
+        self.time = 0.0
+        self.sensors.reset()
+        s = np.zeros(N_STATE)
+        s[0], s[7] = x, speed
+        inputs = PlantInputs(payload_mass=payload.mass, payload_x=payload.x,
+                             payload_y=payload.y)
+        lev = list(LEVITATION_DOFS)
+        if initial == "levitating":
+            # generalized force of all but the magnets, which pull up: f - J_gap^T F = 0
+            d_nominal = np.full(4, self.params.nominal_gap)
+            f_total = lin.mass @ self.rhs(0.0, s, inputs)[V]
+            f_other = f_total + self.kin.gap.T @ self.magnets.force(np.zeros(4), d_nominal)
+            f_magnets = np.linalg.solve(self.kin.gap[:, lev].T, f_other[lev])
+            s[TH_LEV] = self.magnets.mmf_for_force(f_magnets, d_nominal)
+        else:
+            def lev_accel(q_lev: np.ndarray) -> np.ndarray:
+                trial = s.copy()
+                trial[lev] = q_lev
+                return self.rhs(0.0, trial, inputs)[V][lev] * 1e-3
+
+            guess = np.zeros(4)
+            guess[0] = self.params.skid_gap - self.params.nominal_gap
+            q_lev, _, ok, msg = fsolve(lev_accel, guess, full_output=True, xtol=1e-13)
+            if ok != 1:
+                raise InputError(f"no static rest on the skids: {msg}")
+            s[lev] = q_lev
+        self.state = s
+        self.comm = np.zeros(4, dtype=np.int64)
+        self.outputs = self._outputs(lin)
+        return self.outputs
+
+    def step(self, inputs: PlantInputs, dt: float) -> PlantOutputs:
+        """Advance one communication step of ``dt`` seconds with inputs held; return outputs."""
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise InputError(f"step size must be a finite positive number of seconds, got {dt!r}")
+        inputs.check()
+        payload = inputs.payload
+        lin = self.linear_part(payload)
+        self.payload = payload
+        comm = np.asarray(inputs.comm, dtype=np.int64)
+        commutation = self.drives.commutation(comm)
+        s = self.state
+        n_sub = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9),
+                    math.ceil(abs(s[7]) * dt / MAX_TRAVEL - 1e-9))
+        contacts = self._near_limits(dt)
+        if contacts:
+            n_sub = max(n_sub, math.ceil(dt * lin.contact_omega / CONTACT_OMEGA_STEP))
+        stepper = lin.stepper(dt / n_sub)
+        u = self._input_vector(inputs)
+        damping = lin.contact_damping
+
+        def force(states: np.ndarray) -> np.ndarray:
+            return self.nonlinear_force(states, commutation, contacts, damping)
+
+        # the outputs of the last step hold the force at this state for the same comm
+        reuse = (not contacts and self._end_state is s and np.array_equal(comm, self.comm))
+        n0 = self._end_force if reuse else None
+        for _ in range(n_sub):
+            s = stepper.step(s, u, force, n0)
+            n0 = None
+        if not np.all(np.isfinite(s)):
+            raise FloatingPointError(f"plant state not finite after the step at t={self.time}")
+        self.state = s
+        self.comm = comm
+        self.time += dt
+        self.outputs = self._outputs(lin)
+        return self.outputs
+
+    def _near_limits(self, dt: float) -> bool:
+        """Could a corner reach the rail or a skid within dt (with margin)?"""
+        low, high, rate = self._gap_range
+        reach = rate * dt + CONTACT_MARGIN
+        return low - reach < 0.0 or high + reach > self.params.skid_gap
+
+    def _outputs(self, lin: LinearPart) -> PlantOutputs:
+        p = self.params
+        s = self.state
+        q, v = s[Q], s[V]
+        local = q @ self._to_local
+        raw_gap = p.nominal_gap + local[4:]
+        gap = np.minimum(np.maximum(raw_gap, 0.0), p.skid_gap)
+        theta = s[TH_LEV]
+        angle = self.drives.electrical_angle(local[:4])
+        forces = self.local_forces(s[None, :], self.drives.commutation(self.comm), False, 0.0)
+        self._end_force, self._end_state = forces[0] @ self._from_local, s
+        thrust = forces[0, :4]
+        coil_current = theta / p.coil_turns
+        loss = losses.power_breakdown(p, coil_current, s[TH_PROP] / p.drive_turns, v[0])
+        real = np.concatenate((
+            self.sensors.read(gap, q @ self._magnet_x_t), coil_current,
+            (incremental_position(p, local[0]),), gap, q, v, self.magnets.force(theta, raw_gap),
+            (thrust.sum(), losses.iron_drag(p, v[0]), *loss[:2], loss[0] + loss[1], *loss[2:],
+             sum(loss))))
+        low, high = float(raw_gap.min()), float(raw_gap.max())
+        self._gap_range = (low, high, float(np.abs(v @ self._gap_t).max()))
+        contact = low <= 0.0 or high >= p.skid_gap
+        return PlantOutputs(real, sector(angle), contact)

@@ -1,0 +1,50 @@
+"""Sensors: eddy-current gap sensors, optical incremental position, light barriers.
+
+Gap sensors sit at the magnets (Fig. 2). The rails are assembled from pieces of
+``rail_joint_pitch``; over a joint the eddy-current response is discontinuous and
+the sensor reads a larger gap, modelled as a Gaussian bump of
+``joint_error_amplitude`` and ``joint_error_width`` (VI.A, Fig. 8b). Noise is
+white, Gaussian, drawn per sample from a generator seeded by ``sensor_seed``.
+The incremental position counts the 60 deg sectors of drive 1 (IV.B): 1 cm
+steps, switching halfway between rest positions. The sectors themselves come
+from `drives.sector`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .parameters import PlantParameters
+from .transforms import corner_positions
+
+
+class GapSensors:
+    """The four gap sensors; ``read`` draws one noise sample per sensor."""
+
+    def __init__(self, p: PlantParameters) -> None:
+        self.p = p
+        self.track_offset = corner_positions(p)[:, 0]  # sensor x relative to the vehicle
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the noise sequence from ``sensor_seed``."""
+        self.rng = np.random.default_rng(self.p.sensor_seed)
+
+    def joint_error(self, track_position: np.ndarray) -> np.ndarray:
+        """Reading error at rail-track positions (m) from the nearest rail joint, m."""
+        p = self.p
+        phase = np.mod(track_position - p.rail_joint_offset, p.rail_joint_pitch)
+        distance = np.minimum(phase, p.rail_joint_pitch - phase)
+        return p.joint_error_amplitude * np.exp(-(distance / p.joint_error_width) ** 2)
+
+    def read(self, gap: np.ndarray, x_displacement: np.ndarray) -> np.ndarray:
+        """Readings (m, never negative) for true gaps and the magnets' x displacements."""
+        reading = gap + self.joint_error(self.track_offset + x_displacement)
+        if self.p.gap_noise_std > 0.0:
+            reading = reading + self.p.gap_noise_std * self.rng.standard_normal(4)
+        return np.maximum(reading, 0.0)
+
+
+def incremental_position(p: PlantParameters, x_drive1: float) -> float:
+    """Optical incremental position from drive 1's x displacement, 1 cm steps, m."""
+    resolution = p.position_resolution
+    return resolution * float(np.floor(x_drive1 / resolution + 0.5))

@@ -1,0 +1,103 @@
+"""The step integrator against closed forms and against solve_ivp on the plant's rhs."""
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm, solve_discrete_are
+
+from plant import Payload, Plant, PlantInputs, PlantParameters
+from plant.drives import sector
+from plant.integrator import ExponentialQuadrature
+
+
+def test_linear_part_is_exact_and_the_quadrature_converges() -> None:
+    """x' = A x + B u + E K x: the K x part goes through the quadrature."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((4, 4)) - 2 * np.eye(4)
+    b = rng.standard_normal((4, 1))
+    e = rng.standard_normal((4, 2))
+    k = rng.standard_normal((2, 4))
+    x0, u = rng.standard_normal(4), np.array([0.7])
+    z = np.zeros((5, 5))
+    z[:4, :4], z[:4, 4:] = a + e @ k, b
+
+    def exact(t: float) -> np.ndarray:
+        return (expm(z * t) @ np.append(x0, u))[:4]
+
+    def run(h: float, force_gain: np.ndarray) -> np.ndarray:
+        scheme = ExponentialQuadrature(a, b, e, h)
+        x = x0.copy()
+        for _ in range(int(round(1.0 / h))):
+            x = scheme.step(x, u, lambda s: s @ force_gain.T)
+        return x
+
+    np.testing.assert_allclose(run(0.1, np.zeros((2, 4))), (expm(np.block(
+        [[a, b], [np.zeros((1, 5))]])) @ np.append(x0, u))[:4], rtol=1e-12)
+    errors = [np.abs(run(h, k) - exact(1.0)).max() for h in (0.1, 0.05, 0.025)]
+    assert errors[0] < 1e-2
+    assert errors[0] / errors[1] > 3.5 and errors[1] / errors[2] > 3.5  # at least 2nd order
+
+
+def closed_loop_errors(model: str, speed: float, h: float, horizon: float = 0.2
+                       ) -> tuple[float, float]:
+    """Max gap and x error of `step` against solve_ivp (rtol 1e-10) over the horizon.
+
+    The open-loop plant is unstable (heave 65 rad/s, pitch 108 rad/s): over 0.2 s any
+    difference, solve_ivp's own tolerance included, would grow by e^(108*0.2) ~ 2e9,
+    which measures the problem's conditioning, not the integrator. So both runs get
+    the same prescribed inputs (random levitation voltages, a thrust command and the
+    commutation of the nominal trajectory) plus a sampled LQR feedback of their own
+    state, held over each step exactly like a controller's output.
+    """
+    plant = Plant(PlantParameters(magnet_model=model))
+    plant.reset(speed=speed)
+    s0 = plant.state.copy()
+    lin = plant.linear_part(Payload())
+    n = lin.a.shape[0]
+    z = np.zeros((n + 4, n + 4))
+    z[:n, :n], z[:n, n:] = lin.a, lin.b[:, :4]
+    f = expm(z * h)
+    ad, bd = f[:n, :n], f[:n, n:]
+    lev = [2, 3, 4, 6, 9, 10, 11, 13, 14, 15, 16, 17]  # design on the levitation states
+    weights = np.diag([1e8] * 4 + [1e2] * 4 + [0.0] * 4)
+    ad_lev, bd_lev = ad[np.ix_(lev, lev)], bd[lev]
+    riccati = solve_discrete_are(ad_lev, bd_lev, weights, np.eye(4))
+    gain = np.zeros((4, n))
+    gain[:, lev] = np.linalg.solve(np.eye(4) + bd_lev.T @ riccati @ bd_lev,
+                                   bd_lev.T @ riccati @ ad_lev)
+    steps = int(round(horizon / h))
+    rng = np.random.default_rng(1)
+    prescribed = s0[14:18] / 300.0 + 0.3 * rng.standard_normal((steps, 4))
+    u_prop = np.full(4, 2.2)  # ~50 N against the drag at 10 m/s
+
+    def inputs(k: int, state: np.ndarray) -> PlantInputs:
+        deviation = state - s0
+        deviation[0] = 0.0
+        x_nominal = speed * k * h
+        comm = sector(2 * np.pi * x_nominal / 0.06 + np.array([0, 0, np.pi, np.pi]))
+        return PlantInputs(u_lev=prescribed[k] - gain @ deviation, u_prop=u_prop, comm=comm)
+
+    ours, reference = [], []
+    atol = np.r_[np.full(14, 1e-13), np.full(8, 1e-8)]
+    state = s0.copy()
+    for k in range(steps):
+        plant.step(inputs(k, plant.state), h)
+        ours.append(plant.state.copy())
+        held = inputs(k, state)
+        state = solve_ivp(lambda t, y: plant.rhs(t, y, held), (0.0, h), state, method="DOP853",
+                          rtol=1e-10, atol=atol).y[:, -1]
+        reference.append(state)
+    ours_q, ref_q = np.array(ours)[:, :7], np.array(reference)[:, :7]
+    gap_error = np.abs((ours_q - ref_q) @ plant.kin.gap.T).max()
+    x_error = np.abs(ours_q[:, 0] - ref_q[:, 0]).max()
+    travelled = np.abs((ours_q - s0[:7]) @ plant.kin.gap.T).max()
+    assert travelled > 5e-6  # the run really moves the gaps
+    return gap_error, x_error
+
+
+@pytest.mark.parametrize("model, speed, h", [
+    ("linear", 10.0, 1e-3), ("nonlinear", 10.0, 1e-3), ("nonlinear", 2.0, 1e-4),
+    ("nonlinear", 0.0, 5e-4)])
+def test_step_matches_solve_ivp(model: str, speed: float, h: float) -> None:
+    gap_error, x_error = closed_loop_errors(model, speed, h)
+    assert gap_error <= 1e-7
+    assert x_error <= 1e-6

@@ -1,0 +1,70 @@
+"""Sensors: 1 cm quantization, sectors every 1 cm, rail-joint bumps, seeded noise."""
+import numpy as np
+import pytest
+
+from plant import Plant, PlantParameters
+from plant.drives import DriveModel, sector
+from plant.sensors import GapSensors, incremental_position
+
+P = PlantParameters()
+
+
+def test_incremental_position_has_1_cm_steps() -> None:
+    x = np.linspace(-0.2, 0.2, 40001)
+    meas = np.array([incremental_position(P, v) for v in x])
+    np.testing.assert_allclose(meas / 0.01, np.round(meas / 0.01), atol=1e-9)
+    assert np.abs(meas - x).max() <= 0.005 + 1e-12
+    steps = np.unique(np.round(np.diff(meas), 12))
+    np.testing.assert_allclose(steps[steps != 0], [0.01])
+
+
+def test_sector_changes_every_centimetre_and_matches_the_position_count() -> None:
+    drives = DriveModel(P)
+    x = np.linspace(0.0, 0.12, 120001)
+    s = sector(drives.electrical_angle(np.repeat(x[:, None], 4, axis=1)))[:, 0]
+    changes = x[1:][np.diff(s) != 0]
+    np.testing.assert_allclose(np.diff(changes), 0.01, atol=2e-6)
+    assert changes[0] == pytest.approx(0.005, abs=2e-6)
+    assert set(np.unique(s)) == set(range(6))
+    counted = np.array([incremental_position(P, v) for v in x[500::1000]])  # off boundaries
+    np.testing.assert_array_equal(np.round(counted / 0.01).astype(int) % 6, s[500::1000])
+
+
+def test_gap_sensors_read_a_bump_at_every_rail_joint() -> None:
+    sensors = GapSensors(P.replace(gap_noise_std=0.0))
+    joints = P.rail_joint_offset + P.rail_joint_pitch * np.arange(-3, 5)
+    np.testing.assert_allclose(sensors.joint_error(joints), P.joint_error_amplitude)
+    midway = joints + P.rail_joint_pitch / 2
+    assert sensors.joint_error(midway).max() < 1e-12
+    one_width = sensors.joint_error(joints + P.joint_error_width)
+    np.testing.assert_allclose(one_width, P.joint_error_amplitude * np.exp(-1))
+
+
+def test_a_moving_vehicle_sees_the_joints_front_then_rear() -> None:
+    plant = Plant(P.replace(gap_noise_std=0.0))
+    plant.reset()
+    gap = np.full(4, P.nominal_gap)
+    readings = []
+    xs = np.linspace(0, 1.0, 2001)
+    for x in xs:
+        displacement = np.full(4, x)
+        readings.append(plant.sensors.read(gap, displacement) - gap)
+    readings = np.array(readings)
+    first_peak = xs[np.argmax(readings, axis=0)]
+    # front sensors at +0.6 m meet the joint at 0.75 m at x = 0.15; rear ones (-0.6 m) the
+    # joint at -0.25 m at x = 0.35
+    np.testing.assert_allclose(first_peak, [0.15, 0.15, 0.35, 0.35], atol=1e-3)
+
+
+def test_noise_is_reproducible_by_seed() -> None:
+    gap, x = np.full(4, 3e-3), np.zeros(4)
+    a, b, c = (GapSensors(P.replace(sensor_seed=s)) for s in (7, 7, 8))
+    ra = np.array([a.read(gap, x) for _ in range(2000)])
+    rb = np.array([b.read(gap, x) for _ in range(2000)])
+    rc = np.array([c.read(gap, x) for _ in range(2000)])
+    np.testing.assert_array_equal(ra, rb)
+    assert not np.allclose(ra, rc)
+    error = ra - gap - a.joint_error(a.track_offset)
+    assert error.std() == pytest.approx(P.gap_noise_std, rel=0.05)
+    a.reset()
+    np.testing.assert_array_equal(a.read(gap, x), ra[0])
