@@ -1,0 +1,120 @@
+"""Pure-Python twin of the product's co-simulation: Plant and Controller without FMI.
+
+The same loop the master runs on the FMUs (Gauss-Seidel: plant, then controller on
+the plant's new outputs; or Jacobi: both on the values of the last communication
+point), wired by the interface names of shared/DESIGN.md section 3. It is the
+reference the FMUs are checked against and the cost floor of the models.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+
+from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
+from plant import Payload, Plant, PlantInputs, PlantOutputs, PlantParameters
+from plant.model import REAL_OUTPUT_INDEX
+
+#: a schedule maps time (s) to the external inputs at that time: controller references
+#: and switches (z_ref, ..., lev_on, prop_on, zero_power) and the payload of the plant
+Schedule = Callable[[float], dict]
+
+RECORDED = ("z", "alpha", "beta", "delta", "x", "v_x", "d[1]", "d[2]", "d[3]", "d[4]",
+            "d_meas[1]", "i_meas[1]", "i_meas[2]", "i_meas[3]", "i_meas[4]", "x_meas",
+            "F_prop", "P_lev", "P_cu_lev", "P_cu_prop", "P_fe_lev", "P_fe_prop", "P_total")
+CONTROL_FIELDS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on", "prop_on",
+                  "zero_power")
+
+
+def controller_inputs(out: PlantOutputs, external: dict) -> ControllerInputs:
+    """Plant outputs and the schedule's references -> controller inputs."""
+    r, idx = out.real, REAL_OUTPUT_INDEX
+    inputs = ControllerInputs(d_meas=r[idx["d_meas[1]"]:idx["d_meas[1]"] + 4].copy(),
+                              i_meas=r[idx["i_meas[1]"]:idx["i_meas[1]"] + 4].copy(),
+                              x_meas=float(r[idx["x_meas"]]), sector=out.sector.copy())
+    for name in CONTROL_FIELDS:
+        if name in external:
+            setattr(inputs, name, external[name])
+    return inputs
+
+
+def payload(external: dict) -> Payload:
+    """The schedule's payload."""
+    return Payload(float(external.get("payload_mass", 0.0)),
+                   float(external.get("payload_x", 0.0)), float(external.get("payload_y", 0.0)))
+
+
+def plant_inputs(out: ControllerOutputs, external: dict) -> PlantInputs:
+    """Controller outputs and the schedule's payload -> plant inputs."""
+    load = payload(external)
+    return PlantInputs(u_lev=out.u_lev, u_prop=out.u_prop, comm=out.comm,
+                       payload_mass=load.mass, payload_x=load.x, payload_y=load.y)
+
+
+def run(stop_time: float, schedule: Schedule | None = None, *,
+        plant_params: PlantParameters | None = None,
+        controller_params: ControllerParameters | None = None,
+        initial: str = "levitating", step: float | None = None,
+        algorithm: str = "gauss-seidel",
+        inject: Callable[[float, ControllerInputs], None] | None = None
+        ) -> dict[str, np.ndarray]:
+    """Run the closed loop; return time series of `RECORDED` plant outputs plus
+    ``time``, ``contact``, ``fault``, ``x_target``, ``v_x_est`` and ``u_lev[1..4]``.
+
+    ``step`` is the communication step (default: the controller's Ts); Ts must be an
+    integer multiple of it. ``inject(t, inputs)`` may corrupt the controller's inputs
+    (sensor faults) before each sample.
+    """
+    schedule = schedule or (lambda t: {})
+    ctrl = Controller(controller_params)
+    ts = ctrl.params.Ts
+    h = ts if step is None else step
+    ratio = ts / h
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(f"controller sample time {ts} s is not a multiple of the step {h} s")
+    ratio = round(ratio)
+    if algorithm not in ("gauss-seidel", "jacobi"):
+        raise ValueError(f"algorithm must be 'gauss-seidel' or 'jacobi', got {algorithm!r}")
+    plant = Plant(plant_params)
+    external = schedule(0.0)
+    y = plant.reset(initial, payload=payload(external))
+    def sampled(out: PlantOutputs, t: float, ext: dict) -> ControllerInputs:
+        inputs = controller_inputs(out, ext)
+        if inject is not None:
+            inject(t, inputs)
+        return inputs
+
+    u = ctrl.step(sampled(y, 0.0, external))
+    n = int(math.floor(stop_time / h + 1e-9))
+    series: dict[str, list] = {name: [] for name in RECORDED + ("time", "contact", "fault",
+                                                                "x_target", "v_x_est")}
+    series.update({f"u_lev[{i}]": [] for i in range(1, 5)})
+
+    def record(t: float) -> None:
+        series["time"].append(t)
+        for name in RECORDED:
+            series[name].append(y[name])
+        series["contact"].append(y.contact)
+        series["fault"].append(u.fault)
+        series["x_target"].append(u.x_target)
+        series["v_x_est"].append(u.v_x_est)
+        for i in range(4):
+            series[f"u_lev[{i + 1}]"].append(u.u_lev[i])
+
+    record(0.0)
+    for k in range(n):
+        t_next = (k + 1) * h
+        held = plant_inputs(u, external)
+        if algorithm == "jacobi":
+            now = sampled(y, k * h, external)
+            y = plant.step(held, h)
+            if (k + 1) % ratio == 0:
+                u = ctrl.step(now)
+        else:
+            y = plant.step(held, h)
+            if (k + 1) % ratio == 0:
+                u = ctrl.step(sampled(y, t_next, schedule(t_next)))
+        external = schedule(t_next)
+        record(t_next)
+    return {name: np.asarray(values) for name, values in series.items()}

@@ -1,0 +1,164 @@
+"""The sampled controller: input checks, levitation, propulsion, faults.
+
+One `step` is one sample Ts: it takes the measurements and references of this
+sample and returns the commands the plant is to hold until the next one.
+Invalid input (NaN, infinite or physically absurd) never reaches the law: a bad
+measurement sample is bridged by the estimators' prediction for up to
+`fault_tolerance_samples`, then the vehicle is landed on its skids (latched until
+lev_on is switched off and on); a bad reference keeps the last good one. The
+`fault` flag and `fault_message` report it; no output is ever NaN.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .design import LevitationDesign, design
+from .levitation import LevitationControl
+from .parameters import ControllerParameters
+from .propulsion import PropulsionControl
+
+GAP_RANGE = (-1e-3, 20e-3)  # m: beyond this a gap reading is absurd (skids at 6 mm)
+CURRENT_LIMIT = 100.0  # A: absurd coil current reading
+POSITION_LIMIT = 1e5  # m: absurd incremental position
+#: largest references: each corner moves at most 2 mm from the 3 mm gap
+REFERENCE_LIMITS = {"z_ref": 2e-3, "alpha_ref": 2.5e-3, "beta_ref": 3.3e-3, "delta_ref": 5e-3}
+
+
+@dataclass
+class ControllerInputs:
+    """Measurements and references of one sample (names of shared/DESIGN.md section 3)."""
+
+    d_meas: np.ndarray = field(default_factory=lambda: np.full(4, 3e-3))  # m
+    i_meas: np.ndarray = field(default_factory=lambda: np.zeros(4))  # A
+    x_meas: float = 0.0  # m
+    sector: np.ndarray = field(default_factory=lambda: np.array([0, 0, 3, 3]))  # 0..5
+    z_ref: float = 0.0  # m
+    alpha_ref: float = 0.0  # rad
+    beta_ref: float = 0.0  # rad
+    delta_ref: float = 0.0  # rad
+    x_ref: float = 0.0  # m
+    lev_on: bool = True
+    prop_on: bool = True
+    zero_power: bool = False
+
+
+@dataclass
+class ControllerOutputs:
+    """Commands and estimates of one sample."""
+
+    u_lev: np.ndarray
+    u_prop: np.ndarray
+    comm: np.ndarray
+    estimates: np.ndarray  # z, alpha, beta, delta
+    x_est: float
+    v_x_est: float
+    x_target: float
+    fault: bool
+    fault_message: str
+
+    def as_dict(self) -> dict[str, float | int | bool | str]:
+        out: dict[str, float | int | bool | str] = {}
+        for stem, values in (("u_lev", self.u_lev), ("u_prop", self.u_prop)):
+            out.update({f"{stem}[{i}]": float(v) for i, v in enumerate(values, start=1)})
+        out.update({f"comm[{i}]": int(v) for i, v in enumerate(self.comm, start=1)})
+        out.update(zip(("z_est", "alpha_est", "beta_est", "delta_est"),
+                       map(float, self.estimates)))
+        out.update(x_est=self.x_est, v_x_est=self.v_x_est, x_target=self.x_target,
+                   fault=self.fault, fault_message=self.fault_message)
+        return out
+
+
+def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:
+    for k, value in enumerate(np.asarray(d, dtype=float).tolist(), start=1):
+        if not GAP_RANGE[0] <= value <= GAP_RANGE[1]:  # also catches NaN
+            return f"d_meas[{k}] = {value} m is not a valid gap"
+    for k, value in enumerate(np.asarray(i, dtype=float).tolist(), start=1):
+        if not abs(value) <= CURRENT_LIMIT:
+            return f"i_meas[{k}] = {value} A is not a valid coil current"
+    return ""
+
+
+def _propulsion_problem(x: float, sectors: np.ndarray) -> str:
+    if not abs(x) <= POSITION_LIMIT:
+        return f"x_meas = {x} m is not a valid position"
+    for k, value in enumerate(np.asarray(sectors).tolist(), start=1):
+        if not (float(value).is_integer() and 0 <= value <= 5):
+            return f"sector[{k}] = {value} is not a sector 0..5"
+    return ""
+
+
+class Controller:
+    """The controller of paper IV: designs its gains at construction (python-control).
+
+    Parameters
+    ----------
+    params : ControllerParameters, optional
+    """
+
+    def __init__(self, params: ControllerParameters | None = None) -> None:
+        self.params = params if params is not None else ControllerParameters()
+        self.design: LevitationDesign = design(self.params)
+        self.levitation = LevitationControl(self.params, self.design)
+        self.propulsion = PropulsionControl(self.params)
+        self.reset()
+
+    def reset(self) -> None:
+        self.levitation.reset()
+        self.propulsion.reset()
+        self.references = np.zeros(4)
+        self.x_ref = 0.0
+        self.bad_samples = 0
+        self.landed = False
+
+    def step(self, inputs: ControllerInputs) -> ControllerOutputs:
+        """One sample: check inputs, estimate, control."""
+        problems = []
+        lev_problem = _levitation_problem(inputs.d_meas, inputs.i_meas)
+        prop_problem = _propulsion_problem(float(inputs.x_meas), inputs.sector)
+        refs = np.array([inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref],
+                        dtype=float)
+        for name, value in zip(REFERENCE_LIMITS, refs.tolist()):
+            if not abs(value) <= REFERENCE_LIMITS[name]:
+                problems.append(f"{name} = {value} is outside +-{REFERENCE_LIMITS[name]}; "
+                                f"the last valid references are kept")
+                break
+        else:
+            self.references = refs
+        if math.isfinite(inputs.x_ref):
+            self.x_ref = float(inputs.x_ref)
+        else:
+            problems.append(f"x_ref = {float(inputs.x_ref)} is not finite; the last valid one is kept")
+
+        lev = self.levitation
+        lev.estimate(None if lev_problem else lev.measure(np.asarray(inputs.d_meas, dtype=float),
+                                                          np.asarray(inputs.i_meas, dtype=float)))
+        self.bad_samples = self.bad_samples + 1 if lev_problem else 0
+        if not inputs.lev_on:
+            self.landed = False
+        if self.bad_samples > self.params.fault_tolerance_samples:
+            self.landed = True
+        if lev_problem:
+            problems.insert(0, lev_problem + ("; landing on the skids" if self.landed else
+                                              "; bridged by the estimator"))
+        if self.landed:
+            u_lev = lev.land()
+            if not lev_problem:
+                problems.append("landed after a persistent sensor fault; switch lev_on off "
+                                "and on to lift off again")
+        else:
+            u_lev = lev.step(self.references, bool(inputs.lev_on), bool(inputs.zero_power))
+
+        prop = self.propulsion
+        prop.estimate(None if prop_problem else float(inputs.x_meas))
+        if prop_problem:
+            problems.append(prop_problem + "; drives off")
+            u_prop, comm = np.zeros(4), np.zeros(4, dtype=np.int64)
+        else:
+            u_prop, comm = prop.step(self.x_ref, np.asarray(inputs.sector),
+                                     bool(inputs.prop_on) and not self.landed)
+        return ControllerOutputs(u_lev, u_prop, comm, lev.estimates, float(prop.x_hat[0]),
+                                 float(prop.x_hat[1]), prop.target, bool(problems),
+                                 "; ".join(problems))

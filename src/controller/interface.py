@@ -1,0 +1,73 @@
+"""The controller's interface: one table of variables (shared/DESIGN.md section 3)."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from .parameters import ControllerParameters
+
+CORNERS = ("front-left", "front-right", "rear-right", "rear-left")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One interface variable: FMI name, causality, type, unit, description, start."""
+
+    name: str
+    causality: str  # "input", "output" or "parameter"
+    type: str  # "Real", "Integer", "Boolean" or "String"
+    unit: str
+    description: str
+    start: Any = None
+
+
+def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
+             start: Any = None) -> list[Variable]:
+    return [Variable(f"{stem}[{i}]", causality, type_, unit, f"{text}, corner {i} ({where})",
+                     start) for i, where in enumerate(CORNERS, start=1)]
+
+
+INPUTS: list[Variable] = [
+    *_corners("d_meas", "input", "Real", "m", "measured air gap", 3e-3),
+    *_corners("i_meas", "input", "Real", "A", "measured coil current", 0.0),
+    Variable("x_meas", "input", "Real", "m", "incremental feed position (1 cm steps)", 0.0),
+    *_corners("sector", "input", "Integer", "", "light-barrier sector 0..5 of the drive", 0),
+    Variable("z_ref", "input", "Real", "m", "reference of z (down, = mean gap deviation)", 0.0),
+    Variable("alpha_ref", "input", "Real", "rad", "reference of the roll alpha", 0.0),
+    Variable("beta_ref", "input", "Real", "rad", "reference of the pitch beta", 0.0),
+    Variable("delta_ref", "input", "Real", "rad", "reference of the torsion delta", 0.0),
+    Variable("x_ref", "input", "Real", "m", "feed position reference (quantized to 6 cm)", 0.0),
+    Variable("lev_on", "input", "Boolean", "", "levitation on", True),
+    Variable("prop_on", "input", "Boolean", "", "propulsion on", True),
+    Variable("zero_power", "input", "Boolean", "", "zero-power mode: integral on coil "
+             "current instead of gap (VI.B)", False),
+]
+
+OUTPUTS: list[Variable] = [
+    *_corners("u_lev", "output", "Real", "V", "converter command of the levitation magnet"),
+    *_corners("u_prop", "output", "Real", "V", "converter command of the linear drive"),
+    *_corners("comm", "output", "Integer", "", "commutation state 0..5 of the drive"),
+    Variable("z_est", "output", "Real", "m", "estimated z"),
+    Variable("alpha_est", "output", "Real", "rad", "estimated roll"),
+    Variable("beta_est", "output", "Real", "rad", "estimated pitch"),
+    Variable("delta_est", "output", "Real", "rad", "estimated torsion"),
+    Variable("x_est", "output", "Real", "m", "estimated feed position"),
+    Variable("v_x_est", "output", "Real", "m/s", "estimated feed speed"),
+    Variable("x_target", "output", "Real", "m", "target: rest position nearest x_ref"),
+    Variable("fault", "output", "Boolean", "", "an input was invalid or the vehicle was "
+             "landed after a persistent sensor fault"),
+    Variable("fault_message", "output", "String", "", "what the fault is ('' without fault)"),
+]
+
+
+def parameter_variables(defaults: ControllerParameters = ControllerParameters()
+                        ) -> list[Variable]:
+    """Every field of the parameter record."""
+    out = []
+    for f in dataclasses.fields(defaults):
+        value = getattr(defaults, f.name)
+        type_ = "Integer" if isinstance(value, int) else "Real"
+        unit = "" if type_ != "Real" else f.metadata["unit"]
+        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value))
+    return out

@@ -1,0 +1,86 @@
+"""Propulsion: PI cascade position -> speed -> thrust with six-step commutation (IV.B).
+
+- Position and speed from the 1 cm increments: a steady-state Kalman filter of a
+  double integrator (`control.dlqe`) on the quantized count; quantization is treated as
+  white noise of variance res^2/12.
+- The target is the 6 cm rest position nearest to x_ref (rest positions of the
+  currentless drives, IV.B), so the vehicle never stops where current must hold it.
+- Position loop P with a speed limit; speed loop PI with thrust saturation and
+  conditional-integration anti-windup. Within half a count of the target and below
+  `hold_speed` the drives switch off and the cogging holds the vehicle.
+- Thrust split equally over the four drives; drive i gets u = F/4 / (k_mean N K) with
+  the mean six-step thrust constant k_mean = 3/pi k_peak. Commutation state of drive i
+  = its light-barrier sector, advanced by the sectors travelled during half a sample
+  plus the current loop's lag; the rear drives' sectors already carry their 180 deg.
+"""
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+
+from .parameters import ControllerParameters
+
+
+class PropulsionControl:
+    """State and control law of the feed x."""
+
+    def __init__(self, p: ControllerParameters) -> None:
+        self.p = p
+        self.resolution = p.electrical_period / 6.0
+        ts = p.Ts
+        self.a = np.array([[1.0, ts], [0.0, 1.0]])
+        g = np.array([[ts * ts / 2.0], [ts]])
+        c = np.array([[1.0, 0.0]])
+        accel_noise = 2.0  # m/s^2: thrust changes and cogging ripple
+        rn = np.array([[self.resolution ** 2 / 12.0]])
+        _, cov, _ = control.dlqe(self.a, g, c, np.array([[accel_noise ** 2]]), rn)
+        self.m = (cov @ c.T / (c @ cov @ c.T + rn))[:, 0]
+        self.volts_per_newton = 1.0 / (4.0 * 3.0 / math.pi * p.thrust_constant * p.drive_turns
+                                       * p.drive_converter_gain)
+        self.lead_time = ts / 2.0 + p.drive_time_constant
+        self.reset()
+
+    def reset(self) -> None:
+        self.x_hat = np.zeros(2)  # position, speed
+        self.started = False
+        self.integral = 0.0
+        self.target = 0.0
+
+    def estimate(self, x_meas: float | None) -> None:
+        """Kalman prediction and correction with the count (skipped when invalid)."""
+        if self.started:
+            self.x_hat = self.a @ self.x_hat
+        if x_meas is not None:
+            if not self.started:
+                self.x_hat = np.array([x_meas, 0.0])
+            self.x_hat = self.x_hat + self.m * (x_meas - self.x_hat[0])
+        self.started = True
+
+    def quantize(self, x_ref: float) -> float:
+        """The 6 cm rest position nearest to x_ref."""
+        period, offset = self.p.electrical_period, self.p.rest_offset
+        return offset + period * math.floor((x_ref - offset) / period + 0.5)
+
+    def step(self, x_ref: float, sectors: np.ndarray, prop_on: bool
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Drive commands (V) and commutation states for this sample."""
+        p = self.p
+        position, speed = self.x_hat
+        self.target = self.quantize(x_ref)
+        lead = round(speed * self.lead_time / self.resolution)
+        comm = (np.asarray(sectors, dtype=np.int64) + lead) % 6
+        error = self.target - position
+        if not prop_on or (abs(error) < self.resolution / 2 and abs(speed) < p.hold_speed):
+            self.integral = 0.0
+            return np.zeros(4), comm
+        speed_ref = max(-p.speed_limit, min(p.speed_limit, p.position_gain * error))
+        speed_error = speed_ref - speed
+        thrust = p.speed_gain * (speed_error + self.integral / p.speed_integral_time)
+        thrust += p.thrust_feedforward * speed_ref
+        if abs(thrust) > p.thrust_limit:
+            thrust = math.copysign(p.thrust_limit, thrust)
+        else:
+            self.integral += p.Ts * speed_error
+        return np.full(4, thrust * self.volts_per_newton), comm

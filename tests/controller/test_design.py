@@ -1,0 +1,81 @@
+"""Design: the poles land where the design says; sampled loops stay stable; textbook anchor."""
+import numpy as np
+import pytest
+
+from controller import ControllerParameters, DesignError
+from controller.design import (MEASURED, augmented, augmented_sampled, closed_loop_sampled,
+                               design, dominant_pair, fine_adjust)
+
+
+@pytest.fixture(scope="module")
+def default_design():
+    return design(ControllerParameters())
+
+
+def test_magnetic_ball_textbook_gains() -> None:
+    """Classic magnetic-ball example: poles -10+-10j, -50 give K = [-280.714, -7.786, -0.3]."""
+    import control
+    a = np.array([[0.0, 1.0, 0.0], [980.0, 0.0, -2.8], [0.0, 0.0, -100.0]])
+    b = np.array([[0.0], [0.0], [100.0]])
+    gain = control.place(a, b, [-10 + 10j, -10 - 10j, -50])
+    np.testing.assert_allclose(gain, [[-280.714, -7.786, -0.3]], atol=1e-3)
+    # our fine adjustment reaches the same: keep -50, replace the slow pair
+    poles = fine_adjust(np.array([-50.0, -3 + 1j, -3 - 1j]), dominant_pair(np.sqrt(200), 0.5 ** 0.5),
+                        "ball")
+    np.testing.assert_allclose(control.place(a, b, poles), [[-280.714, -7.786, -0.3]], atol=1e-3)
+
+
+def test_continuous_poles_are_the_adjusted_riccati_poles(default_design) -> None:
+    p = ControllerParameters()
+    for mode, omega, zeta in (("gap", p.fast_omega, p.fast_zeta),
+                              ("zero_power", p.zero_power_omega, p.zero_power_zeta)):
+        for d in getattr(default_design, mode):
+            w, z = ((p.torsion_omega, p.torsion_zeta) if d.model.name == "delta" and
+                    mode == "gap" else (omega, zeta))
+            a, b = augmented(d.model, mode)
+            poles = np.linalg.eigvals(a - b @ d.gain)
+            np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(d.poles),
+                                       rtol=1e-6)
+            # the two slowest are the specified dominant pair, the others Riccati's
+            np.testing.assert_allclose(np.sort_complex(d.poles[:2]),
+                                       np.sort_complex(dominant_pair(w, z)), rtol=1e-9)
+            lqr_fast = d.lqr_poles[np.argsort(np.abs(d.lqr_poles))[2:]]
+            np.testing.assert_allclose(np.sort_complex(d.poles[2:]), np.sort_complex(lqr_fast),
+                                       rtol=1e-9)
+            assert np.all(poles.real < -4.0)  # margin: slowest decays within 0.25 s
+
+
+@pytest.mark.parametrize("ts", [1e-4, 5e-4, 1e-3])
+@pytest.mark.parametrize("delay", [0, 1])
+def test_sampled_loops_are_stable_with_estimator(ts: float, delay: int) -> None:
+    p = ControllerParameters(Ts=ts, delay_steps=delay)
+    d_all = design(p)
+    for d in d_all.gap + d_all.zero_power:
+        a, b = augmented_sampled(d.ad, d.bd, d.mode, ts, delay)
+        poles = np.linalg.eigvals(a - b @ d.gain_sampled)
+        np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(d.poles_sampled),
+                                   atol=1e-7)
+        # the dominant pair is the continuous one mapped by z = exp(s Ts)
+        slow = d.poles_sampled[:2]
+        s = np.log(slow.astype(complex)) / ts
+        assert np.all(s.real < -4.0)
+        # whole sampled loop: DOF plant + Kalman filter + law: separation holds
+        rho = np.abs(np.linalg.eigvals(closed_loop_sampled(d, p))).max()
+        assert rho < np.exp(-4.0 * ts)
+        estimator = np.sort(np.abs(np.linalg.eigvals(
+            (np.eye(4) - d.estimator_gain @ MEASURED) @ d.estimator_a)))
+        assert estimator[-1] < 1.0  # the disturbance-force estimate
+        assert estimator[-2] < np.exp(-150 * ts)  # the rest faster than the law
+
+
+def test_weights_that_split_a_complex_pair_are_refused() -> None:
+    with pytest.raises(DesignError, match="do not split into two slow and two fast"):
+        fine_adjust(np.array([-1.0, -50 + 10j, -50 - 10j, -900.0]), dominant_pair(10, 0.5), "x")
+
+
+def test_readme_gain_table_is_the_code_table() -> None:
+    from pathlib import Path
+
+    from controller.design import gain_table
+    readme = Path(__file__).parents[2] / "src" / "controller" / "README.md"
+    assert gain_table(ControllerParameters()) in readme.read_text()
