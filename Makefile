@@ -3,8 +3,11 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
+PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
+CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
+FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py
 
-.PHONY: install test clean
+.PHONY: install fmus test clean
 
 install: $(INSTALLED)
 
@@ -14,8 +17,17 @@ $(INSTALLED): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
-test: $(INSTALLED)
+# an FMU is rebuilt only when its sources changed
+fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu
+
+fmus/MaglevPlant.fmu: $(INSTALLED) $(PLANT_SOURCES) $(FMU_TOOLS)
+	$(BIN)/python fmus/build.py MaglevPlant
+
+fmus/MaglevController.fmu: $(INSTALLED) $(CONTROLLER_SOURCES) $(FMU_TOOLS)
+	$(BIN)/python fmus/build.py MaglevController
+
+test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu

@@ -1,0 +1,220 @@
+"""One FMI 2.0 co-simulation instance under fmpy: names, typed values, logs, statuses.
+
+Errors carry the FMI function and status (like fmpy's FMICallException) plus the
+instance name, the simulation time and the FMU's last log lines. After an error or
+fatal status the instance is marked dead and is never called again; freeing it is
+then skipped for fatal (the FMI standard allows no further call).
+"""
+from __future__ import annotations
+
+import shutil
+from collections import deque
+from ctypes import byref
+from pathlib import Path
+from typing import Any, Iterable
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy import calloc, free
+from fmpy.logging import addLoggerProxy
+
+STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+class FmuError(RuntimeError):
+    """An FMI call returned discard, error or fatal (or the FMU could not be loaded)."""
+
+    def __init__(self, instance: str, function: str, status: str, time: float | None,
+                 log: list[str], detail: str = "") -> None:
+        self.instance, self.function, self.status, self.time = instance, function, status, time
+        self.log = log
+        at = f" at t={time:.9g} s" if time is not None else ""
+        text = f"{instance}: {function} returned {status}{at}"
+        if detail:
+            text += f": {detail}"
+        if log:
+            text += "; last log: " + " | ".join(log[-3:])
+        super().__init__(text)
+
+
+class Component:
+    """An FMU instance with name-based access.
+
+    Parameters
+    ----------
+    path : path of the .fmu
+    name : instance name (the component name of the system)
+    log_lines : how many log messages to keep for error reports
+    """
+
+    def __init__(self, path: str | Path, name: str, log_lines: int = 50) -> None:
+        self.path, self.name = Path(path), name
+        if not self.path.is_file():
+            raise FmuError(name, "load", "missing", None, [], f"no FMU at {self.path}")
+        try:
+            self.description = read_model_description(str(self.path), validate=False)
+        except Exception as error:
+            raise FmuError(name, "load", "corrupt", None, [],
+                           f"{self.path} is not a readable FMU ({error})") from error
+        if self.description.coSimulation is None:
+            raise FmuError(name, "load", "unsupported", None, [],
+                           f"{self.path} is not a co-simulation FMU")
+        self.variables = {v.name: v for v in self.description.modelVariables}
+        self.log: deque[str] = deque(maxlen=log_lines)
+        self.warnings: list[str] = []
+        self.dead = False
+        self.time: float | None = None
+        self._unzipped = extract(str(self.path))
+        self._slave = FMU2Slave(guid=self.description.guid, unzipDirectory=self._unzipped,
+                                modelIdentifier=self.description.coSimulation.modelIdentifier,
+                                instanceName=name)
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self._callbacks))
+        self._instantiated = False
+
+    # ----- logging and errors -----
+    def _on_log(self, component: Any, instance: bytes, status: int, category: bytes,
+                message: bytes) -> None:
+        text = f"[{STATUS.get(status, status)}] {message.decode(errors='replace')}"
+        self.log.append(text)
+        if status == 1:
+            self.warnings.append(text)
+
+    def _call(self, function: str, *args: Any) -> Any:
+        if self.dead:
+            raise FmuError(self.name, function, "refused", self.time, list(self.log),
+                           "the instance failed before; no further calls")
+        try:
+            return getattr(self._slave, function)(*args)
+        except FMICallException as error:
+            status = STATUS.get(error.status, str(error.status))
+            if status in ("error", "fatal"):
+                self.dead = status
+            raise FmuError(self.name, f"fmi2{function[0].upper()}{function[1:]}", status,
+                           self.time, list(self.log)) from error
+        except OSError as error:  # a crash inside the binary that ctypes caught
+            self.dead = "fatal"
+            raise FmuError(self.name, function, "fatal", self.time, list(self.log),
+                           str(error)) from error
+
+    # ----- life cycle -----
+    def instantiate(self) -> None:
+        try:
+            self._slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as error:
+            self.dead = "fatal"
+            raise FmuError(self.name, "fmi2Instantiate", "fatal", None, list(self.log),
+                           str(error)) from error
+        self._instantiated = True
+
+    def setup(self, start_time: float, stop_time: float | None = None) -> None:
+        """setupExperiment and enterInitializationMode."""
+        self.time = start_time
+        self._call("setupExperiment", None, start_time, stop_time)
+        self._call("enterInitializationMode")
+
+    def exit_initialization(self) -> None:
+        self._call("exitInitializationMode")
+
+    def do_step(self, time: float, step: float) -> None:
+        """One communication step from ``time``; raises FmuError on discard and worse."""
+        self.time = time
+        self._call("doStep", time, step)
+        self.time = time + step
+
+    def reset(self) -> None:
+        self._call("reset")
+
+    def terminate_and_free(self) -> None:
+        """terminate and freeInstance where the standard still allows them; remove files."""
+        if self._instantiated and self.dead != "fatal":
+            for function in ("terminate", "freeInstance"):
+                try:
+                    getattr(self._slave, function)()
+                except Exception:  # already failing: nothing more to report
+                    pass
+        self._instantiated = False
+        shutil.rmtree(self._unzipped, ignore_errors=True)
+
+    # ----- values by name -----
+    def variable(self, name: str) -> Any:
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise KeyError(f"{self.name} has no variable {name!r}") from None
+
+    def refs(self, names: Iterable[str]) -> dict[str, list]:
+        """Value references grouped by type: {'Real': [...], ...} in the order given."""
+        groups: dict[str, list] = {}
+        for name in names:
+            v = self.variable(name)
+            groups.setdefault(v.type, []).append(v.valueReference)
+        return groups
+
+    def set(self, values: dict[str, Any]) -> None:
+        """Set variables by name (converted to their FMI type)."""
+        for name, value in values.items():
+            v = self.variable(name)
+            if v.type == "Real":
+                self._call("setReal", [v.valueReference], [float(value)])
+            elif v.type in ("Integer", "Enumeration"):
+                self._call("setInteger", [v.valueReference], [int(value)])
+            elif v.type == "Boolean":
+                self._call("setBoolean", [v.valueReference], [bool(value)])
+            else:
+                self._call("setString", [v.valueReference], [str(value)])
+
+    def get(self, names: Iterable[str]) -> dict[str, Any]:
+        """Values by name."""
+        out = {}
+        for name in names:
+            v = self.variable(name)
+            if v.type == "Real":
+                out[name] = self._call("getReal", [v.valueReference])[0]
+            elif v.type in ("Integer", "Enumeration"):
+                out[name] = self._call("getInteger", [v.valueReference])[0]
+            elif v.type == "Boolean":
+                out[name] = bool(self._call("getBoolean", [v.valueReference])[0])
+            else:
+                value = self._call("getString", [v.valueReference])[0]
+                out[name] = value.decode() if isinstance(value, bytes) else value
+        return out
+
+    def get_reals(self, refs: list[int]) -> list[float]:
+        return self._call("getReal", refs)
+
+    def set_reals(self, refs: list[int], values: list[float]) -> None:
+        self._call("setReal", refs, values)
+
+    def get_integers(self, refs: list[int]) -> list[int]:
+        return self._call("getInteger", refs)
+
+    def set_integers(self, refs: list[int], values: list[int]) -> None:
+        self._call("setInteger", refs, values)
+
+    def get_booleans(self, refs: list[int]) -> list[bool]:
+        return self._call("getBoolean", refs)
+
+    def set_booleans(self, refs: list[int], values: list[bool]) -> None:
+        self._call("setBoolean", refs, values)
+
+    # ----- FMU state -----
+    def get_state(self) -> Any:
+        return self._call("getFMUstate")
+
+    def set_state(self, state: Any) -> None:
+        self._call("setFMUstate", state)
+
+    def free_state(self, state: Any) -> None:
+        self._call("freeFMUstate", state)
+
+    def serialize_state(self, state: Any) -> bytes:
+        return bytes(self._call("serializeFMUstate", state))
+
+    def deserialize_state(self, data: bytes) -> Any:
+        return self._call("deSerializeFMUstate", bytes(data))

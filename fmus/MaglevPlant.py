@@ -1,0 +1,57 @@
+"""MaglevPlant FMU: the vehicle of src/plant behind the interface table of plant.interface."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import numpy as np
+from maglev_fmi import TableSlave
+
+from plant import Payload, Plant, PlantInputs, PlantParameters
+from plant.interface import INPUTS, OUTPUTS, parameter_variables
+from plant.model import REAL_OUTPUT_INDEX, PlantOutputs
+
+FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
+CORNERS = (1, 2, 3, 4)
+
+
+class MaglevPlant(TableSlave):
+    """Maglev conveyor vehicle: 7-DOF two-body mechanics, magnets, drives, sensors, losses."""
+
+    author = "maglev-cosim"
+    description = "Magnetically levitated conveyor vehicle (plant)"
+    inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.out = PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False)
+        super().__init__(**kwargs)
+
+    def output_getter(self, name: str) -> Callable[[], Any]:
+        if name in REAL_OUTPUT_INDEX:
+            return lambda i=REAL_OUTPUT_INDEX[name]: self.out.real[i]
+        if name == "contact":
+            return lambda: self.out.contact
+        return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
+
+    def _inputs(self) -> PlantInputs:
+        v = self.values
+        return PlantInputs(u_lev=np.array([v[f"u_lev[{i}]"] for i in CORNERS], dtype=float),
+                           u_prop=np.array([v[f"u_prop[{i}]"] for i in CORNERS], dtype=float),
+                           comm=np.array([v[f"comm[{i}]"] for i in CORNERS]),
+                           payload_mass=v["payload_mass"], payload_x=v["payload_x"],
+                           payload_y=v["payload_y"])
+
+    def create(self) -> Plant:
+        v = self.values
+        plant = Plant(PlantParameters(**{name: v[name] for name in FIELDS}))
+        inputs = self._inputs()
+        self.out = plant.reset(v["initial_condition"], x=v["initial_x"], speed=v["initial_speed"],
+                               payload=Payload(inputs.payload_mass, inputs.payload_x,
+                                               inputs.payload_y))
+        return plant
+
+    def advance(self, current_time: float, step_size: float) -> None:
+        self.out = self.model.step(self._inputs(), step_size)
+
+    def state_items(self) -> dict[str, Any]:
+        return {**super().state_items(), "out": self.out}

@@ -1,0 +1,145 @@
+"""Build MaglevPlant.fmu and MaglevController.fmu: pythonfmu, then a clean modelDescription.
+
+    python fmus/build.py [--out fmus]
+
+Each FMU bundles its `src/` package and `maglev_fmi.py` in resources/ with a
+requirements.txt of the third-party packages it needs at run time. The build then
+writes units (with SI base units) on every Real variable, output dependencies (no
+direct feedthrough: outputs change only in doStep), InitialUnknowns and a
+DefaultExperiment, and fails unless fmpy's validate_fmu reports nothing.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+from lxml import etree
+
+ROOT = Path(__file__).resolve().parents[1]
+FMUS = ROOT / "fmus"
+sys.path[:0] = [str(ROOT / "src"), str(FMUS)]
+
+from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loaded)
+
+import controller.interface  # noqa: E402
+import plant.interface  # noqa: E402
+
+#: the FMUs: script, bundled package, run-time requirements, interface tables
+COMPONENTS = {
+    "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2"], plant.interface),
+    "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2",
+                                        "control>=0.10,<0.11"], controller.interface),
+}
+
+#: SI base-unit exponents (kg, m, s, A, rad) of the units the tables use
+BASE_UNITS = {
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s^2": {"m": 1, "s": -2}, "s": {"s": 1},
+    "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "kg": {"kg": 1},
+    "kg m^2": {"kg": 1, "m": 2}, "A": {"A": 1}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "W": {"kg": 1, "m": 2, "s": -3}, "N": {"kg": 1, "m": 1, "s": -2},
+    "N/m": {"kg": 1, "s": -2}, "N s/m": {"kg": 1, "s": -1},
+    "N m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N m s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1}, "N/A": {"kg": 1, "m": 1, "s": -2, "A": -1},
+    "A/V": {"kg": -1, "m": -2, "s": 3, "A": 2}, "ohm": {"kg": 1, "m": 2, "s": -3, "A": -2},
+    "1/s": {"s": -1}, "1": {},
+}
+SCHEMA_ORDER = ["ModelExchange", "CoSimulation", "UnitDefinitions", "TypeDefinitions",
+                "LogCategories", "DefaultExperiment", "VendorAnnotations", "ModelVariables",
+                "ModelStructure"]
+
+
+def _insert(root: etree._Element, element: etree._Element) -> None:
+    """Insert a child where the FMI 2.0 schema wants it."""
+    rank = SCHEMA_ORDER.index(element.tag)
+    for i, child in enumerate(root):
+        if child.tag in SCHEMA_ORDER and SCHEMA_ORDER.index(child.tag) > rank:
+            root.insert(i, element)
+            return
+    root.append(element)
+
+
+def postprocess(model_description: bytes, table: list) -> bytes:
+    """Units, descriptions, ModelStructure and DefaultExperiment for a built FMU."""
+    root = etree.fromstring(model_description, etree.XMLParser(remove_blank_text=True))
+    by_name = {v.name: v for v in table}
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {sv.get("name"): i for i, sv in enumerate(variables, start=1)}
+    used = set()
+    for sv in variables:
+        v = by_name[sv.get("name")]
+        sv.set("description", v.description)
+        real = sv.find("Real")
+        if real is not None:
+            unit = v.unit or "1"
+            if unit not in BASE_UNITS:
+                raise SystemExit(f"{v.name}: unit {unit!r} has no entry in BASE_UNITS")
+            real.set("unit", unit)
+            used.add(unit)
+    units = etree.Element("UnitDefinitions")
+    for name in sorted(used):
+        unit = etree.SubElement(units, "Unit", name=name)
+        if BASE_UNITS[name]:
+            etree.SubElement(unit, "BaseUnit", {k: str(e) for k, e in BASE_UNITS[name].items()})
+    _insert(root, units)
+    _insert(root, etree.Element("DefaultExperiment", startTime="0.0", stopTime="1.0",
+                                stepSize="0.001"))
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = [sv for sv in variables if sv.get("causality") == "output"]
+    listed = etree.SubElement(structure, "Outputs")
+    for sv in outputs:  # outputs change only in doStep: no direct feedthrough
+        etree.SubElement(listed, "Unknown", index=str(index[sv.get("name")]), dependencies="")
+    initial = etree.SubElement(structure, "InitialUnknowns")
+    for sv in outputs:  # computed at the end of initialization from parameters and inputs
+        etree.SubElement(initial, "Unknown", index=str(index[sv.get("name")]))
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def build(name: str, out_dir: Path) -> Path:
+    """Build, post-process and validate one FMU; return its path."""
+    from fmpy.validation import validate_fmu
+
+    package, requirements, interface = COMPONENTS[name]
+    table = interface.INPUTS + interface.OUTPUTS + interface.parameter_variables()
+    with tempfile.TemporaryDirectory() as tmp:
+        stage = Path(tmp)
+        shutil.copytree(ROOT / "src" / package, stage / package,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
+        shutil.copy(FMUS / "maglev_fmi.py", stage / "maglev_fmi.py")
+        (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")
+        built = FmuBuilder.build_FMU(
+            FMUS / f"{name}.py", dest=stage / "out",
+            project_files=[stage / package, stage / "maglev_fmi.py", stage / "requirements.txt"],
+            canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        final = stage / f"{name}.fmu"
+        with zipfile.ZipFile(built) as src, zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                data = src.read(info.filename)
+                if info.filename == "modelDescription.xml":
+                    data = postprocess(data, table)
+                dst.writestr(info, data)
+        problems = validate_fmu(str(final))
+        if problems:
+            raise SystemExit(f"{name}.fmu does not validate:\n" + "\n".join(problems))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        target = out_dir / f"{name}.fmu"
+        shutil.copy(final, target)
+    return target
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=FMUS, help="output folder")
+    parser.add_argument("names", nargs="*", default=list(COMPONENTS), help="FMUs to build")
+    args = parser.parse_args()
+    for name in args.names:
+        print(f"built {build(name, args.out)}")
+
+
+if __name__ == "__main__":
+    main()

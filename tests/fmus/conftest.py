@@ -1,0 +1,41 @@
+"""Built FMUs for the FMU tests, driven through fmpy in fresh processes."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+DRIVER = Path(__file__).with_name("driver.py")
+
+
+def fmu_path(name: str) -> Path:
+    """The built FMU; `make test` builds it first, a bare pytest run builds it here."""
+    path = ROOT / "fmus" / f"{name}.fmu"
+    if not path.exists():
+        subprocess.run([sys.executable, str(ROOT / "fmus" / "build.py"), name], check=True)
+    return path
+
+
+@pytest.fixture(scope="session")
+def plant_fmu() -> Path:
+    return fmu_path("MaglevPlant")
+
+
+@pytest.fixture(scope="session")
+def controller_fmu() -> Path:
+    return fmu_path("MaglevController")
+
+
+def drive(program: str, spec: dict, tmp_path: Path) -> dict:
+    """Run a driver program on a spec in a fresh Python process; its JSON result."""
+    spec_file = tmp_path / f"{program}.json"
+    spec_file.write_text(json.dumps({**spec, "fmu": str(spec["fmu"])}))
+    done = subprocess.run([sys.executable, str(DRIVER), program, str(spec_file)],
+                          capture_output=True, text=True, timeout=600)
+    if done.returncode != 0:
+        raise AssertionError(f"driver {program} exited {done.returncode}:\n{done.stderr[-3000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])

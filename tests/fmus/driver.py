@@ -1,0 +1,155 @@
+"""Drive a built FMU with fmpy in a fresh process: `python driver.py PROGRAM SPEC.json`.
+
+Run by the FMU tests as a subprocess so that the FMU's own bundled packages are what
+runs (this process never imports `plant` or `controller`). Prints one JSON object.
+"""
+from __future__ import annotations
+
+import json
+import resource
+import sys
+from typing import Any
+
+from cosim.fmu import Component, FmuError
+
+
+def start(spec: dict, name: str = "fmu") -> Component:
+    c = Component(spec["fmu"], name)
+    c.instantiate()
+    c.setup(0.0)
+    c.set({**spec.get("parameters", {}), **spec.get("start_inputs", {})})
+    c.exit_initialization()
+    return c
+
+
+def run_steps(c: Component, steps: list[dict], record: list[str], t: float = 0.0
+              ) -> tuple[list[list[Any]], float]:
+    rows = []
+    for step in steps:
+        c.set(step.get("inputs", {}))
+        c.do_step(t, step["h"])
+        t += step["h"]
+        values = c.get(record)
+        rows.append([values[n] for n in record])
+    return rows, t
+
+
+def replay(spec: dict) -> dict:
+    c = start(spec)
+    first = c.get(spec["record"])
+    rows, _ = run_steps(c, spec["steps"], spec["record"])
+    c.terminate_and_free()
+    return {"initial": [first[n] for n in spec["record"]], "rows": rows, "log": list(c.log)}
+
+
+def state(spec: dict) -> dict:
+    """Steps before the snapshot, then the rest twice (set state between), then a new
+    instance restored from the serialized snapshot runs the rest a third time."""
+    k = spec["snapshot_after"]
+    c = start(spec)
+    run_steps(c, spec["steps"][:k], spec["record"])
+    t = sum(s["h"] for s in spec["steps"][:k])
+    snapshot = c.get_state()
+    data = c.serialize_state(snapshot)
+    first, _ = run_steps(c, spec["steps"][k:], spec["record"], t)
+    c.set_state(snapshot)
+    second, _ = run_steps(c, spec["steps"][k:], spec["record"], t)
+    c.free_state(snapshot)
+    c.terminate_and_free()
+    other = start(spec, "restored")
+    other.set_state(other.deserialize_state(data))
+    third, _ = run_steps(other, spec["steps"][k:], spec["record"], t)
+    other.terminate_and_free()
+    return {"first": first, "second": second, "third": third, "bytes": len(data)}
+
+
+def bad(spec: dict) -> dict:
+    """Run until the FMU refuses; report the failure; then check this process goes on."""
+    result: dict[str, Any] = {"failed": None}
+    c = None
+    try:
+        c = start(spec)
+        result["rows"], _ = run_steps(c, spec["steps"], spec.get("record", []))
+    except FmuError as error:
+        result["failed"] = {"function": error.function, "status": error.status,
+                            "time": error.time, "message": str(error)}
+    if c is not None:
+        result["log"] = list(c.log)
+        result["outputs_after"] = c.get(spec.get("record", [])) if not c.dead else None
+        c.terminate_and_free()
+    again = start({"fmu": spec["fmu"]}, "after")  # the host process is alive and well
+    run_steps(again, [{"h": 1e-3}], [])
+    again.terminate_and_free()
+    result["alive"] = True
+    return result
+
+
+def instances(spec: dict) -> dict:
+    """Two instances stepped interleaved with different inputs; then reset of one."""
+    a, b = start(spec, "a"), start(spec, "b")
+    rows_a, rows_b = [], []
+    t = 0.0
+    for step_a, step_b in zip(spec["steps_a"], spec["steps_b"]):
+        rows_a += run_steps(a, [step_a], spec["record"], t)[0]
+        rows_b += run_steps(b, [step_b], spec["record"], t)[0]
+        t += step_a["h"]
+    a.reset()
+    a.setup(0.0)
+    a.set({**spec.get("parameters", {}), **spec.get("start_inputs", {})})
+    a.exit_initialization()
+    again, _ = run_steps(a, spec["steps_a"], spec["record"])
+    a.terminate_and_free()
+    b.terminate_and_free()
+    return {"a": rows_a, "b": rows_b, "a_after_reset": again}
+
+
+def cycles(spec: dict) -> dict:
+    """Instantiate, step, free many times; resident memory before and after (kB)."""
+    def rss() -> int:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+    for i in range(5):  # warm-up: imports, caches
+        c = start(spec, f"warm{i}")
+        run_steps(c, spec["steps"], [])
+        c.terminate_and_free()
+    before = rss()
+    for i in range(spec["n"]):
+        c = start(spec, f"cycle{i}")
+        run_steps(c, spec["steps"], [])
+        c.terminate_and_free()
+    return {"rss_before_kb": before, "rss_after_kb": rss(), "n": spec["n"]}
+
+
+def libcosim(spec: dict) -> dict:
+    """Load, initialize and step the FMU in OSP libcosim; outputs after each step."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    ns = 1_000_000_000
+    h = spec["steps"][0]["h"]
+    execution = CosimExecution.from_step_size(step_size=int(round(h * ns)))
+    index = execution.add_local_slave(CosimLocalSlave(fmu_path=spec["fmu"], instance_name="fmu"))
+    refs = {v.name.decode(): (v.reference, v.type) for v in execution.slave_variables(index)}
+    setters = {0: execution.real_initial_value, 1: execution.integer_initial_value,
+               2: execution.boolean_initial_value, 3: execution.string_initial_value}
+    for name, value in {**spec.get("parameters", {}), **spec.get("start_inputs", {})}.items():
+        ref, kind = refs[name]
+        setters[kind](index, ref, value)
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    reals = [refs[n][0] for n in spec["record"]]
+    rows = []
+    for k in range(len(spec["steps"])):
+        if not execution.step():
+            return {"rows": rows, "error": "step failed"}
+        rows.append(observer.last_real_values(index, reals))
+    return {"rows": rows}
+
+
+if __name__ == "__main__":
+    program, path = sys.argv[1], sys.argv[2]
+    with open(path) as f:
+        print(json.dumps(globals()[program](json.load(f))))
