@@ -112,6 +112,9 @@ class ControllerParameters:
     thrust_limit: float = param(100.0, "N", "design: 4 drives x 25 N")
     hold_speed: float = param(0.05, "m/s", "design: below this speed, within half a count "
                               "of the target, the drives are switched off and cogging holds")
+    feed_acceleration_noise: float = param(
+        0.5, "m/s^2", "design: process noise of the speed estimator (Kalman filter on the 1 cm "
+        "counts); lower is smoother, higher follows faster")
     thrust_feedforward: float = param(
         0.0, "N s/m", "design: speed feedforward of the drag (5 N s/m for the iron losses)",
         exclusive=False)

@@ -33,9 +33,9 @@ class PropulsionControl:
         self.a = np.array([[1.0, ts], [0.0, 1.0]])
         g = np.array([[ts * ts / 2.0], [ts]])
         c = np.array([[1.0, 0.0]])
-        accel_noise = 2.0  # m/s^2: thrust changes and cogging ripple
         rn = np.array([[self.resolution ** 2 / 12.0]])
-        _, cov, _ = control.dlqe(self.a, g, c, np.array([[accel_noise ** 2]]), rn)
+        qn = np.array([[p.feed_acceleration_noise ** 2]])
+        _, cov, _ = control.dlqe(self.a, g, c, qn, rn)
         self.m = (cov @ c.T / (c @ cov @ c.T + rn))[:, 0]
         self.volts_per_newton = 1.0 / (4.0 * 3.0 / math.pi * p.thrust_constant * p.drive_turns
                                        * p.drive_converter_gain)

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.linalg import expm, matrix_balance
 
 GAUSS_NODES = 0.5 + np.array([-np.sqrt(15.0) / 10.0, 0.0, np.sqrt(15.0) / 10.0])
+GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 18.0  # on [0, 1]
 
 
 def _expm_balanced(z: np.ndarray) -> np.ndarray:

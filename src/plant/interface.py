@@ -59,6 +59,8 @@ REAL_OUTPUTS: list[Variable] = [
       for n, u in zip(DOFS, DOF_UNITS)],
     *_corners("F_mag", "output", "Real", "N", "levitation magnet force (attraction)"),
     Variable("F_prop", "output", "Real", "N", "net thrust of the four drives incl. cogging"),
+    Variable("F_prop_avg", "output", "Real", "N", "net thrust averaged over the last step "
+             "(free of the aliasing of the 1 cm ripple)"),
     Variable("F_drag", "output", "Real", "N", "iron-loss drag F = P_fe/v"),
     Variable("P_cu_lev", "output", "Real", "W", "copper loss of the levitation coils"),
     Variable("P_electronics", "output", "Real", "W", "static levitation electronics"),

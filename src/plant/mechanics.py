@@ -41,6 +41,8 @@ class Payload:
                 raise PayloadError(f"payload_{name} must be finite, got {value!r}")
         if self.mass < 0.0:
             raise PayloadError(f"payload_mass must be >= 0 kg, got {self.mass!r}")
+        if self.mass == 0.0:
+            return  # no load: its position does not matter
         half_l, half_b = p.magnet_spacing_longitudinal / 2, p.magnet_spacing_lateral / 2
         if abs(self.x) > half_l or abs(self.y) > half_b:
             raise PayloadError(

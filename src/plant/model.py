@@ -18,7 +18,7 @@ from scipy.optimize import fsolve
 
 from . import limits, losses
 from .drives import DriveModel, sector
-from .integrator import ExponentialQuadrature
+from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature
 from .interface import INITIAL_CONDITIONS, REAL_OUTPUTS
 from .magnets import MagnetModel
 from .mechanics import Kinematics, Payload, gravity_force, linear_matrices, mass_matrix
@@ -260,6 +260,8 @@ class Plant:
             s[lev] = q_lev
         self.state = s
         self.comm = np.zeros(4, dtype=np.int64)
+        self._thrust_average = float(self.local_forces(
+            s[None, :], self.drives.commutation(self.comm), False, 0.0)[0, :4].sum())
         self.outputs = self._outputs(lin)
         return self.outputs
 
@@ -283,15 +285,23 @@ class Plant:
         u = self._input_vector(inputs)
         damping = lin.contact_damping
 
+        node_thrust = np.zeros(3)
+
         def force(states: np.ndarray) -> np.ndarray:
-            return self.nonlinear_force(states, commutation, contacts, damping)
+            local = self.local_forces(states, commutation, contacts, damping)
+            if len(states) == 3:  # the Gauss nodes: keep the thrust for its step average
+                node_thrust[:] = local[:, :4].sum(axis=1)
+            return local @ self._from_local
 
         # the outputs of the last step hold the force at this state for the same comm
         reuse = (not contacts and self._end_state is s and np.array_equal(comm, self.comm))
         n0 = self._end_force if reuse else None
+        impulse = 0.0
         for _ in range(n_sub):
             s = stepper.step(s, u, force, n0)
+            impulse += float(GAUSS_WEIGHTS @ node_thrust)
             n0 = None
+        self._thrust_average = impulse / n_sub
         if not np.all(np.isfinite(s)):
             raise FloatingPointError(f"plant state not finite after the step at t={self.time}")
         self.state = s
@@ -323,7 +333,7 @@ class Plant:
         real = np.concatenate((
             self.sensors.read(gap, q @ self._magnet_x_t), coil_current,
             (incremental_position(p, local[0]),), gap, q, v, self.magnets.force(theta, raw_gap),
-            (thrust.sum(), losses.iron_drag(p, v[0]), *loss[:2], loss[0] + loss[1], *loss[2:],
+            (thrust.sum(), self._thrust_average, losses.iron_drag(p, v[0]), *loss[:2], loss[0] + loss[1], *loss[2:],
              sum(loss))))
         low, high = float(raw_gap.min()), float(raw_gap.max())
         self._gap_range = (low, high, float(np.abs(v @ self._gap_t).max()))

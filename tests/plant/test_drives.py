@@ -79,3 +79,17 @@ def test_thrust_is_shape_times_mmf_plus_cogging() -> None:
                                            + P.cogging_second_harmonic * np.sin(2 * angle)))
     np.testing.assert_allclose(drives.thrust(x, theta, drives.commutation(comm)), expected,
                                rtol=1e-12)
+
+
+def test_step_average_thrust_is_the_time_average_of_eq_11() -> None:
+    """At 10 m/s a 1 ms step spans a whole 1 cm ripple: the average is not the sample."""
+    from plant import Plant, PlantInputs
+    inputs = PlantInputs(u_prop=np.full(4, 2.0), comm=np.array([0, 0, 3, 3]))
+    coarse, fine = Plant(), Plant()
+    coarse.reset(speed=10.0)
+    fine.reset(speed=10.0)
+    average = coarse.step(inputs, 1e-3)["F_prop_avg"]
+    samples = [fine.step(inputs, 1e-5)["F_prop"] for _ in range(100)]
+    reference = (np.sum(samples[:-1]) + 0.5 * samples[-1] + 0.5 * coarse.reset(speed=10.0)["F_prop"]) / 100
+    assert average == pytest.approx(reference, rel=2e-3)
+    assert abs(average - samples[-1]) > 1.0  # the end-of-step sample differs
