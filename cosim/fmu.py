@@ -22,6 +22,20 @@ from fmpy.logging import addLoggerProxy
 
 STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
+#: fmpy's native printf proxy keeps one Python logger per process, so all instances share
+#: one callback that routes each message by instance name
+_ROUTES: dict[bytes, "Component"] = {}
+
+
+def _route(component: Any, instance: bytes, status: int, category: bytes,
+           message: bytes) -> None:
+    target = _ROUTES.get(instance)
+    if target is not None:
+        target.on_log(status, message)
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_route)
+
 
 class FmuError(RuntimeError):
     """An FMI call returned discard, error or fatal (or the FMU could not be loaded)."""
@@ -70,16 +84,19 @@ class Component:
         self._slave = FMU2Slave(guid=self.description.guid, unzipDirectory=self._unzipped,
                                 modelIdentifier=self.description.coSimulation.modelIdentifier,
                                 instanceName=name)
+        if name.encode() in _ROUTES:
+            raise FmuError(name, "load", "refused", None, [],
+                           f"an instance named {name!r} is already loaded in this process")
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.logger = _LOGGER
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         addLoggerProxy(byref(self._callbacks))
+        _ROUTES[name.encode()] = self
         self._instantiated = False
 
     # ----- logging and errors -----
-    def _on_log(self, component: Any, instance: bytes, status: int, category: bytes,
-                message: bytes) -> None:
+    def on_log(self, status: int, message: bytes) -> None:
         text = f"[{STATUS.get(status, status)}] {message.decode(errors='replace')}"
         self.log.append(text)
         if status == 1:
@@ -139,6 +156,7 @@ class Component:
                 except Exception:  # already failing: nothing more to report
                     pass
         self._instantiated = False
+        _ROUTES.pop(self.name.encode(), None)
         shutil.rmtree(self._unzipped, ignore_errors=True)
 
     # ----- values by name -----

@@ -52,7 +52,12 @@ class MaglevController(TableSlave):
 
     def create(self) -> Controller:
         v = self.values
-        controller = Controller(ControllerParameters(**{name: v[name] for name in FIELDS}))
+        params = ControllerParameters(**{name: v[name] for name in FIELDS})
+        if self.model is not None and self.model.params == params:
+            controller = self.model  # same design: only the inputs changed
+            controller.reset()
+        else:
+            controller = Controller(params)
         self.out = controller.step(self._inputs())  # the first sample, at the start time
         return controller
 

@@ -43,7 +43,9 @@ class MaglevPlant(TableSlave):
 
     def create(self) -> Plant:
         v = self.values
-        plant = Plant(PlantParameters(**{name: v[name] for name in FIELDS}))
+        params = PlantParameters(**{name: v[name] for name in FIELDS})
+        same = self.model is not None and self.model.params == params
+        plant = self.model if same else Plant(params)
         inputs = self._inputs()
         self.out = plant.reset(v["initial_condition"], x=v["initial_x"], speed=v["initial_speed"],
                                payload=Payload(inputs.payload_mass, inputs.payload_x,

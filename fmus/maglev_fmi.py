@@ -6,6 +6,11 @@ fmi2Fatal: failures are logged with the FMU logger at status error, and `do_step
 returns False, which the host sees as fmi2Discard. Setters only store values; they
 are checked where they are used, so a NaN input is reported by the step that would
 have used it and the model state stays as it was.
+
+Outputs are defined in initialization mode too (FMI 2.0 InitialUnknowns): an output
+read there builds the model from the parameters and inputs set so far, again after
+each change. Masters that iterate over connections during initialization (libcosim)
+thereby see the same initial values as one that initializes component by component.
 """
 from __future__ import annotations
 
@@ -38,21 +43,44 @@ class TableSlave(Fmi2Slave):
         self.values = {v.name: v.start for v in self.inputs + self.parameters}
         self.model: Any = None
         self.failure = ""  # why this instance can no longer step
+        self.changed = True  # values changed since the model was built
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
                 variability=_variability(v.causality, v.type), description=v.description,
                 getter=lambda name=v.name: self.values[name],
-                setter=lambda value, name=v.name: self.values.__setitem__(name, value)))
+                setter=lambda value, name=v.name: self._set(name, value)))
+        self._step_getters = {}
         for v in self.outputs:
+            plain = self.output_getter(v.name)
+            self._step_getters[v.name] = plain
             self.register_variable(TYPES[v.type](
                 v.name, causality=Fmi2Causality.output,
                 variability=_variability("output", v.type), description=v.description,
-                getter=self.output_getter(v.name)))
+                getter=lambda plain=plain: self._initial_value(plain)))
+
+    def _set(self, name: str, value: Any) -> None:
+        self.values[name] = value
+        self.changed = True
+
+    def _initial_value(self, getter: Callable[[], Any]) -> Any:
+        """An output read in initialization mode: from a model of the current values."""
+        if self.changed:
+            self._build()
+        return getter()
+
+    def _build(self) -> None:
+        self.changed = False
+        try:
+            self.model = self.create()
+            self.failure = ""
+        except Exception as error:  # parameters: named in the message
+            self.failure = f"{self.instance_name}: initialization failed: {error}"
 
     # ----- to implement -----
     def create(self) -> Any:
-        """Build the model from ``self.values`` at the end of initialization."""
+        """Build (or reset) the model from ``self.values`` and set its initial outputs;
+        called in initialization mode, again after values changed."""
         raise NotImplementedError
 
     def advance(self, current_time: float, step_size: float) -> None:
@@ -69,11 +97,13 @@ class TableSlave(Fmi2Slave):
         self.log(message.replace("%", "%%"), status)
 
     def exit_initialization_mode(self) -> bool:
-        try:
-            self.model = self.create()
-        except Exception as error:  # parameters: named in the message
-            self.failure = f"{self.instance_name}: initialization failed: {error}"
+        if self.changed or self.model is None:
+            self._build()
+        if self.failure:
             self.report(self.failure)
+        for var in self.vars.values():  # stepping: outputs are plain reads
+            if var.name in self._step_getters:
+                var.getter = self._step_getters[var.name]
         return True
 
     def do_step(self, current_time: float, step_size: float) -> bool:
