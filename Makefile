@@ -7,7 +7,9 @@ PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
 FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py
 
-.PHONY: install fmus test clean
+SCENARIO ?= feed-2m
+
+.PHONY: install fmus run test clean
 
 install: $(INSTALLED)
 
@@ -20,14 +22,20 @@ $(INSTALLED): pyproject.toml
 # an FMU is rebuilt only when its sources changed
 fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu
 
+# the system folder cosim/system holds copies under resources/ (an unpacked SSP)
 fmus/MaglevPlant.fmu: $(INSTALLED) $(PLANT_SOURCES) $(FMU_TOOLS)
 	$(BIN)/python fmus/build.py MaglevPlant
+	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
 
 fmus/MaglevController.fmu: $(INSTALLED) $(CONTROLLER_SOURCES) $(FMU_TOOLS)
 	$(BIN)/python fmus/build.py MaglevController
+	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
+
+run: $(INSTALLED) fmus
+	$(BIN)/maglev run $(SCENARIO)
 
 test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu
+	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu cosim/system/resources results

@@ -22,7 +22,7 @@ Schedule = Callable[[float], dict]
 
 RECORDED = ("z", "alpha", "beta", "delta", "x", "v_x", "d[1]", "d[2]", "d[3]", "d[4]",
             "d_meas[1]", "i_meas[1]", "i_meas[2]", "i_meas[3]", "i_meas[4]", "x_meas",
-            "F_prop", "P_lev", "P_cu_lev", "P_cu_prop", "P_fe_lev", "P_fe_prop", "P_total")
+            "F_prop", "F_prop_avg", "P_lev", "P_cu_lev", "P_cu_prop", "P_fe_lev", "P_fe_prop", "P_total")
 CONTROL_FIELDS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on", "prop_on",
                   "zero_power")
 
@@ -103,7 +103,7 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
             series[f"u_lev[{i + 1}]"].append(u.u_lev[i])
 
     record(0.0)
-    for k in range(n):
+    for k in range(n):  # as the master: external inputs of t_k for the step from t_k
         t_next = (k + 1) * h
         held = plant_inputs(u, external)
         if algorithm == "jacobi":
@@ -114,7 +114,7 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
         else:
             y = plant.step(held, h)
             if (k + 1) % ratio == 0:
-                u = ctrl.step(sampled(y, t_next, schedule(t_next)))
+                u = ctrl.step(sampled(y, k * h, external))
         external = schedule(t_next)
         record(t_next)
     return {name: np.asarray(values) for name, values in series.items()}

@@ -1,0 +1,313 @@
+"""The fixed-step co-simulation master: any FMI 2.0 CS FMUs described by an SSP system.
+
+One straight sequence (as in FMPy's custom-input example): load and check, names to
+value references once, instantiate, initialize, loop, terminate in `finally`.
+
+- Time is an integer step counter: t_k = t0 + k h with h = (stop - t0) / n, so the last
+  step lands on the stop time exactly. Row 0 holds the initial values at t0.
+- Initialization: parameters (system bindings, then overrides) and scenario inputs in
+  initialization mode; each component leaves initialization in system order and its
+  outputs are passed to the connected inputs at once, so later components start from
+  their predecessors' initial outputs. Before the first step all outputs are passed on.
+- Gauss-Seidel: components step in system order, each on the newest outputs of the
+  others (a component after its source sees the source's outputs of t_{k+1}, so a
+  controller after the plant acts on the plant's outputs of the same communication
+  point; one before it lags one step). Jacobi: all inputs are taken at t_k, then all
+  components step; every connection lags one step (what libcosim does).
+- Scenario inputs are set at t_k for the step that starts there.
+- Status: warnings are logged and the run goes on; discard, error or fatal stop the
+  run at the last complete communication point, with the FMU's name, the time and its
+  last log lines; a failed instance is not called again. The rows so far are kept.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import platform
+import time as clock
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from .fmu import Component, FmuError
+from .scenario import ALGORITHMS, Scenario
+from .system import SystemSpec, check_connections
+
+log = logging.getLogger("cosim")
+NUMERIC = ("Real", "Integer", "Boolean")
+CAST = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+class ConfigurationError(ValueError):
+    """The run cannot start: bad step, unknown variable, unparsable value, bad FMU."""
+
+
+@dataclass
+class RunResult:
+    """Recorded time series and what happened."""
+
+    status: str  # "completed", or the FMI status that stopped the run
+    message: str
+    names: list[str]  # "time", then "component.variable"
+    units: list[str]
+    data: np.ndarray  # rows x columns
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def completed(self) -> bool:
+        return self.status == "completed"
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, self.names.index(name)]
+
+
+def parse_value(variable: Any, text: Any, where: str) -> Any:
+    """A value for an FMI variable from text (or a TOML value), checked against its type."""
+    try:
+        if variable.type == "Real":
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        if variable.type in ("Integer", "Enumeration"):
+            if isinstance(text, float) and not text.is_integer():
+                raise ValueError
+            return int(text)
+        if variable.type == "Boolean":
+            if isinstance(text, bool):
+                return text
+            lowered = str(text).strip().lower()
+            if lowered in ("true", "1"):
+                return True
+            if lowered in ("false", "0"):
+                return False
+            raise ValueError
+        return str(text)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{where}: {text!r} is not a valid {variable.type} value") from None
+
+
+def _split(name: str, components: dict[str, Component], where: str) -> tuple[str, Any]:
+    comp, dot, var = name.partition(".")
+    if not dot or comp not in components:
+        raise ConfigurationError(f"{where}: {name!r} is not 'component.variable' of the system "
+                                 f"(components: {', '.join(components)})")
+    variable = components[comp].variables.get(var)
+    if variable is None:
+        raise ConfigurationError(f"{where}: {comp} has no variable {var!r}")
+    return comp, variable
+
+
+def _step_count(start: float, stop: float, step: float) -> int:
+    if not (math.isfinite(step) and step > 0):
+        raise ConfigurationError(f"step must be a positive number of seconds, got {step!r}")
+    if not (math.isfinite(stop) and stop > start):
+        raise ConfigurationError(f"stop time {stop!r} must lie after the start time {start}")
+    n = round((stop - start) / step)
+    if n < 1 or abs(n * step - (stop - start)) > 1e-9 * max(1.0, abs(stop)):
+        raise ConfigurationError(f"step {step} s does not divide the run from {start} s to "
+                                 f"{stop} s into whole steps")
+    return n
+
+
+class _Plan:
+    """Value references and index maps, computed once before the loop."""
+
+    def __init__(self, order: list[str], components: dict[str, Component],
+                 system: SystemSpec, scenario: Scenario, record: list[str]) -> None:
+        self.order = order
+        self.outputs = {c: {t: [v for v in components[c].variables.values()
+                                if v.causality == "output" and v.type == t] for t in NUMERIC}
+                        for c in order}
+        self.out_refs = {c: {t: [v.valueReference for v in vs] for t, vs in types.items()}
+                         for c, types in self.outputs.items()}
+        position = {(c, v.name): (t, i) for c in order for t, vs in self.outputs[c].items()
+                    for i, v in enumerate(vs)}
+        self.inputs: dict[str, dict[str, list]] = {c: {t: [] for t in NUMERIC} for c in order}
+        for conn in system.connections:
+            var = components[conn.end_component].variables[conn.end_variable]
+            type_, index = position[(conn.start_component, conn.start_variable)]
+            self.inputs[conn.end_component][type_].append(
+                (var.valueReference, conn.start_component, index))
+        connected = {(c.end_component, c.end_variable) for c in system.connections}
+        self.tables: dict[str, dict[str, list]] = {c: {t: [] for t in NUMERIC} for c in order}
+        for table in scenario.inputs:
+            comp, var = _split(table.variable, components, "scenario input")
+            if var.causality != "input" or var.type not in NUMERIC:
+                raise ConfigurationError(f"scenario input {table.variable} must be a numeric "
+                                         f"input (it is a {var.type} {var.causality})")
+            if (comp, var.name) in connected:
+                raise ConfigurationError(f"scenario input {table.variable} is already fed by a "
+                                         f"connection")
+            for value in table.value:
+                parse_value(var, value, f"scenario input {table.variable}")
+            self.tables[comp][var.type].append((var.valueReference, table))
+        # recorded columns: outputs come from the values read each step
+        self.columns: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+        self.names, self.units = ["time"], ["s"]
+        picks: dict[tuple[str, str], tuple[list, list]] = {}
+        for name in record:
+            comp, var = _split(name, components, "recorded variable")
+            if var.causality != "output" or var.type not in NUMERIC:
+                raise ConfigurationError(f"recorded variable {name} must be a numeric output")
+            type_, index = position[(comp, var.name)]
+            cols, idx = picks.setdefault((comp, type_), ([], []))
+            cols.append(len(self.names))
+            idx.append(index)
+            self.names.append(name)
+            self.units.append(var.unit or ("1" if var.type == "Real" else ""))
+        for (comp, type_), (cols, idx) in picks.items():
+            self.columns.setdefault(comp, {})[type_] = (np.array(cols), np.array(idx))
+
+
+def _typed_setters(c: Component) -> dict[str, Callable]:
+    return {"Real": c.set_reals, "Integer": c.set_integers, "Boolean": c.set_booleans}
+
+
+def _typed_getters(c: Component) -> dict[str, Callable]:
+    return {"Real": c.get_reals, "Integer": c.get_integers, "Boolean": c.get_booleans}
+
+
+def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any] | None = None,
+             step: float | None = None, stop_time: float | None = None,
+             algorithm: str | None = None, record: list[str] | None = None,
+             progress: Callable[[int], Iterator] | None = None) -> RunResult:
+    """Run the scenario on the system; never raises for FMU failures (see `status`).
+
+    Raises `ConfigurationError` (and `SystemFileError`) before anything runs when the
+    setup is wrong. ``progress(n)`` may wrap the step loop (e.g. a tqdm bar).
+    """
+    algorithm = algorithm or scenario.algorithm
+    if algorithm not in ALGORITHMS:
+        raise ConfigurationError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    h = scenario.step if step is None else step
+    t0 = scenario.start_time
+    stop = scenario.stop_time if stop_time is None else stop_time
+    n_steps = _step_count(t0, stop, h)
+    h = (stop - t0) / n_steps  # the same step, rounded so that t_n is the stop time
+    components: dict[str, Component] = {}
+    try:
+        for spec in system.components:
+            components[spec.name] = Component(spec.source, spec.name)
+    except FmuError as error:
+        for c in components.values():
+            c.terminate_and_free()
+        raise ConfigurationError(str(error)) from None
+    order = [spec.name for spec in system.components]
+    try:
+        check_connections(system, components)
+        # parameters: system bindings, then scenario, then command-line overrides
+        start_values: dict[str, dict[str, Any]] = {name: {} for name in order}
+        for spec in system.components:
+            for var_name, text in spec.parameters.items():
+                comp, var = _split(f"{spec.name}.{var_name}", components, "system parameter")
+                start_values[comp][var.name] = parse_value(var, text, f"{spec.name}.{var_name}")
+        for source, values in (("scenario parameter", scenario.parameters),
+                               ("--param", overrides or {})):
+            for name, text in values.items():
+                comp, var = _split(name, components, source)
+                if var.causality not in ("parameter", "input"):
+                    raise ConfigurationError(f"{source} {name} is a {var.causality}; only "
+                                             f"parameters and inputs take values")
+                start_values[comp][var.name] = parse_value(var, text, f"{source} {name}")
+        if record is None:
+            record = list(scenario.record) or [
+                f"{c}.{v.name}" for c in order for v in components[c].variables.values()
+                if v.causality == "output" and v.type in NUMERIC]
+        plan = _Plan(order, components, system, scenario, record)
+    except Exception:
+        for c in components.values():
+            c.terminate_and_free()
+        raise
+
+    data = np.full((n_steps + 1, len(plan.names)), np.nan)
+    values = {c: {t: [] for t in NUMERIC} for c in order}
+    metadata: dict[str, Any] = {
+        "scenario": scenario.name, "scenario_file": str(scenario.path),
+        "system": str(system.path), "algorithm": algorithm, "step": h, "start_time": t0,
+        "stop_time": stop, "overrides": {k: str(v) for k, v in (overrides or {}).items()},
+        "fmus": {name: {"file": str(c.path), "guid": c.description.guid,
+                        "model": c.description.modelName,
+                        "generation_tool": c.description.generationTool,
+                        "fmi_version": c.description.fmiVersion}
+                 for name, c in components.items()},
+        "python": platform.python_version(), "plot": list(scenario.plot),
+    }
+    rows = 0
+    status, message = "completed", ""
+    started = clock.perf_counter()
+
+    def read(comp: str) -> None:
+        getters = _typed_getters(components[comp])
+        for type_, refs in plan.out_refs[comp].items():
+            values[comp][type_] = getters[type_](refs) if refs else []
+
+    def feed(comp: str, t: float, ready: Any = None) -> None:
+        """Set comp's inputs from its sources' outputs and its tables at t. During
+        initialization only sources in ``ready`` (already initialized) count."""
+        setters = _typed_setters(components[comp])
+        for type_ in NUMERIC:
+            links = [link for link in plan.inputs[comp][type_]
+                     if ready is None or link[1] in ready]
+            tables = plan.tables[comp][type_]
+            if links or tables:
+                refs = [ref for ref, _, _ in links] + [ref for ref, _ in tables]
+                cast = CAST[type_]
+                vals = [values[src][type_][i] for _, src, i in links] + [
+                    cast(table.at(t)) for _, table in tables]
+                setters[type_](refs, vals)
+
+    def store(row: int, t: float) -> None:
+        data[row, 0] = t
+        for comp, types in plan.columns.items():
+            for type_, (cols, idx) in types.items():
+                data[row, cols] = np.asarray(values[comp][type_], dtype=float)[idx]
+
+    try:
+        for comp in order:
+            components[comp].instantiate()
+        for comp in order:
+            c = components[comp]
+            c.setup(t0, stop)
+            c.set(start_values[comp])
+        ready: list[str] = []
+        for comp in order:
+            feed(comp, t0, ready)
+            components[comp].exit_initialization()
+            read(comp)
+            ready.append(comp)
+        for comp in order:
+            feed(comp, t0)
+        store(0, t0)
+        rows = 1
+        steps = progress(n_steps) if progress else range(n_steps)
+        for k in steps:
+            t = t0 + k * h
+            if algorithm == "gauss-seidel":
+                for comp in order:
+                    feed(comp, t)
+                    components[comp].do_step(t, h)
+                    read(comp)
+            else:
+                for comp in order:
+                    feed(comp, t)
+                for comp in order:
+                    components[comp].do_step(t, h)
+                for comp in order:
+                    read(comp)
+            store(k + 1, stop if k + 1 == n_steps else t0 + (k + 1) * h)
+            rows = k + 2
+    except FmuError as error:
+        status, message = error.status, str(error)
+        log.error("%s", message)
+    finally:
+        for c in components.values():
+            c.terminate_and_free()
+    warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
+    for w in warnings[:20]:
+        log.warning("%s", w)
+    metadata.update(status=status, message=message, rows=rows,
+                    reached_time=float(data[rows - 1, 0]) if rows else None,
+                    wall_seconds=clock.perf_counter() - started, warnings=warnings[:200])
+    return RunResult(status, message, plan.names, plan.units, data[:rows], metadata)

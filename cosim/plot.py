@@ -1,0 +1,44 @@
+"""A PNG of chosen result variables: one axis per unit, labelled with it."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from .results import LoadedResult  # noqa: E402
+
+#: units shown in a handier scale
+SCALES = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
+
+
+def plot_result(result: LoadedResult, variables: list[str], path: Path, title: str = "") -> Path:
+    """Plot variables against time; variables sharing a unit share an axis."""
+    missing = [v for v in variables if v not in result.columns]
+    if missing:
+        raise KeyError(f"not in the result: {', '.join(missing)}")
+    groups: dict[str, list[str]] = {}
+    for v in variables:
+        groups.setdefault(result.units.get(v, ""), []).append(v)
+    fig, axes = plt.subplots(len(groups), 1, sharex=True, squeeze=False,
+                             figsize=(8, 2.2 + 1.8 * len(groups)))
+    t = result["time"]
+    for ax, (unit, names) in zip(axes[:, 0], groups.items()):
+        scale, shown = SCALES.get(unit, (1.0, unit))
+        for name in names:
+            ax.plot(t, result[name] * scale, label=name, linewidth=1.0)
+        ax.set_ylabel(f"[{shown}]" if shown else "[-]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axes[-1, 0].set_xlabel("time [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".part.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

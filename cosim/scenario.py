@@ -1,0 +1,173 @@
+"""Scenario files: what to run, for how long, with which parameter overrides and inputs.
+
+A scenario is a TOML file::
+
+    description = "z step 0 -> 1 mm (paper VI.A, Fig. 7)"
+    stop_time = 1.0            # s
+    step = 0.001               # s, communication step
+    algorithm = "gauss-seidel" # or "jacobi"
+    system = "system"          # optional: system folder/.ssd/.ssp, relative to this file's
+                               # folder's parent; default: the product system
+    base = "z-step"            # optional: start from another scenario (its keys, merged
+                               # parameters) and change what this file says
+    [parameters]               # overrides of FMU parameters, "component.variable" = value
+    "plant.magnet_model" = "nonlinear"
+    [[inputs]]                 # time tables for unconnected FMU inputs
+    variable = "controller.z_ref"
+    time = [0.0, 0.2]          # s, increasing
+    value = [0.0, 0.001]
+    interpolation = "hold"     # "hold" (default) or "linear"
+    [output]
+    plot = ["plant.z", "plant.d[1]"]   # variables of the PNG
+    record = []                        # default: every numeric output
+
+Inputs are set at each communication point t_k for the step that starts there; before
+the first table time the first value holds, after the last the last.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+ALGORITHMS = ("gauss-seidel", "jacobi")
+
+
+class ScenarioError(ValueError):
+    """A scenario is unknown or its file is malformed."""
+
+
+@dataclass(frozen=True)
+class InputTable:
+    """A time table for one FMU input, "component.variable"."""
+
+    variable: str
+    time: tuple[float, ...]
+    value: tuple[float, ...]
+    interpolation: str = "hold"
+
+    def at(self, t: float) -> float:
+        """The value at time t (held or linearly interpolated, constant outside)."""
+        k = bisect.bisect_right(self.time, t) - 1
+        if k < 0:
+            return self.value[0]
+        if k >= len(self.time) - 1 or self.interpolation == "hold":
+            return self.value[k]
+        t0, t1 = self.time[k], self.time[k + 1]
+        v0, v1 = self.value[k], self.value[k + 1]
+        return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed scenario file."""
+
+    name: str
+    path: Path
+    description: str
+    stop_time: float
+    step: float
+    start_time: float = 0.0
+    algorithm: str = "gauss-seidel"
+    system: Path | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+    inputs: tuple[InputTable, ...] = ()
+    plot: tuple[str, ...] = ()
+    record: tuple[str, ...] = ()
+    extra: dict[str, Any] = field(default_factory=dict)  # other tables (e.g. [report])
+
+
+def list_scenarios(folder: Path = SCENARIOS) -> list[tuple[str, str]]:
+    """(name, description) of the scenarios in the folder."""
+    out = []
+    for path in sorted(folder.glob("*.toml")):
+        try:
+            out.append((path.stem, load_scenario(path).description))
+        except ScenarioError as error:
+            out.append((path.stem, f"(broken: {error})"))
+    return out
+
+
+def _number(name: str, value: Any, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{name} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ScenarioError(f"{name} must be > 0, got {value!r}")
+    return float(value)
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise ScenarioError(f"{path} is not valid TOML: {error}") from None
+
+
+def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenario:
+    """A scenario by name (a file in `folder`) or by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        path = folder / f"{name_or_path}.toml"
+        if not path.is_file():
+            known = ", ".join(name for name, _ in list_scenarios(folder)) if folder.is_dir() else ""
+            raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known: {known}")
+    if not path.is_file():
+        raise ScenarioError(f"no scenario file at {path}")
+    data = _read(path)
+    if "base" in data:  # inherit: this file's keys replace the base's, parameters merge
+        base = load_scenario(data.pop("base"), folder)
+        inherited = _read(base.path)
+        inherited.pop("base", None)
+        parameters = {**inherited.get("parameters", {}), **data.get("parameters", {})}
+        data = {**inherited, **data, "parameters": parameters}
+    known_keys = {"description", "stop_time", "step", "start_time", "algorithm", "system",
+                  "parameters", "inputs", "output", "report"}
+    unknown = sorted(set(data) - known_keys)
+    if unknown:
+        raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}")
+    where = f"{path.name}:"
+    for required in ("stop_time", "step"):
+        if required not in data:
+            raise ScenarioError(f"{where} missing {required}")
+    algorithm = data.get("algorithm", "gauss-seidel")
+    if algorithm not in ALGORITHMS:
+        raise ScenarioError(f"{where} algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    inputs = []
+    for i, table in enumerate(data.get("inputs", [])):
+        label = f"{where} inputs[{i}]"
+        if not isinstance(table, dict) or "variable" not in table:
+            raise ScenarioError(f"{label} needs a variable")
+        times = [_number(f"{label}.time", t) for t in table.get("time", [])]
+        values = table.get("value", [])
+        if not times or len(times) != len(values):
+            raise ScenarioError(f"{label} ({table['variable']}) needs time and value lists of the "
+                                f"same, non-zero length")
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ScenarioError(f"{label} ({table['variable']}): times must increase")
+        interpolation = table.get("interpolation", "hold")
+        if interpolation not in ("hold", "linear"):
+            raise ScenarioError(f"{label}: interpolation must be 'hold' or 'linear'")
+        values = [v if isinstance(v, bool) else _number(f"{label}.value", v) for v in values]
+        inputs.append(InputTable(str(table["variable"]), tuple(times), tuple(values),
+                                 interpolation))
+    output = data.get("output", {})
+    system = data.get("system")
+    return Scenario(
+        name=path.stem, path=path, description=str(data.get("description", "")),
+        stop_time=_number(f"{where} stop_time", data["stop_time"], positive=True),
+        step=_number(f"{where} step", data["step"], positive=True),
+        start_time=_number(f"{where} start_time", data.get("start_time", 0.0)),
+        algorithm=algorithm,
+        system=(path.parent.parent / system).resolve() if system else None,
+        parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
+        plot=tuple(output.get("plot", ())), record=tuple(output.get("record", ())),
+        extra={"report": data.get("report", {})})

@@ -1,0 +1,55 @@
+"""The product system with built FMUs, and modified copies of it for error cases."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Callable
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SYSTEM = ROOT / "cosim" / "system"
+
+
+@pytest.fixture(scope="session")
+def product_system() -> Path:
+    """cosim/system with its FMUs in resources/ (`make test` puts them there)."""
+    for name in ("MaglevPlant", "MaglevController"):
+        target = SYSTEM / "resources" / f"{name}.fmu"
+        built = ROOT / "fmus" / f"{name}.fmu"
+        if not built.exists():
+            subprocess.run([sys.executable, str(ROOT / "fmus" / "build.py"), name], check=True)
+        if not target.exists() or target.stat().st_mtime < built.stat().st_mtime:
+            target.parent.mkdir(exist_ok=True)
+            shutil.copy(built, target)
+    return SYSTEM
+
+
+@pytest.fixture
+def system_copy(product_system: Path, tmp_path: Path) -> Callable[..., Path]:
+    """A copy of the system folder with text replacements in its .ssd."""
+    def make(*replacements: tuple[str, str], fmus: dict[str, Path] | None = None) -> Path:
+        folder = tmp_path / "system"
+        (folder / "resources").mkdir(parents=True)
+        text = (product_system / "SystemStructure.ssd").read_text()
+        for old, new in replacements:
+            assert old in text, old
+            text = text.replace(old, new)
+        (folder / "SystemStructure.ssd").write_text(text)
+        for fmu in (product_system / "resources").glob("*.fmu"):
+            (folder / "resources" / fmu.name).symlink_to(fmu)
+        for name, path in (fmus or {}).items():
+            target = folder / "resources" / name
+            if target.exists() or target.is_symlink():
+                target.unlink()
+            shutil.copy(path, target)
+        return folder
+    return make
+
+
+def write_scenario(folder: Path, name: str, text: str) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(text)
+    return path

@@ -1,0 +1,114 @@
+"""The `maglev` command: results and plots on success, exit 2 with one line for bad input
+(nothing written), exit 1 with flagged partial results when an FMU stops the run."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.results import load_result
+from tests.cosim.conftest import write_scenario
+
+SHORT = """
+description = "short"
+stop_time = 0.1
+step = 0.001
+[parameters]
+"controller.prop_on" = false
+[[inputs]]
+variable = "controller.z_ref"
+time = [0.0, 0.05]
+value = [0.0, 0.0005]
+[output]
+plot = ["plant.z", "plant.d[1]", "plant.i_meas[1]"]
+"""
+
+
+def maglev(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
+    scenario = write_scenario(tmp_path, "short", SHORT)
+    done = maglev("run", scenario, "--out", tmp_path / "out", "--param", "plant.magnet_model=nonlinear")
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""  # no progress bar when stderr is not a terminal
+    csv, meta, png = (tmp_path / "out" / f"short.{ext}" for ext in ("csv", "json", "png"))
+    assert all(p.is_file() for p in (csv, meta, png))
+    assert str(csv) in done.stdout and str(png) in done.stdout
+    result = load_result(csv)
+    assert result.units["plant.d[1]"] == "m" and result.units["time"] == "s"
+    assert len(result["time"]) == 101 and result["time"][-1] == pytest.approx(0.1)
+    assert 0.1e-3 < result["plant.z"][-1] < 0.6e-3  # the 0.5 mm step is under way
+    info = json.loads(meta.read_text())
+    assert info["status"] == "completed" and not info["partial"]
+    assert info["overrides"] == {"plant.magnet_model": "nonlinear"}
+    assert set(info["fmus"]) == {"plant", "controller"}
+    assert info["fmus"]["plant"]["guid"] and info["step"] == 0.001 and info["wall_seconds"] > 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
+    (["run", "{short}", "--param", "plant.body_mas=3"], "plant has no variable 'body_mas'"),
+    (["run", "{short}", "--param", "plant.body_mass=heavy"], "'heavy' is not a valid Real value"),
+    (["run", "{short}", "--param", "nonsense"], "expected component.name=value"),
+    (["run", "{short}", "--step", "0.0003"], "does not divide the run"),
+    (["run", "{broken}"], "not valid TOML"),
+    (["run", "{short}", "--system", "{nowhere}"], "is not a system folder"),
+    (["plot", "{nowhere}.csv"], "no result at"),
+])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(product_system, tmp_path,
+                                                             args: list, message: str) -> None:
+    short = write_scenario(tmp_path, "short", SHORT)
+    broken = write_scenario(tmp_path, "broken", "stop_time = [\n")
+    out = tmp_path / "out"
+    done = maglev(*[a.format(short=short, broken=broken, nowhere=tmp_path / "nowhere")
+                    for a in args], *(["--out", out] if args[0] == "run" else []))
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], done.stderr
+    assert not out.exists()
+
+
+def test_fmu_failure_mid_run_exits_1_with_flagged_partial_results(product_system,
+                                                                   tmp_path) -> None:
+    text = SHORT + """
+[[inputs]]
+variable = "plant.payload_mass"
+time = [0.0, 0.04]
+value = [0.0, 10.0]
+[[inputs]]
+variable = "plant.payload_y"
+time = [0.0]
+value = [3.0]
+"""
+    scenario = write_scenario(tmp_path, "failing", text)
+    done = maglev("run", scenario, "--out", tmp_path / "out")
+    assert done.returncode == 1
+    assert "plant: fmi2DoStep returned discard at t=0.04 s" in done.stderr
+    assert "off the platform" in done.stderr
+    info = json.loads((tmp_path / "out" / "failing.json").read_text())
+    assert info["partial"] and info["status"] == "discard"
+    assert info["reached_time"] == pytest.approx(0.04)
+    result = load_result(tmp_path / "out" / "failing.csv")
+    assert len(result["time"]) == 41 and np.isfinite(result["plant.z"]).all()
+
+
+def test_list_validate_and_plot(product_system, tmp_path) -> None:
+    listed = maglev("list")
+    assert listed.returncode == 0 and "feed-2m" in listed.stdout and "z-step" in listed.stdout
+    validated = maglev("validate")
+    assert validated.returncode == 0 and "25 connections" in validated.stdout
+    scenario = write_scenario(tmp_path, "short", SHORT)
+    assert maglev("run", scenario, "--out", tmp_path / "out", "--quiet").returncode == 0
+    png = tmp_path / "again.png"
+    plotted = maglev("plot", tmp_path / "out" / "short.csv", "--variables", "plant.x",
+                     "plant.v_x", "--out", png)
+    assert plotted.returncode == 0 and png.stat().st_size > 10_000
+    bad = maglev("plot", tmp_path / "out" / "short.csv", "--variables", "plant.nothing")
+    assert bad.returncode == 2 and "not in the result: plant.nothing" in bad.stderr

@@ -1,0 +1,95 @@
+"""The product's system in other masters, and a component swapped through the system file."""
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cosim.master import simulate
+from cosim.scenario import load_scenario
+from cosim.system import load_system
+from tests.cosim.conftest import write_scenario
+
+GAPS = [f"plant.d[{i}]" for i in range(1, 5)]
+
+
+def test_same_system_in_libcosim_gives_the_same_gaps(product_system, tmp_path) -> None:
+    """The 2 m feed move (drives, rail joints) for 1.5 s: ours with Jacobi vs libcosim."""
+    out = tmp_path / "libcosim.npz"
+    done = subprocess.run([sys.executable, "-m", "cosim.other_masters", "libcosim", "feed-2m",
+                           "--stop", "1.5", "--out", str(out)], capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    theirs = np.load(out)["rows"][1:]
+    ours = simulate(load_system(product_system), load_scenario("feed-2m"), stop_time=1.5,
+                    algorithm="jacobi", record=GAPS + ["plant.x"])
+    assert ours.completed
+    assert theirs.shape == (1500, 4)
+    np.testing.assert_allclose(theirs, ours.data[1:, 1:5], rtol=0, atol=1e-9)
+    assert ours.column("plant.x")[-1] > 0.3  # it did move
+    assert np.ptp(ours.data[:, 1:5]) > 1e-6  # and the gaps did move
+
+
+BUILD_REPLAY = """
+import sys, zipfile
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import build  # fmus/build.py: its post-processing gives the replay the same units
+from controller.interface import INPUTS, OUTPUTS, parameter_variables
+from pythonfmu.builder import FmuBuilder
+folder = Path(sys.argv[2])
+raw = FmuBuilder.build_FMU(sys.argv[3], dest=folder / "raw", project_files=[folder / "commands.csv"])
+table = INPUTS + OUTPUTS + parameter_variables()
+with zipfile.ZipFile(raw) as src, zipfile.ZipFile(folder / "ReplayController.fmu", "w") as dst:
+    for info in src.infolist():
+        data = src.read(info.filename)
+        if info.filename == "modelDescription.xml":
+            data = build.postprocess(data, table)
+        dst.writestr(info, data)
+"""
+
+
+def build_replay(commands: list[dict], folder: Path) -> Path:
+    """Build the replay FMU in a fresh process, with the controller's units."""
+    with open(folder / "commands.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(commands[0]))
+        writer.writeheader()
+        writer.writerows(commands)
+    root = Path(__file__).resolve().parents[2]
+    script = Path(__file__).with_name("ReplayController.py")
+    subprocess.run([sys.executable, "-c", BUILD_REPLAY, str(root / "fmus"), str(folder),
+                    str(script)], check=True, capture_output=True)
+    return folder / "ReplayController.fmu"
+
+
+def test_controller_swapped_for_a_replay_fmu_through_the_system_file(system_copy,
+                                                                     tmp_path) -> None:
+    scenario = load_scenario(write_scenario(tmp_path, "s", """
+description = "z step, recorded"
+stop_time = 0.4
+step = 0.001
+[[inputs]]
+variable = "controller.z_ref"
+time = [0.0, 0.1]
+value = [0.0, 0.001]
+"""))
+    commands = [f"controller.{s}[{i}]" for s in ("u_lev", "u_prop", "comm") for i in range(1, 5)]
+    original = simulate(load_system(), scenario, record=GAPS + commands)
+    rows = [{name.partition(".")[2]: repr(float(value)) if "comm" not in name else str(int(value))
+             for name, value in zip(original.names[5:], row[5:])} for row in original.data]
+    replay = build_replay(rows, tmp_path)
+    folder = system_copy(('source="resources/MaglevController.fmu"',
+                          'source="resources/ReplayController.fmu"'),
+                         fmus={"ReplayController.fmu": replay})
+    replayed = load_scenario(write_scenario(tmp_path, "r", """
+description = "replayed commands"
+stop_time = 0.4
+step = 0.001
+"""))
+    swapped = simulate(load_system(folder), replayed, record=GAPS)
+    assert swapped.completed, swapped.message
+    np.testing.assert_allclose(swapped.data[:, 1:], original.data[:, 1:5], rtol=0, atol=1e-15)
+    assert original.data[-1, 1] > 3.9e-3  # the recorded run did step by 1 mm
