@@ -26,3 +26,14 @@ def window(time: np.ndarray, value: np.ndarray, start: float, stop: float = np.i
            ) -> np.ndarray:
     """Values with start <= t <= stop."""
     return value[(time >= start) & (time <= stop)]
+
+
+def first_within(time: np.ndarray, value: np.ndarray, start: float, target: float,
+                 tolerance: float) -> float:
+    """Time after ``start`` at which ``value`` first comes within ``tolerance`` of
+    ``target`` (inf if never), s: 'reaching' a set point without overshoot."""
+    after = time >= start
+    inside = np.abs(value[after] - target) <= tolerance
+    if not inside.any():
+        return float("inf")
+    return float(time[after][np.argmax(inside)] - start)

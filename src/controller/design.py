@@ -17,9 +17,11 @@ state), or, in zero-power mode, of -Theta (VI.B: the gap floats until the perman
 magnets carry the load alone). Steps:
 
 1. Riccati: `control.lqr` with `integral_action` on the continuous model, Bryson
-   weights; it yields two fast poles (coil and a fast real pole) and two slow ones.
-2. Fine adjustment: the two slowest poles are replaced by the specified dominant
-   pair (omega, zeta); `control.place` gives the gains.
+   weights; it yields fast poles (the coil and the mechanics) and slow ones.
+2. Fine adjustment: the slowest poles are replaced by the specified ones, a dominant
+   pair (omega, zeta) for z, alpha and beta, one slow real pole for the torsion delta
+   (which keeps the frame's stiffness: the torsion control only trims); `control.place`
+   gives the gains.
 3. Sampled design: `control.c2d` (ZOH at Ts), augmented with the discrete integrator
    and, for a Jacobi master, one sample of input delay; `control.dlqr`, then the same
    fine adjustment with the poles mapped by z = exp(s Ts).
@@ -150,23 +152,26 @@ def integral_output(mode: str) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0]]) if mode == "gap" else np.array([[0.0, 0.0, 1.0]])
 
 
-def fine_adjust(poles: np.ndarray, dominant: np.ndarray, name: str,
+def fine_adjust(poles: np.ndarray, targets: np.ndarray, name: str,
                 ts: float | None = None) -> np.ndarray:
-    """Replace the two slowest poles (a conjugate pair or two real poles) by ``dominant``.
+    """Replace the len(targets) slowest poles by ``targets`` (a conjugate pair or real).
 
-    With ``ts`` the poles are z-plane poles: slowness is |ln z| / Ts and the dominant
-    pair is mapped by z = exp(s Ts).
+    With ``ts`` the poles are z-plane poles: slowness is |ln z| / Ts and the targets are
+    mapped by z = exp(s Ts).
     """
     poles = np.asarray(poles, dtype=complex)
     with np.errstate(divide="ignore"):  # a deadbeat pole z = 0 is infinitely fast
         speed = np.abs(poles) if ts is None else np.abs(np.log(poles)) / ts
     order = np.argsort(speed)
-    slow, kept = poles[order[:2]], poles[order[2:]]
-    if not (np.all(np.abs(slow.imag) < 1e-9) or np.isclose(slow[0], np.conj(slow[1]))):
+    slow, kept = poles[order[:len(targets)]], poles[order[len(targets):]]
+    closed = np.allclose(np.sort_complex(slow), np.sort_complex(np.conj(slow)))
+    if not closed:
         raise DesignError(f"{name}: the Riccati poles {np.round(poles, 3)} do not split into "
-                          f"two slow and two fast ones; change the lqr_* weights")
+                          f"{len(targets)} slow and {len(kept)} fast ones without separating a "
+                          f"complex pair; change the lqr_* weights")
     kept = np.where(np.abs(kept.imag) < 1e-12, kept.real, kept)
-    return np.concatenate([dominant if ts is None else np.exp(dominant * ts), kept])
+    targets = np.asarray(targets, dtype=complex)
+    return np.concatenate([targets if ts is None else np.exp(targets * ts), kept])
 
 
 def dominant_pair(omega: float, zeta: float) -> np.ndarray:
@@ -200,24 +205,24 @@ def augmented_sampled(ad: np.ndarray, bd: np.ndarray, mode: str, ts: float,
     return a, b
 
 
-def lqr_weights(model: DofModel, p: ControllerParameters) -> tuple[np.ndarray, np.ndarray]:
+def lqr_weights(model: DofModel, p: ControllerParameters,
+                integral_time: float) -> tuple[np.ndarray, np.ndarray]:
     """Bryson weights: position, rate, integral of the position; the command."""
     s = model.position_scale
     q = np.diag([1 / s ** 2, 1 / (s * p.lqr_rate_bandwidth) ** 2, 0.0,
-                 1 / (s * p.lqr_integral_time) ** 2])
+                 1 / (s * integral_time) ** 2])
     return q, np.array([[1 / p.lqr_voltage_scale ** 2]])
 
 
-def design_dof(model: DofModel, mode: str, omega: float, zeta: float,
+def design_dof(model: DofModel, mode: str, targets: np.ndarray, integral_time: float,
                p: ControllerParameters) -> DofDesign:
-    """Riccati, fine adjustment, sampled design and Kalman estimator of one DOF."""
-    q, r = lqr_weights(model, p)
+    """Riccati, fine adjustment to ``targets``, sampled design and Kalman estimator."""
+    q, r = lqr_weights(model, p, integral_time)
     if mode == "zero_power":  # integral of the MMF: scale it by the MMF of 1 V
         q[3, 3] = 1 / (p.coil_turns * p.converter_gain * p.lqr_integral_time) ** 2
     sys = control.ss(model.a, model.b, np.eye(3), 0)
     _, _, lqr_poles = control.lqr(sys, q, r, integral_action=integral_output(mode))
-    dominant = dominant_pair(omega, zeta)
-    poles = fine_adjust(lqr_poles, dominant, f"{model.name} ({mode})")
+    poles = fine_adjust(lqr_poles, targets, f"{model.name} ({mode})")
     a_aug, b_aug = augmented(model, mode)
     gain = control.place(a_aug, b_aug, poles)
 
@@ -228,7 +233,7 @@ def design_dof(model: DofModel, mode: str, omega: float, zeta: float,
     q_d = np.zeros((4 + delay, 4 + delay))
     q_d[:4, :4] = q * ts
     _, _, lqr_z = control.dlqr(a_d, b_d, q_d, r * ts)
-    poles_z = fine_adjust(lqr_z, dominant, f"{model.name} ({mode}, sampled)", ts)
+    poles_z = fine_adjust(lqr_z, targets, f"{model.name} ({mode}, sampled)", ts)
     gain_d = control.place(a_d, b_d, poles_z)
 
     estimator_a, estimator_b, estimator = kalman_filter(model, p)
@@ -244,13 +249,22 @@ class LevitationDesign:
     zero_power: tuple[DofDesign, ...]
 
 
+def targets(p: ControllerParameters, mode: str) -> list[tuple[np.ndarray, float]]:
+    """Per DOF the poles of the fine adjustment and the Riccati integral time."""
+    if mode == "zero_power":
+        return [(dominant_pair(p.zero_power_omega, p.zero_power_zeta), p.lqr_integral_time)] * 4
+    fast = (dominant_pair(p.fast_omega, p.fast_zeta), p.lqr_integral_time)
+    return [fast] * 3 + [(np.array([-1.0 / p.torsion_time_constant]),
+                          p.torsion_lqr_integral_time)]
+
+
 def design(p: ControllerParameters) -> LevitationDesign:
     """Design the four DOFs for holding the gap and for zero-power operation."""
-    specs = [(p.fast_omega, p.fast_zeta)] * 3 + [(p.torsion_omega, p.torsion_zeta)]
     models = dof_models(p)
-    gap = tuple(design_dof(m, "gap", w, z, p) for m, (w, z) in zip(models, specs))
-    zero_power = tuple(design_dof(m, "zero_power", p.zero_power_omega, p.zero_power_zeta, p)
-                       for m in models)
+    gap = tuple(design_dof(m, "gap", poles, ti, p)
+                for m, (poles, ti) in zip(models, targets(p, "gap")))
+    zero_power = tuple(design_dof(m, "zero_power", poles, ti, p)
+                       for m, (poles, ti) in zip(models, targets(p, "zero_power")))
     return LevitationDesign(gap, zero_power)
 
 

@@ -72,10 +72,13 @@ class ControllerParameters:
         24.0, "rad/s", "design: dominant pair of z, alpha, beta; paper VI.A: 1 mm in about "
         "0.1 s: first reach at (pi - acos zeta)/(omega sqrt(1 - zeta^2)) = 0.10 s")
     fast_zeta: float = param(0.5, "1", "design: 16 % overshoot, the paper's ~15 % (VI.A)")
-    torsion_omega: float = param(
-        6.5, "rad/s", "design: the deliberately slow torsion loop; paper VI.A: 1 mrad in "
-        "about 0.5 s: first reach 3.3/omega = 0.5 s")
-    torsion_zeta: float = param(0.7, "1", "design: slow and nearly without overshoot")
+    torsion_time_constant: float = param(
+        0.13, "s", "design: the deliberately slow torsion loop (IV.A); one slow real pole at "
+        "-1/T on top of the frame's own stiffness: the control adds no dynamic stiffness, the "
+        "step settles within 2 % after 3.9 T = 0.5 s (VI.A: about 0.5 s for 1 mrad)")
+    torsion_lqr_integral_time: float = param(
+        0.1, "s", "design: integral scale of the torsion's Riccati weights; slow enough that "
+        "the integral is its slowest (real) pole")
     zero_power_omega: float = param(
         12.0, "rad/s", "design: dominant pair in zero-power mode (integral on the coil "
         "MMF); slower, since the gap floats")
@@ -139,7 +142,7 @@ class ControllerParameters:
             raise ControllerParameterError(f"delay_steps must be 0 or 1, got {self.delay_steps}")
         if self.k_d >= 0:
             raise ControllerParameterError(f"k_d must be negative (magnets attract), got {self.k_d}")
-        for name in ("fast_zeta", "torsion_zeta", "zero_power_zeta"):
+        for name in ("fast_zeta", "zero_power_zeta"):
             if not 0 < getattr(self, name) < 1:
                 raise ControllerParameterError(f"{name} must be in (0, 1), got {getattr(self, name)}")
         if self.landing_voltage > 0:

@@ -4,7 +4,7 @@ import pytest
 
 from controller import ControllerParameters, DesignError
 from controller.design import (MEASURED, augmented, augmented_sampled, closed_loop_sampled,
-                               design, dominant_pair, fine_adjust)
+                               design, dominant_pair, fine_adjust, targets)
 
 
 @pytest.fixture(scope="module")
@@ -27,22 +27,33 @@ def test_magnetic_ball_textbook_gains() -> None:
 
 def test_continuous_poles_are_the_adjusted_riccati_poles(default_design) -> None:
     p = ControllerParameters()
-    for mode, omega, zeta in (("gap", p.fast_omega, p.fast_zeta),
-                              ("zero_power", p.zero_power_omega, p.zero_power_zeta)):
-        for d in getattr(default_design, mode):
-            w, z = ((p.torsion_omega, p.torsion_zeta) if d.model.name == "delta" and
-                    mode == "gap" else (omega, zeta))
+    for mode in ("gap", "zero_power"):
+        for d, (wanted, _) in zip(getattr(default_design, mode), targets(p, mode)):
             a, b = augmented(d.model, mode)
             poles = np.linalg.eigvals(a - b @ d.gain)
             np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(d.poles),
                                        rtol=1e-6)
-            # the two slowest are the specified dominant pair, the others Riccati's
-            np.testing.assert_allclose(np.sort_complex(d.poles[:2]),
-                                       np.sort_complex(dominant_pair(w, z)), rtol=1e-9)
-            lqr_fast = d.lqr_poles[np.argsort(np.abs(d.lqr_poles))[2:]]
-            np.testing.assert_allclose(np.sort_complex(d.poles[2:]), np.sort_complex(lqr_fast),
+            # the slowest are the specified ones, the others Riccati's
+            n = len(wanted)
+            np.testing.assert_allclose(np.sort_complex(d.poles[:n]), np.sort_complex(wanted),
+                                       rtol=1e-9)
+            lqr_fast = d.lqr_poles[np.argsort(np.abs(d.lqr_poles))[n:]]
+            np.testing.assert_allclose(np.sort_complex(d.poles[n:]), np.sort_complex(lqr_fast),
                                        rtol=1e-9)
             assert np.all(poles.real < -4.0)  # margin: slowest decays within 0.25 s
+
+
+def test_torsion_control_keeps_the_frame_stiffness(default_design) -> None:
+    """The slow torsion loop must not cancel the frame's stiffness: the static stiffness
+    with the integrator frozen stays most of the open-loop one (robust to loads)."""
+    p = ControllerParameters()
+    d = default_design.gap[3]
+    a, b = d.model.a, d.model.b
+    closed = a - b @ d.gain[:, :3]  # position, rate, MMF feedback; integral frozen
+    dc = -np.linalg.solve(closed, np.array([0.0, 1.0 / d.model.inertia, 0.0]))[0]
+    open_loop = -np.linalg.solve(a, np.array([0.0, 1.0 / d.model.inertia, 0.0]))[0]
+    assert 0 < dc < 2.0 * open_loop  # a soft spot (negative or 1/dc large) would be unstable
+    assert p.torsion_time_constant * 3.9 == pytest.approx(0.5, abs=0.02)
 
 
 @pytest.mark.parametrize("ts", [1e-4, 5e-4, 1e-3])
@@ -69,7 +80,7 @@ def test_sampled_loops_are_stable_with_estimator(ts: float, delay: int) -> None:
 
 
 def test_weights_that_split_a_complex_pair_are_refused() -> None:
-    with pytest.raises(DesignError, match="do not split into two slow and two fast"):
+    with pytest.raises(DesignError, match="do not split into 2 slow and 2 fast"):
         fine_adjust(np.array([-1.0, -50 + 10j, -50 - 10j, -900.0]), dominant_pair(10, 0.5), "x")
 
 

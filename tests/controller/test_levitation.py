@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from controller import ControllerParameters
-from cosim.metrics import first_reach, overshoot, window
+from cosim.metrics import first_reach, first_within, overshoot, window
 from cosim.twin import run
 from plant import PlantParameters
 
@@ -27,11 +27,17 @@ def test_z_step_of_1_mm(model: str) -> None:
     assert not r["contact"].any()
 
 
-def test_delta_step_of_1_mrad() -> None:
-    """Paper VI.A: the deliberately slow torsion loop, 0.4 mm per gap, about 0.5 s."""
-    r = run(1.6, lambda t: {**NO_FEED, "delta_ref": 1e-3 if t >= 0.2 else 0.0})
-    reach = first_reach(r["time"], r["delta"], 0.2, 1e-3)
+@pytest.mark.parametrize("model", ["linear", "nonlinear"])
+def test_delta_step_of_1_mrad(model: str) -> None:
+    """Paper VI.A: the deliberately slow torsion loop, 0.4 mm per gap, about 0.5 s.
+
+    The torsion loop is overdamped (one slow real pole), so it reaches its set point by
+    entering the +-2 % band, not by crossing it."""
+    r = run(1.6, lambda t: {**NO_FEED, "delta_ref": 1e-3 if t >= 0.2 else 0.0},
+            plant_params=PlantParameters(magnet_model=model))
+    reach = first_within(r["time"], r["delta"], 0.2, 1e-3, 0.02e-3)
     assert 0.3 <= reach <= 0.8, reach
+    assert overshoot(r["time"], r["delta"], 0.2, 0.0, 1e-3) < 0.02
     final = gaps(r)[-1] - 3e-3
     np.testing.assert_allclose(final, [-0.4e-3, 0.4e-3, -0.4e-3, 0.4e-3], atol=1e-5)
     z_reach = first_reach(r["time"], r["z"], 0.2, 1e-3)
@@ -51,9 +57,11 @@ def test_liftoff_from_the_skids(model: str) -> None:
     np.testing.assert_allclose(settled, 3e-3, atol=3e-5)  # at 3 mm within 1 s
 
 
-def test_suitcase_dropped_off_centre() -> None:
+@pytest.mark.parametrize("model", ["linear", "nonlinear"])
+def test_suitcase_dropped_off_centre(model: str) -> None:
     load = {"payload_mass": 20.0, "payload_x": 0.3, "payload_y": -0.4}
-    r = run(3.0, lambda t: {**NO_FEED, **(load if t >= 0.5 else {})})
+    r = run(3.0, lambda t: {**NO_FEED, **(load if t >= 0.5 else {})},
+            plant_params=PlantParameters(magnet_model=model))
     assert not r["contact"].any()
     assert gaps(r).min() > 2.0e-3  # the drop sags one corner by ~0.65 mm
     late = r["time"] >= 2.5
