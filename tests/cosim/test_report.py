@@ -1,0 +1,72 @@
+"""The paper's bands (section VI), asserted on co-simulation runs of every experiment with
+both magnet models, and the report that `maglev report` writes from them."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cosim.report import MODELS, make_report
+
+#: bands the model misses for physical reasons written in cosim/report.py NOTES
+MISSED = {"levitation power: average during the move", "10 m/s cruise: total power"}
+
+
+@pytest.fixture(scope="module")
+def report(product_system, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("report")
+    assert make_report(out, quiet=True) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    return {"out": out, "metrics": {(m["name"], m["model"]): m for m in metrics}}
+
+
+BANDS = [
+    "z step: first reaches 1 mm after", "z step: overshoot",
+    "delta step: within 2 % of 1 mrad after", "delta step: gap change per gap",
+    "lift-off: at 3 mm (+-0.05 mm) after lev_on", "lift-off: smallest gap after lev_on",
+    "2 m move: final position - nearest 6 cm rest position",
+    "2 m move: target (nearest rest position to 2 m)",
+    "2 m move: peak deviation of z from z_ref",
+    "2 m move: peak z deviation near rail joints / elsewhere",
+    "2 m move: samples in rail or skid contact", "levitation power at standstill",
+    "levitation power: peak during the move", "10 m/s cruise: mean speed in the hold window",
+    "10 m/s cruise: thrust to hold the speed", "10 m/s cruise: iron losses",
+    "10 m/s cruise: drive copper losses", "suitcase: samples in rail or skid contact",
+    "suitcase: largest corner offset of z, alpha, beta, delta 2 s after loading",
+    "suitcase: coil current while holding the gap (largest mean)",
+    "suitcase, zero-power mode: largest mean coil current",
+]
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("name", BANDS)
+def test_band(report: dict, name: str, model: str) -> None:
+    m = report["metrics"][(name, model)]
+    assert m["pass"] and m["value"] is not None, m
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_missed_bands_are_reported_as_missed_with_their_reason(report: dict, model: str) -> None:
+    page = (report["out"] / "README.md").read_text()
+    for name in MISSED:
+        m = report["metrics"][(name, model)]
+        assert not m["pass"] and f"| {name} |" in page
+    average = report["metrics"][("levitation power: average during the move", model)]["value"]
+    assert 30.0 < average < 35.0  # 30 W electronics + under a watt of compensation
+    total = report["metrics"][("10 m/s cruise: total power", model)]["value"]
+    assert 680.0 < total < 700.0  # 130 + 500 + ~25 + ~31 W: the parts the model has
+    assert "Levitation power during the 2 m move" in page and "Total power at 10 m/s" in page
+
+
+def test_report_has_the_figures(report: dict) -> None:
+    for name in ("fig7_steps", "fig8_feed", "fig9_power", "losses_10ms", "liftoff_suitcase"):
+        assert (report["out"] / f"{name}.png").stat().st_size > 20_000
+    assert len(report["metrics"]) == 2 * (len(BANDS) + len(MISSED))
+
+
+def test_readme_shows_the_current_table(report: dict) -> None:
+    from pathlib import Path
+    page = (report["out"] / "README.md").read_text()
+    table = page[page.index("| quantity |"):page.index("## Figures")].strip()
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    assert table in readme, "run `maglev report` and copy its table into README.md"
