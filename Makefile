@@ -9,7 +9,7 @@ FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py
 
 SCENARIO ?= feed-2m
 
-.PHONY: install fmus run test clean
+.PHONY: install fmus run test bench clean
 
 install: $(INSTALLED)
 
@@ -36,6 +36,10 @@ run: $(INSTALLED) fmus
 
 test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
+
+# speed, accuracy and memory side by side with libcosim and simulate_ssp (not in CI)
+bench: $(INSTALLED) fmus
+	$(BIN)/python benchmarks/run.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu cosim/system/resources results

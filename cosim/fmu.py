@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import shutil
 from collections import deque
-from ctypes import byref
+from ctypes import byref, c_double, c_int, c_uint
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -220,6 +220,56 @@ class Component:
 
     def set_booleans(self, refs: list[int], values: list[bool]) -> None:
         self._call("setBoolean", refs, values)
+
+    # ----- fast access for the stepping loop -----
+    _C_TYPES = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
+
+    def reader(self, type_: str, refs: list[int]) -> Any:
+        """A function returning the values of ``refs`` (one FMI call, buffers reused)."""
+        n = len(refs)
+        vr, buf = (c_uint * n)(*refs), (self._C_TYPES[type_] * n)()
+        function, name = getattr(self._slave.dll, f"fmi2Get{type_}"), f"fmi2Get{type_}"
+
+        def read() -> list:
+            status = function(self._slave.component, vr, n, buf)
+            if status > 1 or self.dead:
+                self._failed(name, status)
+            return buf[:]
+        return read
+
+    def writer(self, type_: str, refs: list[int]) -> Any:
+        """A function setting ``refs`` to the values it is given (one FMI call)."""
+        n = len(refs)
+        vr, buf = (c_uint * n)(*refs), (self._C_TYPES[type_] * n)()
+        function, name = getattr(self._slave.dll, f"fmi2Set{type_}"), f"fmi2Set{type_}"
+
+        def write(values: list) -> None:
+            buf[:] = values
+            status = function(self._slave.component, vr, n, buf)
+            if status > 1 or self.dead:
+                self._failed(name, status)
+        return write
+
+    def stepper(self) -> Any:
+        """A function doing fmi2DoStep(t, h), raising FmuError above warning."""
+        function = self._slave.dll.fmi2DoStep
+
+        def step(time: float, h: float) -> None:
+            self.time = time
+            status = function(self._slave.component, time, h, 1)
+            if status > 1 or self.dead:
+                self._failed("fmi2DoStep", status)
+            self.time = time + h
+        return step
+
+    def _failed(self, function: str, status: int) -> None:
+        if self.dead and status <= 1:
+            raise FmuError(self.name, function, "refused", self.time, list(self.log),
+                           "the instance failed before; no further calls")
+        text = STATUS.get(status, str(status))
+        if text in ("error", "fatal"):
+            self.dead = text
+        raise FmuError(self.name, function, text, self.time, list(self.log))
 
     # ----- FMU state -----
     def get_state(self) -> Any:

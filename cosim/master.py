@@ -161,14 +161,6 @@ class _Plan:
             self.columns.setdefault(comp, {})[type_] = (np.array(cols), np.array(idx))
 
 
-def _typed_setters(c: Component) -> dict[str, Callable]:
-    return {"Real": c.set_reals, "Integer": c.set_integers, "Boolean": c.set_booleans}
-
-
-def _typed_getters(c: Component) -> dict[str, Callable]:
-    return {"Real": c.get_reals, "Integer": c.get_integers, "Boolean": c.get_booleans}
-
-
 def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any] | None = None,
              step: float | None = None, stop_time: float | None = None,
              algorithm: str | None = None, record: list[str] | None = None,
@@ -222,6 +214,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
         raise
 
     data = np.full((n_steps + 1, len(plan.names)), np.nan)
+    var_names = {c: {(v.type, v.valueReference): v.name for v in components[c].variables.values()}
+                 for c in order}
     values = {c: {t: [] for t in NUMERIC} for c in order}
     metadata: dict[str, Any] = {
         "scenario": scenario.name, "scenario_file": str(scenario.path),
@@ -238,25 +232,34 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     status, message = "completed", ""
     started = clock.perf_counter()
 
+    readers = {c: [(t, components[c].reader(t, refs)) for t, refs in plan.out_refs[c].items()
+                   if refs] for c in order}
+    writers = {c: {t: components[c].writer(t, [ref for ref, _, _ in plan.inputs[c][t]]
+                                           + [ref for ref, _ in plan.tables[c][t]])
+                   for t in NUMERIC} for c in order}
+    steppers = {c: components[c].stepper() for c in order}
+
     def read(comp: str) -> None:
-        getters = _typed_getters(components[comp])
-        for type_, refs in plan.out_refs[comp].items():
-            values[comp][type_] = getters[type_](refs) if refs else []
+        for type_, reader in readers[comp]:
+            values[comp][type_] = reader()
 
     def feed(comp: str, t: float, ready: Any = None) -> None:
         """Set comp's inputs from its sources' outputs and its tables at t. During
         initialization only sources in ``ready`` (already initialized) count."""
-        setters = _typed_setters(components[comp])
         for type_ in NUMERIC:
-            links = [link for link in plan.inputs[comp][type_]
-                     if ready is None or link[1] in ready]
+            links = plan.inputs[comp][type_]
+            if ready is not None:
+                links = [link for link in links if link[1] in ready]
             tables = plan.tables[comp][type_]
-            if links or tables:
-                refs = [ref for ref, _, _ in links] + [ref for ref, _ in tables]
+            if ready is not None:  # initialization: only what is there yet, one by one
+                for ref, src, i in links:
+                    components[comp].set({var_names[comp][type_, ref]: values[src][type_][i]})
+                for ref, table in tables:
+                    components[comp].set({var_names[comp][type_, ref]: CAST[type_](table.at(t))})
+            elif links or tables:
                 cast = CAST[type_]
-                vals = [values[src][type_][i] for _, src, i in links] + [
-                    cast(table.at(t)) for _, table in tables]
-                setters[type_](refs, vals)
+                writers[comp][type_]([values[src][type_][i] for _, src, i in links]
+                                     + [cast(table.at(t)) for _, table in tables])
 
     def store(row: int, t: float) -> None:
         data[row, 0] = t
@@ -287,13 +290,13 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             if algorithm == "gauss-seidel":
                 for comp in order:
                     feed(comp, t)
-                    components[comp].do_step(t, h)
+                    steppers[comp](t, h)
                     read(comp)
             else:
                 for comp in order:
                     feed(comp, t)
                 for comp in order:
-                    components[comp].do_step(t, h)
+                    steppers[comp](t, h)
                 for comp in order:
                     read(comp)
             store(k + 1, stop if k + 1 == n_steps else t0 + (k + 1) * h)

@@ -88,7 +88,8 @@ def packed(system_path: Path, archive: Path) -> Path:
 def run_fmpy_ssp(system_path: Path, scenario: Scenario, stop_time: float | None = None,
                  scratch: Path | None = None) -> dict[str, Any]:
     """Run in FMPy's simulate_ssp (which ignores the .ssd's parameter bindings, so they
-    are passed as a parameter set); scenario inputs are not applied."""
+    are passed as a parameter set, without the String ones it cannot set: the product's
+    are the FMU defaults); scenario inputs are not applied."""
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import Parameter, ParameterSet
 
@@ -102,7 +103,8 @@ def run_fmpy_ssp(system_path: Path, scenario: Scenario, stop_time: float | None 
     values = {f"{c.name}.{k}": v for c in system.components for k, v in c.parameters.items()}
     values.update({k: str(v) for k, v in scenario.parameters.items()})
     for name, value in values.items():
-        bindings.parameters.append(Parameter(name=name, type=_ssp_type(value), value=value))
+        if _ssp_type(value) != "String":  # simulate_ssp sets no String parameters
+            bindings.parameters.append(Parameter(name=name, type=_ssp_type(value), value=value))
     started = clock.perf_counter()
     result = simulate_ssp(str(archive), stop_time=stop, step_size=scenario.step,
                           parameter_set=bindings)

@@ -13,7 +13,8 @@ from controller import Controller, ControllerInputs, ControllerOutputs, Controll
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
-CORNERS = (1, 2, 3, 4)
+D_MEAS, I_MEAS, SECTOR = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d_meas", "i_meas",
+                                                                               "sector"))
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
 REALS = [v.name for v in INPUTS if v.type == "Real"]
 SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "lev_on",
@@ -32,7 +33,19 @@ class MaglevController(TableSlave):
                                      np.zeros(4), 0.0, 0.0, 0.0, False, "")
         self.steps_per_sample = 0
         self.steps = 0
+        self._vector_of = None
         super().__init__(**kwargs)
+
+    real_names = tuple([f"u_lev[{i}]" for i in range(1, 5)] + [f"u_prop[{i}]" for i in range(1, 5)]
+                       + list(ESTIMATES) + ["x_est", "v_x_est", "x_target"])
+
+    def real_vector(self) -> np.ndarray:
+        out = self.out
+        if self._vector_of is not out:  # one vector per sample
+            self._vector = np.concatenate((out.u_lev, out.u_prop, out.estimates,
+                                           (out.x_est, out.v_x_est, out.x_target)))
+            self._vector_of = out
+        return self._vector
 
     def output_getter(self, name: str) -> Callable[[], Any]:
         stem, _, index = name.partition("[")
@@ -45,9 +58,9 @@ class MaglevController(TableSlave):
     def _inputs(self) -> ControllerInputs:
         v = self.values
         return ControllerInputs(
-            d_meas=np.array([v[f"d_meas[{i}]"] for i in CORNERS], dtype=float),
-            i_meas=np.array([v[f"i_meas[{i}]"] for i in CORNERS], dtype=float),
-            sector=np.array([v[f"sector[{i}]"] for i in CORNERS]),
+            d_meas=np.array([v[n] for n in D_MEAS], dtype=float),
+            i_meas=np.array([v[n] for n in I_MEAS], dtype=float),
+            sector=np.array([v[n] for n in SECTOR]),
             **{name: v[name] for name in SCALARS})
 
     def create(self) -> Controller:

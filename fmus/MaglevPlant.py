@@ -12,7 +12,8 @@ from plant.interface import INPUTS, OUTPUTS, parameter_variables
 from plant.model import REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
-CORNERS = (1, 2, 3, 4)
+U_LEV, U_PROP, COMM = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("u_lev", "u_prop",
+                                                                            "comm"))
 
 
 class MaglevPlant(TableSlave):
@@ -33,11 +34,16 @@ class MaglevPlant(TableSlave):
             return lambda: self.out.contact
         return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
 
+    real_names = tuple(REAL_OUTPUT_INDEX)
+
+    def real_vector(self) -> np.ndarray:
+        return self.out.real
+
     def _inputs(self) -> PlantInputs:
         v = self.values
-        return PlantInputs(u_lev=np.array([v[f"u_lev[{i}]"] for i in CORNERS], dtype=float),
-                           u_prop=np.array([v[f"u_prop[{i}]"] for i in CORNERS], dtype=float),
-                           comm=np.array([v[f"comm[{i}]"] for i in CORNERS]),
+        return PlantInputs(u_lev=np.array([v[n] for n in U_LEV], dtype=float),
+                           u_prop=np.array([v[n] for n in U_PROP], dtype=float),
+                           comm=np.array([v[n] for n in COMM]),
                            payload_mass=v["payload_mass"], payload_x=v["payload_x"],
                            payload_y=v["payload_y"])
 

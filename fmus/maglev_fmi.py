@@ -44,6 +44,8 @@ class TableSlave(Fmi2Slave):
         self.model: Any = None
         self.failure = ""  # why this instance can no longer step
         self.changed = True  # values changed since the model was built
+        self._stepping = False
+        self._read_plans: dict = {}
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
@@ -61,7 +63,8 @@ class TableSlave(Fmi2Slave):
 
     def _set(self, name: str, value: Any) -> None:
         self.values[name] = value
-        self.changed = True
+        if not self._stepping:
+            self.changed = True
 
     def _initial_value(self, getter: Callable[[], Any]) -> Any:
         """An output read in initialization mode: from a model of the current values."""
@@ -76,6 +79,31 @@ class TableSlave(Fmi2Slave):
             self.failure = ""
         except Exception as error:  # parameters: named in the message
             self.failure = f"{self.instance_name}: initialization failed: {error}"
+
+    # ----- fast reads of Real outputs held in one vector -----
+    def real_vector(self) -> Any:
+        """The Real outputs as one array in `real_names` order, or None (then every
+        value goes through its getter)."""
+        return None
+
+    real_names: tuple = ()
+
+    def get_real(self, vrs: list) -> list:
+        if self._stepping:
+            plan = self._read_plans.get(tuple(vrs))
+            if plan is None:
+                plan = self._read_plans[tuple(vrs)] = self._plan(vrs)
+            if plan is not False:
+                return self.real_vector()[plan].tolist()
+        return super().get_real(vrs)
+
+    def _plan(self, vrs: list) -> Any:
+        index = {name: i for i, name in enumerate(self.real_names)}
+        names = [self.vars[vr].name for vr in vrs]
+        if not all(name in index for name in names):
+            return False
+        import numpy as np
+        return np.array([index[name] for name in names], dtype=int)
 
     # ----- to implement -----
     def create(self) -> Any:
@@ -104,6 +132,7 @@ class TableSlave(Fmi2Slave):
         for var in self.vars.values():  # stepping: outputs are plain reads
             if var.name in self._step_getters:
                 var.getter = self._step_getters[var.name]
+        self._stepping = True
         return True
 
     def do_step(self, current_time: float, step_size: float) -> bool:

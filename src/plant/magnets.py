@@ -42,6 +42,18 @@ class MagnetModel:
             return self.reluctance(theta, gap)
         return np.maximum(self.linear(theta, gap), 0.0)
 
+    def beyond_linear(self, theta: np.ndarray, deviation: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(F of the selected model - F of eq. 5, F of eq. 5) at gap d0 + deviation, N.
+
+        The first is what the plant's nonlinear force adds to its linear part: the
+        reluctance law's deviation, or in the linear model the clipping at zero force.
+        """
+        linear = self.f0 + self.k_theta * theta + self.k_d * deviation
+        if self.nonlinear:
+            return self.reluctance(theta, self.d0 + deviation) - linear, linear
+        return np.maximum(-linear, 0.0), linear
+
     def mmf_for_force(self, force: np.ndarray, gap: np.ndarray) -> np.ndarray:
         """Coil MMF at which the selected model gives ``force`` at ``gap``, A."""
         if self.nonlinear:

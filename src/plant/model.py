@@ -55,17 +55,17 @@ class PlantInputs:
     payload_y: float = 0.0  # m
 
     def check(self) -> None:
-        """Raise `InputError` naming the first bad input."""
+        """Raise `InputError` naming the first bad input (fast when all is well)."""
         comm = np.asarray(self.comm)
-        if (np.isfinite(self.u_lev).all() and np.isfinite(self.u_prop).all()
-                and comm.shape == (4,) and comm.dtype.kind in "iu"
-                and comm.min() >= 0 and comm.max() <= 5
+        if (len(self.u_lev) == 4 and len(self.u_prop) == 4 and np.isfinite(self.u_lev).all()
+                and np.isfinite(self.u_prop).all() and comm.shape == (4,)
+                and comm.dtype.kind in "iu" and comm.min() >= 0 and comm.max() <= 5
                 and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
-            if len(self.u_lev) == 4 and len(self.u_prop) == 4:
-                return
+            return
         self._explain()
 
     def _explain(self) -> None:
+        """Find the bad input and name it (whole-valued float commutation states pass)."""
         for name in ("u_lev", "u_prop"):
             values = np.asarray(getattr(self, name), dtype=float)
             if values.shape != (4,):
@@ -161,10 +161,12 @@ class Plant:
         self.drives = DriveModel(p)
         self.sensors = GapSensors(p)
         self._gap_t = np.ascontiguousarray(self.kin.gap.T)
-        # local coordinates of the nonlinear forces: drive x (4) and gaps (4); magnets pull up
-        self._to_local = np.ascontiguousarray(np.vstack([self.kin.drive_x, self.kin.gap]).T)
+        # local coordinates: drive x (4) and gap deviations (4), where the nonlinear forces
+        # act (magnets pull up), then the magnets' x (4) for the gap sensors
+        self._to_local = np.ascontiguousarray(
+            np.vstack([self.kin.drive_x, self.kin.gap, self.kin.magnet_x]).T)
+        self._to_forces = np.ascontiguousarray(self._to_local[:, :8])
         self._from_local = np.vstack([self.kin.drive_x, -self.kin.gap])
-        self._magnet_x_t = np.ascontiguousarray(self.kin.magnet_x.T)
         self._linear: dict[Payload, LinearPart] = {}
         self.reset()
 
@@ -186,13 +188,12 @@ class Plant:
         the magnets' pull beyond the linear part's eq. 5 (the reluctance law's
         deviation, or the clipping of eq. 5 at zero force), less the contact forces.
         """
-        local = states[:, Q] @ self._to_local  # drive x displacements, gap deviations
+        local = states[:, Q] @ self._to_forces  # drive x displacements, gap deviations
         forces = np.empty_like(local)
         forces[:, :4] = self.drives.thrust(local[:, :4], states[:, TH_PROP], commutation)
-        gap = self.params.nominal_gap + local[:, 4:]
-        theta = states[:, TH_LEV]
-        forces[:, 4:] = self.magnets.force(theta, gap) - self.magnets.linear(theta, gap)
+        forces[:, 4:] = self.magnets.beyond_linear(states[:, TH_LEV], local[:, 4:])[0]
         if contacts:
+            gap = self.params.nominal_gap + local[:, 4:]
             rate = states[:, V] @ self._gap_t
             forces[:, 4:] -= limits.contact_force(self.params, gap, rate, contact_damping)
         return forces
@@ -302,7 +303,7 @@ class Plant:
             impulse += float(GAUSS_WEIGHTS @ node_thrust)
             n0 = None
         self._thrust_average = impulse / n_sub
-        if not np.all(np.isfinite(s)):
+        if not math.isfinite(s.sum()):  # a NaN or inf anywhere
             raise FloatingPointError(f"plant state not finite after the step at t={self.time}")
         self.state = s
         self.comm = comm
@@ -321,20 +322,22 @@ class Plant:
         s = self.state
         q, v = s[Q], s[V]
         local = q @ self._to_local
-        raw_gap = p.nominal_gap + local[4:]
+        raw_gap = p.nominal_gap + local[4:8]
         gap = np.minimum(np.maximum(raw_gap, 0.0), p.skid_gap)
         theta = s[TH_LEV]
         angle = self.drives.electrical_angle(local[:4])
-        forces = self.local_forces(s[None, :], self.drives.commutation(self.comm), False, 0.0)
-        self._end_force, self._end_state = forces[0] @ self._from_local, s
-        thrust = forces[0, :4]
+        thrust = self.drives.thrust_at(angle, s[TH_PROP], self.drives.commutation(self.comm))
+        beyond, linear = self.magnets.beyond_linear(theta, local[4:8])
+        # the force at this state, for the predictor of the next step (no contacts)
+        self._end_force = np.concatenate((thrust, beyond)) @ self._from_local
+        self._end_state = s
         coil_current = theta / p.coil_turns
         loss = losses.power_breakdown(p, coil_current, s[TH_PROP] / p.drive_turns, v[0])
         real = np.concatenate((
-            self.sensors.read(gap, q @ self._magnet_x_t), coil_current,
-            (incremental_position(p, local[0]),), gap, q, v, self.magnets.force(theta, raw_gap),
-            (thrust.sum(), self._thrust_average, losses.iron_drag(p, v[0]), *loss[:2], loss[0] + loss[1], *loss[2:],
-             sum(loss))))
+            self.sensors.read(gap, local[8:]), coil_current,
+            (incremental_position(p, local[0]),), gap, q, v, linear + beyond,
+            (thrust.sum(), self._thrust_average, losses.iron_drag(p, v[0]), *loss[:2],
+             loss[0] + loss[1], *loss[2:], sum(loss))))
         low, high = float(raw_gap.min()), float(raw_gap.max())
         self._gap_range = (low, high, float(np.abs(v @ self._gap_t).max()))
         contact = low <= 0.0 or high >= p.skid_gap

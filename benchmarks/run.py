@@ -1,0 +1,279 @@
+"""Speed, accuracy and memory of the co-simulation, side by side in one run: `make bench`.
+
+    python benchmarks/run.py [--repeat 3] [--out benchmarks/results.json]
+
+Every timing is the median of `--repeat` runs on this machine in this invocation;
+the other masters run in fresh processes (libcosim aborts its process on some errors,
+and each FMU then runs its own bundled code). Nothing here is asserted: CI does not
+run it. The README's performance section quotes the numbers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from cosim import fmu as fmu_module  # noqa: E402
+from cosim.master import simulate  # noqa: E402
+from cosim.scenario import load_scenario  # noqa: E402
+from cosim.system import PRODUCT_SYSTEM, load_system  # noqa: E402
+
+SCENARIO = "feed-2m"  # 8 s: the 2 m feed move with rail joints
+FINE_STOP = 2.0  # s simulated at h = 0.1 ms (the first 2 s of the move)
+
+
+def median_time(run: Callable[[], Any], repeat: int) -> tuple[float, list[float]]:
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), times
+
+
+def in_fresh_process(code: str) -> dict:
+    done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                          text=True, cwd=ROOT, timeout=3600)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr[-2000:])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel") -> dict:
+    scenario = load_scenario(SCENARIO)
+    system = load_system(PRODUCT_SYSTEM)
+    overrides = {"controller.Ts": step}
+    simulate(system, scenario, stop_time=0.01, step=step, overrides=overrides)  # warm imports
+    median, times = median_time(lambda: simulate(system, scenario, step=step, stop_time=stop,
+                                                 overrides=overrides, algorithm=algorithm),
+                                repeat)
+    return {"simulated_s": stop, "wall_s": median, "runs": times,
+            "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
+
+
+def libcosim(repeat: int) -> dict:
+    runs = [in_fresh_process(f"""
+        import json, time
+        from cosim.other_masters import run_libcosim
+        from cosim.scenario import load_scenario
+        from cosim.system import PRODUCT_SYSTEM
+        start = time.perf_counter()
+        out = run_libcosim(PRODUCT_SYSTEM, load_scenario("{SCENARIO}"), ["plant.d[1]"])
+        print(json.dumps({{"wall_s": time.perf_counter() - start, "steps": out["steps"]}}))
+        """) for _ in range(repeat)]
+    times = [r["wall_s"] for r in runs]
+    stop = load_scenario(SCENARIO).stop_time
+    return {"simulated_s": stop, "wall_s": statistics.median(times), "runs": times,
+            "steps": runs[0]["steps"], "wall_per_simulated_s": statistics.median(times) / stop}
+
+
+def fmpy_ssp(repeat: int) -> dict:
+    runs = [in_fresh_process(f"""
+        import json, time
+        from cosim.other_masters import run_fmpy_ssp
+        from cosim.scenario import load_scenario
+        from cosim.system import PRODUCT_SYSTEM
+        start = time.perf_counter()
+        out = run_fmpy_ssp(PRODUCT_SYSTEM, load_scenario("{SCENARIO}"))
+        print(json.dumps({{"wall_s": time.perf_counter() - start, "rows": len(out["result"])}}))
+        """) for _ in range(repeat)]
+    times = [r["wall_s"] for r in runs]
+    stop = load_scenario(SCENARIO).stop_time
+    return {"simulated_s": stop, "wall_s": statistics.median(times), "runs": times,
+            "rows": runs[0]["rows"], "wall_per_simulated_s": statistics.median(times) / stop}
+
+
+def twin(repeat: int) -> dict:
+    from cosim.twin import run
+    stop = load_scenario(SCENARIO).stop_time
+
+    def go() -> None:
+        run(stop, lambda t: {"x_ref": 2.0 if t >= 0.2 else 0.0})
+    go()
+    median, times = median_time(go, repeat)
+    return {"simulated_s": stop, "wall_s": median, "runs": times,
+            "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
+
+
+def breakdown(stop: float = 4.0) -> dict:
+    """Where the wall time of one of our runs goes: each component's doStep (its Python
+    model behind pythonfmu), the get/set calls, and the master's own bookkeeping."""
+    spent = {"plant.doStep": 0.0, "controller.doStep": 0.0, "get/set": 0.0}
+    clock = time.perf_counter
+    original = {name: getattr(fmu_module.Component, name) for name in ("reader", "writer",
+                                                                        "stepper")}
+
+    def timed(name: str) -> Callable:
+        def make(self: Any, *args: Any) -> Callable:
+            inner = original[name](self, *args)
+            key = f"{self.name}.doStep" if name == "stepper" else "get/set"
+
+            def call(*a: Any) -> Any:
+                start = clock()
+                out = inner(*a)
+                spent[key] += clock() - start
+                return out
+            return call
+        return make
+
+    scenario, system = load_scenario(SCENARIO), load_system(PRODUCT_SYSTEM)
+    for name in original:
+        setattr(fmu_module.Component, name, timed(name))
+    try:
+        result = simulate(system, scenario, stop_time=stop)
+    finally:
+        for name, fn in original.items():
+            setattr(fmu_module.Component, name, fn)
+    total = result.metadata["wall_seconds"]
+    loop = sum(spent.values())
+    parts = {k: v for k, v in spent.items()}
+    parts["master (init, bookkeeping, recording)"] = total - loop
+    return {"simulated_s": stop, "wall_s": total,
+            "seconds": parts, "share": {k: v / total for k, v in parts.items()}}
+
+
+def plant_step_cost(repeat: int) -> dict:
+    """Plant.step at dt = 1 ms in a levitating closed loop, microseconds per step."""
+    from cosim.twin import controller_inputs, plant_inputs
+    from controller import Controller
+    from plant import Plant
+
+    out = {}
+    for label, speed in (("standstill", 0.0), ("10 m/s", 10.0)):
+        def go() -> float:
+            plant, ctrl = Plant(), Controller()
+            y = plant.reset(speed=speed)
+            spent = 0.0
+            for _ in range(2000):
+                u = ctrl.step(controller_inputs(y, {"x_ref": 1e3 if speed else 0.0}))
+                inputs = plant_inputs(u, {})
+                start = time.perf_counter()
+                y = plant.step(inputs, 1e-3)
+                spent += time.perf_counter() - start
+            return spent / 2000 * 1e6
+        out[label] = statistics.median(go() for _ in range(repeat))
+    return out
+
+
+def accuracy() -> dict:
+    sys.path.insert(0, str(ROOT))
+    from tests.plant.test_integrator import closed_loop_errors
+    out = {}
+    for model in ("linear", "nonlinear"):
+        gap, x = closed_loop_errors(model, 10.0, 1e-3)
+        out[model] = {"gap_error_m": gap, "position_error_m": x}
+    return out
+
+
+def memory() -> dict:
+    """Resident memory of our master for 15 s and 60 s of the feed move (fresh
+    processes): peak, and the growth from just before to just after the run."""
+    runs = {}
+    for stop in (15.0, 60.0):
+        runs[stop] = in_fresh_process(f"""
+            import json, resource
+            from cosim.master import simulate
+            from cosim.scenario import load_scenario
+            from cosim.system import PRODUCT_SYSTEM, load_system
+
+            def rss_mb():
+                for line in open("/proc/self/status"):
+                    if line.startswith("VmRSS:"):
+                        return int(line.split()[1]) / 1024
+
+            system, scenario = load_system(PRODUCT_SYSTEM), load_scenario("{SCENARIO}")
+            simulate(system, scenario, stop_time=0.01)  # imports, caches
+            before = rss_mb()
+            r = simulate(system, scenario, stop_time={stop})
+            after = rss_mb()
+            print(json.dumps({{"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                              "run_growth_mb": after - before,
+                              "data_mb": r.data.nbytes / 2**20, "rows": len(r.data)}}))
+            """)
+    return {"15 s": runs[15.0], "60 s": runs[60.0],
+            "growth_beyond_data_mb": {k: v["run_growth_mb"] - v["data_mb"]
+                                      for k, v in (("15 s", runs[15.0]), ("60 s", runs[60.0]))}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results.json")
+    args = parser.parse_args()
+    r = args.repeat
+    results: dict[str, Any] = {"machine": platform.platform(), "python": platform.python_version(),
+                               "repeat": r, "scenario": SCENARIO}
+    steps = [("ours, h = 1 ms", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r)),
+             ("ours, h = 1 ms, Jacobi", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r,
+                                                     "jacobi")),
+             ("ours, h = 0.1 ms", lambda: ours(1e-4, FINE_STOP, r)),
+             ("libcosim, h = 1 ms", lambda: libcosim(r)),
+             ("fmpy simulate_ssp, h = 1 ms", lambda: fmpy_ssp(r)),
+             ("pure Python twin, h = 1 ms", lambda: twin(r)),
+             ("breakdown of ours, h = 1 ms", breakdown),
+             ("plant step cost (us)", lambda: plant_step_cost(r)),
+             ("plant accuracy vs solve_ivp", accuracy),
+             ("memory", memory)]
+    for name, fn in steps:
+        print(f"... {name}", file=sys.stderr, flush=True)
+        results[name] = fn()
+    ours_wall = results["ours, h = 1 ms"]["wall_per_simulated_s"]
+    for other in ("libcosim, h = 1 ms", "fmpy simulate_ssp, h = 1 ms", "pure Python twin, h = 1 ms"):
+        results[other]["ratio_to_ours"] = results[other]["wall_per_simulated_s"] / ours_wall
+    args.out.write_text(json.dumps(results, indent=2))
+    print(table(results))
+    print(f"\nsaved {args.out}")
+
+
+def table(results: dict) -> str:
+    """The results as a Markdown table (the README's performance section)."""
+    rows = ["| measurement | value | target |", "|---|---|---|"]
+
+    def run_row(name: str, target: str = "") -> None:
+        r = results[name]
+        extra = f", {r['ratio_to_ours']:.2f} x ours" if "ratio_to_ours" in r else ""
+        rtf = r["simulated_s"] / r["wall_s"]
+        rows.append(f"| {name}: wall s per simulated s | {r['wall_per_simulated_s']:.3f} "
+                    f"(real-time factor {rtf:.1f}{extra}) | {target} |")
+
+    run_row("ours, h = 1 ms", ">= 20 x real time")
+    run_row("ours, h = 1 ms, Jacobi")
+    run_row("ours, h = 0.1 ms")
+    run_row("libcosim, h = 1 ms", "ours >= 5 x faster")
+    run_row("fmpy simulate_ssp, h = 1 ms", "ours not slower")
+    run_row("pure Python twin, h = 1 ms", "cost floor of the models")
+    b = results["breakdown of ours, h = 1 ms"]
+    for part, share in b["share"].items():
+        target = "< 20 %" if part.startswith("master") else ""
+        rows.append(f"| breakdown: {part} | {100 * share:.1f} % ({b['seconds'][part]:.2f} s of "
+                    f"{b['wall_s']:.2f} s) | {target} |")
+    for label, us in results["plant step cost (us)"].items():
+        rows.append(f"| Plant.step at dt = 1 ms, {label} | {us:.0f} us | tens of us |")
+    for model, acc in results["plant accuracy vs solve_ivp"].items():
+        rows.append(f"| plant vs solve_ivp (rtol 1e-10), {model}, 10 m/s, 0.2 s: gap / x error | "
+                    f"{acc['gap_error_m']:.1e} m / {acc['position_error_m']:.1e} m | "
+                    f"<= 1e-7 m / <= 1e-6 m |")
+    m = results["memory"]
+    rows.append(f"| peak RSS, 60 s simulated (15 s) | {m['60 s']['peak_rss_mb']:.0f} MB "
+                f"({m['15 s']['peak_rss_mb']:.0f} MB) | |")
+    for label in ("15 s", "60 s"):
+        rows.append(f"| RSS growth over a {label} run beyond its recorded data "
+                    f"({m[label]['data_mb']:.1f} MB) | {m['growth_beyond_data_mb'][label]:.1f} MB"
+                    f" | ~0, not growing with run length |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    main()
