@@ -1,8 +1,8 @@
 """`maglev`: run scenarios, list them, validate FMUs and system, plot results.
 
-Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged);
-2 bad input (unknown scenario, bad file, bad option), with one line on stderr and
-nothing written.
+Exit codes: 0 success; 1 an FMU (or Ctrl-C) stopped the run (partial results written
+and flagged); 2 bad input (unknown scenario, bad file, bad option), with one line on
+stderr and nothing written.
 """
 from __future__ import annotations
 

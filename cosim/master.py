@@ -243,19 +243,17 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
         for type_, reader in readers[comp]:
             values[comp][type_] = reader()
 
-    def feed(comp: str, t: float, ready: Any = None) -> None:
+    def feed(comp: str, t: float, ready: list[str] | None = None) -> None:
         """Set comp's inputs from its sources' outputs and its tables at t. During
-        initialization only sources in ``ready`` (already initialized) count."""
+        initialization (``ready`` given) only sources already initialized count."""
         for type_ in NUMERIC:
-            links = plan.inputs[comp][type_]
+            links, tables = plan.inputs[comp][type_], plan.tables[comp][type_]
             if ready is not None:
-                links = [link for link in links if link[1] in ready]
-            tables = plan.tables[comp][type_]
-            if ready is not None:  # initialization: only what is there yet, one by one
-                for ref, src, i in links:
-                    components[comp].set({var_names[comp][type_, ref]: values[src][type_][i]})
-                for ref, table in tables:
-                    components[comp].set({var_names[comp][type_, ref]: CAST[type_](table.at(t))})
+                names = var_names[comp]
+                components[comp].set(
+                    {names[type_, ref]: values[src][type_][i] for ref, src, i in links
+                     if src in ready}
+                    | {names[type_, ref]: CAST[type_](table.at(t)) for ref, table in tables})
             elif links or tables:
                 cast = CAST[type_]
                 writers[comp][type_]([values[src][type_][i] for _, src, i in links]
@@ -304,6 +302,9 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     except FmuError as error:
         status, message = error.status, str(error)
         log.error("%s", message)
+    except KeyboardInterrupt:
+        status, message = "interrupted", "interrupted by the user"
+        log.error("%s at t=%s s", message, float(data[max(rows - 1, 0), 0]))
     finally:
         for c in components.values():
             c.terminate_and_free()
