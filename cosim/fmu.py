@@ -166,14 +166,6 @@ class Component:
         except KeyError:
             raise KeyError(f"{self.name} has no variable {name!r}") from None
 
-    def refs(self, names: Iterable[str]) -> dict[str, list]:
-        """Value references grouped by type: {'Real': [...], ...} in the order given."""
-        groups: dict[str, list] = {}
-        for name in names:
-            v = self.variable(name)
-            groups.setdefault(v.type, []).append(v.valueReference)
-        return groups
-
     def set(self, values: dict[str, Any]) -> None:
         """Set variables by name (converted to their FMI type)."""
         for name, value in values.items():
@@ -202,24 +194,6 @@ class Component:
                 value = self._call("getString", [v.valueReference])[0]
                 out[name] = value.decode() if isinstance(value, bytes) else value
         return out
-
-    def get_reals(self, refs: list[int]) -> list[float]:
-        return self._call("getReal", refs)
-
-    def set_reals(self, refs: list[int], values: list[float]) -> None:
-        self._call("setReal", refs, values)
-
-    def get_integers(self, refs: list[int]) -> list[int]:
-        return self._call("getInteger", refs)
-
-    def set_integers(self, refs: list[int], values: list[int]) -> None:
-        self._call("setInteger", refs, values)
-
-    def get_booleans(self, refs: list[int]) -> list[bool]:
-        return self._call("getBoolean", refs)
-
-    def set_booleans(self, refs: list[int], values: list[bool]) -> None:
-        self._call("setBoolean", refs, values)
 
     # ----- fast access for the stepping loop -----
     _C_TYPES = {"Real": c_double, "Integer": c_int, "Boolean": c_int}

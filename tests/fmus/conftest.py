@@ -39,3 +39,21 @@ def drive(program: str, spec: dict, tmp_path: Path) -> dict:
     if done.returncode != 0:
         raise AssertionError(f"driver {program} exited {done.returncode}:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def assert_standard_clean(path: Path) -> None:
+    """validate_fmu reports nothing; units and descriptions everywhere; state flags;
+    outputs without direct feedthrough; a 1 ms DefaultExperiment."""
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    units = {u.name for u in md.unitDefinitions}
+    for v in md.modelVariables:
+        assert v.description, v.name
+        if v.type == "Real":
+            assert v.unit in units, v.name
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert all(u.dependencies == [] for u in md.outputs)
+    assert float(md.defaultExperiment.stepSize) == 1e-3

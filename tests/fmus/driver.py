@@ -142,7 +142,7 @@ def libcosim(spec: dict) -> dict:
     execution.add_observer(observer)
     reals = [refs[n][0] for n in spec["record"]]
     rows = []
-    for k in range(len(spec["steps"])):
+    for _ in spec["steps"]:
         if not execution.step():
             return {"rows": rows, "error": "step failed"}
         rows.append(observer.last_real_values(index, reals))

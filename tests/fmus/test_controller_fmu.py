@@ -6,14 +6,12 @@ import re
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
-from fmpy.validation import validate_fmu
 
 from controller import Controller, ControllerInputs, ControllerParameters
 from controller.interface import OUTPUTS
 from cosim.twin import controller_inputs, plant_inputs
 from plant import Plant, PlantParameters
-from tests.fmus.conftest import drive
+from tests.fmus.conftest import assert_standard_clean, drive
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
@@ -22,14 +20,7 @@ SCALARS = ("x_meas", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "le
 
 
 def test_validates_with_units_and_descriptions(controller_fmu) -> None:
-    assert validate_fmu(str(controller_fmu)) == []
-    md = read_model_description(str(controller_fmu))
-    units = {u.name for u in md.unitDefinitions}
-    for v in md.modelVariables:
-        assert v.description, v.name
-        if v.type == "Real":
-            assert v.unit in units, v.name
-    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert_standard_clean(controller_fmu)
 
 
 def as_fmi(inputs: ControllerInputs) -> dict:

@@ -6,30 +6,19 @@ import re
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
-from fmpy.validation import validate_fmu
 
 from controller import Controller
 from cosim.twin import controller_inputs
-from plant import Payload, Plant, PlantInputs, PlantParameters
+from plant import Plant, PlantInputs, PlantParameters
 from plant.interface import OUTPUTS
-from tests.fmus.conftest import drive
+from tests.fmus.conftest import assert_standard_clean, drive
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
 
 
 def test_validates_with_units_and_descriptions(plant_fmu) -> None:
-    assert validate_fmu(str(plant_fmu)) == []
-    md = read_model_description(str(plant_fmu))
-    units = {u.name for u in md.unitDefinitions}
-    for v in md.modelVariables:
-        assert v.description, v.name
-        if v.type == "Real":
-            assert v.unit in units, v.name
-    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
-    assert all(u.dependencies == [] for u in md.outputs)  # no direct feedthrough
-    assert float(md.defaultExperiment.stepSize) == pytest.approx(H)
+    assert_standard_clean(plant_fmu)
 
 
 def recorded_inputs(n: int) -> list[PlantInputs]:
