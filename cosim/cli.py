@@ -58,7 +58,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else RESULTS / scenario.name
     paths = write_result(result, out, scenario.name)
     lines = [f"result  {paths['csv']}", f"meta    {paths['json']}"]
-    variables = [v for v in scenario.plot if v in result.names]
+    variables = [v for v in scenario.plot
+                 if all(n in result.names for n in (v if isinstance(v, list) else [v]))]
     if variables and len(result.data) > 1:
         png = plot_result(load_result(paths["csv"]), variables, out / f"{scenario.name}.png",
                           title=scenario.description)

@@ -14,18 +14,24 @@ from .results import LoadedResult  # noqa: E402
 SCALES = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
 
 
-def plot_result(result: LoadedResult, variables: list[str], path: Path, title: str = "") -> Path:
-    """Plot variables against time; variables sharing a unit share an axis."""
-    missing = [v for v in variables if v not in result.columns]
+def plot_result(result: LoadedResult, variables: list, path: Path, title: str = "") -> Path:
+    """Plot variables against time. A list of names is one axis; plain names that share
+    a unit share an axis."""
+    names = [n for v in variables for n in (v if isinstance(v, (list, tuple)) else [v])]
+    missing = [v for v in names if v not in result.columns]
     if missing:
         raise KeyError(f"not in the result: {', '.join(missing)}")
     groups: dict[str, list[str]] = {}
     for v in variables:
-        groups.setdefault(result.units.get(v, ""), []).append(v)
+        if isinstance(v, (list, tuple)):
+            groups[f"group {len(groups)}"] = list(v)
+        else:
+            groups.setdefault(result.units.get(v, ""), []).append(v)
     fig, axes = plt.subplots(len(groups), 1, sharex=True, squeeze=False,
                              figsize=(8, 2.2 + 1.8 * len(groups)))
     t = result["time"]
-    for ax, (unit, names) in zip(axes[:, 0], groups.items()):
+    for ax, names in zip(axes[:, 0], groups.values()):
+        unit = result.units.get(names[0], "")
         scale, shown = SCALES.get(unit, (1.0, unit))
         for name in names:
             ax.plot(t, result[name] * scale, label=name, linewidth=1.0)

@@ -18,7 +18,8 @@ A scenario is a TOML file::
     value = [0.0, 0.001]
     interpolation = "hold"     # "hold" (default) or "linear"
     [output]
-    plot = ["plant.z", "plant.d[1]"]   # variables of the PNG
+    plot = [["plant.x"], "plant.z", "plant.d[1]"]   # variables of the PNG: a list is one
+                                                     # axis, names of one unit share one
     record = []                        # default: every numeric output
 
 Inputs are set at each communication point t_k for the step that starts there; before
@@ -169,5 +170,6 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         algorithm=algorithm,
         system=(path.parent.parent / system).resolve() if system else None,
         parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
-        plot=tuple(output.get("plot", ())), record=tuple(output.get("record", ())),
+        plot=tuple(output.get("plot", ())),
+        record=tuple(output.get("record", ())),
         extra={"report": data.get("report", {})})

@@ -1,0 +1,47 @@
+"""Results on disk and plots: round trip, units header, partial flag, axis grouping."""
+import json
+
+import numpy as np
+
+from cosim.master import RunResult
+from cosim.plot import plot_result
+from cosim.results import load_result, write_result
+
+
+def result(status: str = "completed") -> RunResult:
+    t = np.linspace(0.0, 1.0, 11)
+    data = np.column_stack([t, 3e-3 + 1e-4 * t, np.sin(t), 2.0 * t])
+    return RunResult(status, "", ["time", "plant.d[1]", "plant.alpha", "plant.x"],
+                     ["s", "m", "rad", "m"], data, {"step": 0.1})
+
+
+def test_round_trip_keeps_names_units_values_and_metadata(tmp_path) -> None:
+    paths = write_result(result("discard"), tmp_path, "run")
+    first, second = paths["csv"].read_text().splitlines()[:2]
+    assert first == "time,plant.d[1],plant.alpha,plant.x" and second == "s,m,rad,m"
+    loaded = load_result(paths["json"])
+    np.testing.assert_allclose(loaded["plant.alpha"], np.sin(np.linspace(0, 1, 11)), rtol=1e-11)
+    assert loaded.units["plant.d[1]"] == "m"
+    meta = json.loads(paths["json"].read_text())
+    assert meta["partial"] and meta["step"] == 0.1 and meta["columns"]["plant.x"] == "m"
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_a_list_is_one_axis_and_plain_names_group_by_unit(tmp_path) -> None:
+    import matplotlib.pyplot as plt
+    loaded = load_result(write_result(result(), tmp_path, "run")["csv"])
+    created = []
+    original = plt.subplots
+
+    def spy(*args, **kwargs):
+        created.append(args[0])
+        return original(*args, **kwargs)
+
+    plt.subplots = spy
+    try:
+        plot_result(loaded, [["plant.x"], "plant.d[1]", "plant.alpha"], tmp_path / "a.png")
+        plot_result(loaded, ["plant.x", "plant.d[1]", "plant.alpha"], tmp_path / "b.png")
+    finally:
+        plt.subplots = original
+    assert created == [3, 2]  # x alone, then m and rad; or: one m axis, one rad axis
+    assert (tmp_path / "a.png").stat().st_size > 10_000
