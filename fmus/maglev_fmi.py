@@ -17,6 +17,7 @@ from __future__ import annotations
 import pickle
 from typing import Any, Callable
 
+import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
@@ -102,7 +103,6 @@ class TableSlave(Fmi2Slave):
         names = [self.vars[vr].name for vr in vrs]
         if not all(name in index for name in names):
             return False
-        import numpy as np
         return np.array([index[name] for name in names], dtype=int)
 
     # ----- to implement -----

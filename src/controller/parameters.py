@@ -156,8 +156,3 @@ class ControllerParameters:
             raise ControllerParameterError(f"unknown controller parameter(s): {', '.join(unknown)}")
         return dataclasses.replace(self, **changes)
 
-
-def describe(params: ControllerParameters) -> list[tuple[str, Any, str, str]]:
-    """(name, value, unit, source) of every field."""
-    return [(f.name, getattr(params, f.name), f.metadata["unit"], f.metadata["source"])
-            for f in dataclasses.fields(params)]

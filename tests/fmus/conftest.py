@@ -57,3 +57,16 @@ def assert_standard_clean(path: Path) -> None:
     assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
     assert all(u.dependencies == [] for u in md.outputs)
     assert float(md.defaultExperiment.stepSize) == 1e-3
+
+
+def assert_same_rows(result: dict, reference: list[dict], names: list[str]) -> None:
+    """The FMU's initial row and step rows equal the pure-Python model's, output by
+    output: Reals to 1e-12, Integers, Booleans and Strings exactly."""
+    rows = [dict(zip(names, row)) for row in [result["initial"]] + result["rows"]]
+    assert len(rows) == len(reference)
+    for ours, theirs in zip(rows, reference):
+        for name in names:
+            if isinstance(theirs[name], float):
+                assert ours[name] == pytest.approx(theirs[name], rel=1e-12, abs=1e-12), name
+            else:
+                assert ours[name] == theirs[name], name

@@ -11,7 +11,7 @@ from controller import Controller, ControllerInputs, ControllerParameters
 from controller.interface import OUTPUTS
 from cosim.twin import controller_inputs, plant_inputs
 from plant import Plant, PlantParameters
-from tests.fmus.conftest import assert_standard_clean, drive
+from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
@@ -59,13 +59,7 @@ def test_reproduces_the_pure_python_controller(controller_fmu, sequence, tmp_pat
                    tmp_path)
     ctrl = Controller()
     reference = [ctrl.step(u).as_dict() for u in sequence]
-    fmu = [dict(zip(RECORD, row)) for row in [result["initial"]] + result["rows"]]
-    for ours, theirs in zip(fmu, reference):
-        for name in RECORD:
-            if isinstance(theirs[name], float):
-                assert ours[name] == pytest.approx(theirs[name], rel=1e-12, abs=1e-12), name
-            else:
-                assert ours[name] == theirs[name], name
+    assert_same_rows(result, reference, RECORD)
     assert max(abs(r["u_prop[1]"]) for r in reference) > 0.5  # the drives were used
 
 

@@ -11,7 +11,7 @@ from controller import Controller
 from cosim.twin import controller_inputs
 from plant import Plant, PlantInputs, PlantParameters
 from plant.interface import OUTPUTS
-from tests.fmus.conftest import assert_standard_clean, drive
+from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
@@ -63,13 +63,7 @@ def test_reproduces_the_pure_python_plant(plant_fmu, sequence, tmp_path) -> None
     plant = Plant(PlantParameters(magnet_model="nonlinear"))
     reference = [plant.reset("skids").as_dict()]
     reference += [plant.step(u, H).as_dict() for u in sequence]
-    fmu = [dict(zip(RECORD, row)) for row in [result["initial"]] + result["rows"]]
-    for ours, theirs in zip(fmu, reference):
-        for name in RECORD:
-            if isinstance(theirs[name], float):
-                assert ours[name] == pytest.approx(theirs[name], rel=1e-12, abs=1e-12), name
-            else:
-                assert ours[name] == theirs[name], name
+    assert_same_rows(result, reference, RECORD)
     assert reference[-1]["x"] > 0.01 and not reference[-1]["contact"]  # it lifted and moved
 
 
