@@ -1,4 +1,4 @@
-"""The controller's interface: one table of variables (shared/DESIGN.md section 3)."""
+"""The controller's interface: one table of variables."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +12,8 @@ CORNERS = ("front-left", "front-right", "rear-right", "rear-left")
 
 @dataclass(frozen=True)
 class Variable:
-    """One interface variable: FMI name, causality, type, unit, description, start."""
+    """One interface variable: FMI name, causality, type, unit, description, start and
+    the declared range (modelDescription min/max; values outside are refused)."""
 
     name: str
     causality: str  # "input", "output" or "parameter"
@@ -20,6 +21,8 @@ class Variable:
     unit: str
     description: str
     start: Any = None
+    minimum: float | None = None
+    maximum: float | None = None
 
 
 def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
@@ -32,7 +35,9 @@ INPUTS: list[Variable] = [
     *_corners("d_meas", "input", "Real", "m", "measured air gap", 3e-3),
     *_corners("i_meas", "input", "Real", "A", "measured coil current", 0.0),
     Variable("x_meas", "input", "Real", "m", "incremental feed position (1 cm steps)", 0.0),
-    *_corners("sector", "input", "Integer", "", "light-barrier sector 0..5 of the drive", 0),
+    *[Variable(v.name, v.causality, v.type, v.unit, v.description, v.start, 0, 5)
+      for v in _corners("sector", "input", "Integer", "", "light-barrier sector 0..5 of the "
+                        "drive", 0)],
     Variable("z_ref", "input", "Real", "m", "reference of z (down, = mean gap deviation)", 0.0),
     Variable("alpha_ref", "input", "Real", "rad", "reference of the roll alpha", 0.0),
     Variable("beta_ref", "input", "Real", "rad", "reference of the pitch beta", 0.0),
@@ -69,5 +74,6 @@ def parameter_variables(defaults: ControllerParameters = ControllerParameters()
         value = getattr(defaults, f.name)
         type_ = "Integer" if isinstance(value, int) else "Real"
         unit = "" if type_ != "Real" else f.metadata["unit"]
-        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value))
+        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value,
+                            f.metadata["minimum"], f.metadata["maximum"]))
     return out

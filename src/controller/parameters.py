@@ -17,10 +17,12 @@ class ControllerParameterError(ValueError):
 
 
 def param(default: Any, unit: str, source: str, minimum: float | None = 0.0,
-          exclusive: bool = True) -> Any:
-    """Dataclass field with unit, source and the lower bound checked by ``validate``."""
+          exclusive: bool = True, maximum: float | None = None) -> Any:
+    """Dataclass field with unit, source and the bounds checked by ``validate`` (the
+    lower one exclusive unless said otherwise, the upper one inclusive)."""
     return field(default=default, metadata={"unit": unit, "source": source,
-                                            "minimum": minimum, "exclusive": exclusive})
+                                            "minimum": minimum, "exclusive": exclusive,
+                                            "maximum": maximum})
 
 
 DOFS = ("z", "alpha", "beta", "delta")
@@ -31,32 +33,32 @@ class ControllerParameters:
     """Design model, sample time, levitation and propulsion tuning (SI units)."""
 
     # --- sampling ---
-    Ts: float = param(1e-3, "s", "design: 0.5-1 ms (shared/DESIGN.md section 5); 0.1 ms works")
+    Ts: float = param(1e-3, "s", "design: 0.5-1 ms; 0.1 ms works", maximum=0.1)
     delay_steps: int = param(
         0, "1", "design: extra samples between measurement and actuation. 0 for the "
         "Gauss-Seidel master (plant then controller), 1 for Jacobi masters such as libcosim",
         minimum=0, exclusive=False)
 
     # --- design model (defaults = plant nominal values) ---
-    mass: float = param(100.0, "kg", "design model: vehicle mass (plant: 2 x 50 kg)")
-    inertia_roll: float = param(38.0, "kg m^2", "design model: about x, both halves")
+    mass: float = param(100.0, "kg", "design model: vehicle mass (plant: 2 x 50 kg)", maximum=1e4)
+    inertia_roll: float = param(38.0, "kg m^2", "design model: about x, both halves", maximum=1e4)
     inertia_pitch: float = param(13.0, "kg m^2", "design model: about y, both halves "
-                                 "(2 x (2 + 50 x 0.3^2))")
+                                 "(2 x (2 + 50 x 0.3^2))", maximum=1e4)
     inertia_torsion: float = param(9.5, "kg m^2", "design model: (I_front + I_rear)/4 "
-                                   "for the relative roll delta")
+                                   "for the relative roll delta", maximum=1e4)
     torsion_stiffness: float = param(1.5e5, "N m/rad", "design model: frame torsion")
     torsion_damping: float = param(48.0, "N m s/rad", "design model: frame torsion",
                                    exclusive=False)
     eddy_damping: float = param(20.0, "N s/m", "design model: per magnet", exclusive=False)
-    magnet_spacing_lateral: float = param(1.6, "m", "paper: eq. 13, a = 1.6 m")
-    magnet_spacing_longitudinal: float = param(1.2, "m", "design model: plant geometry")
-    nominal_gap: float = param(3e-3, "m", "paper: 3 mm operating gap (VI.A)")
+    magnet_spacing_lateral: float = param(1.6, "m", "paper: eq. 13, a = 1.6 m", maximum=10.0)
+    magnet_spacing_longitudinal: float = param(1.2, "m", "design model: plant geometry", maximum=10.0)
+    nominal_gap: float = param(3e-3, "m", "paper: 3 mm operating gap (VI.A)", maximum=0.05)
     k_theta: float = param(0.16, "N/A", "design model: eq. 4, per magnet")
     k_d: float = param(-2 * 245.25 / 4.6e-3, "N/m", "design model: eq. 4, per magnet",
                        minimum=None)
     coil_turns: float = param(300.0, "1", "design model: N of eq. 10")
     converter_gain: float = param(1.0, "A/V", "design model: K of eq. 10")
-    coil_time_constant: float = param(1e-3, "s", "design model: T of eq. 10")
+    coil_time_constant: float = param(1e-3, "s", "design model: T of eq. 10", maximum=1.0)
 
     # --- levitation tuning (Riccati, then pole placement) ---
     lqr_position_scale: float = param(
@@ -66,22 +68,22 @@ class ControllerParameters:
         30.0, "rad/s", "design: rate scale = position scale x this; weights the velocity so "
         "that the Riccati design separates two fast and two slow poles")
     lqr_integral_time: float = param(0.01, "s", "design: integral scale = position scale x "
-                                     "this")
+                                     "this", maximum=10.0)
     lqr_voltage_scale: float = param(5.0, "V", "design: Bryson scale of the converter command")
     fast_omega: float = param(
         24.0, "rad/s", "design: dominant pair of z, alpha, beta; paper VI.A: 1 mm in about "
-        "0.1 s: first reach at (pi - acos zeta)/(omega sqrt(1 - zeta^2)) = 0.10 s")
+        "0.1 s: first reach at (pi - acos zeta)/(omega sqrt(1 - zeta^2)) = 0.10 s", maximum=1e3)
     fast_zeta: float = param(0.5, "1", "design: 16 % overshoot, the paper's ~15 % (VI.A)")
     torsion_time_constant: float = param(
         0.13, "s", "design: the deliberately slow torsion loop (IV.A); one slow real pole at "
         "-1/T on top of the frame's own stiffness: the control adds no dynamic stiffness, the "
-        "step settles within 2 % after 3.9 T = 0.5 s (VI.A: about 0.5 s for 1 mrad)")
+        "step settles within 2 % after 3.9 T = 0.5 s (VI.A: about 0.5 s for 1 mrad)", maximum=10.0)
     torsion_lqr_integral_time: float = param(
         0.1, "s", "design: integral scale of the torsion's Riccati weights; slow enough that "
-        "the integral is its slowest (real) pole")
+        "the integral is its slowest (real) pole", maximum=10.0)
     zero_power_omega: float = param(
         12.0, "rad/s", "design: dominant pair in zero-power mode (integral on the coil "
-        "MMF); slower, since the gap floats")
+        "MMF); slower, since the gap floats", maximum=1e3)
     zero_power_zeta: float = param(0.7, "1", "design: zero-power mode")
     gap_noise_std: float = param(2e-6, "m", "design: gap sensor noise for the Kalman filter",
                                  exclusive=False)
@@ -89,7 +91,7 @@ class ControllerParameters:
     force_noise_std: float = param(
         5.0, "N", "design: Kalman process noise, unmodelled force per magnet (cross-coupling "
         "of the unbalanced mass, thrust, model error)")
-    voltage_limit: float = param(10.0, "V", "design: converter command saturation")
+    voltage_limit: float = param(10.0, "V", "design: converter command saturation", maximum=1e3)
     liftoff_rate: float = param(
         0.01, "m/s", "design: reference ramp after lev_on: 3 mm in 0.3 s, slow enough that "
         "the integrators never pull the vehicle into the rail")
@@ -98,7 +100,7 @@ class ControllerParameters:
         "permanent magnets so the vehicle settles on its skids", minimum=None)
     fault_tolerance_samples: int = param(
         3, "1", "design: samples bridged by the estimator's prediction before landing",
-        minimum=0, exclusive=False)
+        minimum=0, exclusive=False, maximum=1000)
 
     # --- propulsion (PI cascade, IV.B) ---
     electrical_period: float = param(0.06, "m", "paper: 6 cm, rest positions every 6 cm")
@@ -107,11 +109,11 @@ class ControllerParameters:
     thrust_constant: float = param(0.06, "N/A", "design model: peak thrust per ampere-turn")
     drive_turns: float = param(100.0, "1", "design model: drive winding")
     drive_converter_gain: float = param(1.0, "A/V", "design model: drive converter")
-    drive_time_constant: float = param(0.5e-3, "s", "design model: drive current loop")
+    drive_time_constant: float = param(0.5e-3, "s", "design model: drive current loop", maximum=1.0)
     position_gain: float = param(1.5, "1/s", "design: position loop, P")
-    speed_limit: float = param(1.0, "m/s", "design: feed speed of the positioning move")
+    speed_limit: float = param(1.0, "m/s", "design: feed speed of the positioning move", maximum=20.0)
     speed_gain: float = param(600.0, "N s/m", "design: speed loop P (6 rad/s on 100 kg)")
-    speed_integral_time: float = param(0.3, "s", "design: speed loop I")
+    speed_integral_time: float = param(0.3, "s", "design: speed loop I", maximum=100.0)
     thrust_limit: float = param(100.0, "N", "design: 4 drives x 25 N")
     hold_speed: float = param(0.05, "m/s", "design: below this speed, within half a count "
                               "of the target, the drives are switched off and cogging holds")
@@ -133,11 +135,14 @@ class ControllerParameters:
                 raise ControllerParameterError(f"{f.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ControllerParameterError(f"{f.name} must be finite, got {value!r}")
-            low = f.metadata["minimum"]
+            low, high = f.metadata["minimum"], f.metadata["maximum"]
             if low is not None and (value < low or (f.metadata["exclusive"] and value == low)):
                 bound = ">" if f.metadata["exclusive"] else ">="
                 raise ControllerParameterError(
                     f"{f.name} must be {bound} {low} {f.metadata['unit']}, got {value!r}")
+            if high is not None and value > high:
+                raise ControllerParameterError(
+                    f"{f.name} must be <= {high} {f.metadata['unit']}, got {value!r}")
         if self.delay_steps not in (0, 1):
             raise ControllerParameterError(f"delay_steps must be 0 or 1, got {self.delay_steps}")
         if self.k_d >= 0:

@@ -1,4 +1,4 @@
-"""The plant's interface: one table of variables (shared/DESIGN.md section 3).
+"""The plant's interface: one table of variables .
 
 The same table names the pure-Python `Plant`'s inputs and outputs and drives the
 FMU adapter and its modelDescription. Index i = 1..4 is the corner convention of
@@ -15,7 +15,8 @@ from .parameters import PlantParameters
 
 @dataclass(frozen=True)
 class Variable:
-    """One interface variable: FMI name, causality, type, unit, description, start."""
+    """One interface variable: FMI name, causality, type, unit, description, start and
+    the declared range (modelDescription min/max; values outside are refused)."""
 
     name: str
     causality: str  # "input", "output" or "parameter"
@@ -23,6 +24,8 @@ class Variable:
     unit: str
     description: str
     start: Any = None
+    minimum: float | None = None
+    maximum: float | None = None
 
 
 def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
@@ -42,10 +45,17 @@ INPUTS: list[Variable] = [
     *_corners("u_lev", "input", "Real", "V", "converter command of the levitation magnet (eq. 10)",
               0.0),
     *_corners("u_prop", "input", "Real", "V", "converter command of the linear drive", 0.0),
-    *_corners("comm", "input", "Integer", "", "commutation state 0..5 of the drive", 0),
-    Variable("payload_mass", "input", "Real", "kg", "mass of the load on the platform", 0.0),
-    Variable("payload_x", "input", "Real", "m", "load position forward of the centre", 0.0),
-    Variable("payload_y", "input", "Real", "m", "load position right of the centre", 0.0),
+    *[Variable(v.name, v.causality, v.type, v.unit, v.description, v.start, 0, 5)
+      for v in _corners("comm", "input", "Integer", "", "commutation state 0..5 of the drive", 0)],
+    # 200 kg: at the converters' 10 A limit the magnets carry about 290 kg at 3 mm
+    Variable("payload_mass", "input", "Real", "kg", "mass of the load on the platform", 0.0,
+             0.0, 200.0),
+    # +-5 m: half the largest magnet spacing the parameters allow; the platform's own
+    # edges are checked against the spacings at each step
+    Variable("payload_x", "input", "Real", "m", "load position forward of the centre", 0.0,
+             -5.0, 5.0),
+    Variable("payload_y", "input", "Real", "m", "load position right of the centre", 0.0,
+             -5.0, 5.0),
 ]
 
 REAL_OUTPUTS: list[Variable] = [
@@ -89,10 +99,13 @@ def parameter_variables(defaults: PlantParameters = PlantParameters()) -> list[V
         type_ = ("String" if isinstance(value, str) else
                  "Integer" if isinstance(value, int) else "Real")
         unit = "" if type_ != "Real" else "1" if f.metadata["unit"] == "-" else f.metadata["unit"]
-        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value))
+        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value,
+                            f.metadata["minimum"], f.metadata["maximum"]))
     out.append(Variable("initial_condition", "parameter", "String", "",
                         "'levitating' at the operating point or resting on the 'skids'",
                         "levitating"))
-    out.append(Variable("initial_x", "parameter", "Real", "m", "initial feed position", 0.0))
-    out.append(Variable("initial_speed", "parameter", "Real", "m/s", "initial feed speed", 0.0))
+    out.append(Variable("initial_x", "parameter", "Real", "m", "initial feed position", 0.0,
+                        -1e4, 1e4))
+    out.append(Variable("initial_speed", "parameter", "Real", "m/s", "initial feed speed "
+                        "(the conveyor runs up to 10 m/s, paper VI.B)", 0.0, -20.0, 20.0))
     return out

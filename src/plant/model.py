@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import fsolve
@@ -34,6 +35,10 @@ MAX_SUBSTEP = 1e-3  # s: keeps e^{-t/T} of the 1 ms coils smooth for the quadrat
 MAX_TRAVEL = 0.01  # m per substep: 60 deg electrical of thrust and cogging ripple
 CONTACT_MARGIN = 2e-4  # m: closer than this to rail or skid, contacts are integrated
 CONTACT_OMEGA_STEP = 0.5  # omega_contact * substep: stability of the explicit quadrature
+#: at most this many substeps per communication step: a step that would need more (a
+#: huge step size, an unphysical speed) is refused instead of running unbounded. At
+#: h = 1 ms the model needs 1 substep, 3 in contact, 10 at 100 m/s.
+MAX_SUBSTEPS = 1000
 
 REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
 REAL_OUTPUT_INDEX = {name: i for i, name in enumerate(REAL_OUTPUT_NAMES)}
@@ -43,9 +48,13 @@ class InputError(ValueError):
     """A plant input or step size is not finite or out of range."""
 
 
+class StepRefused(ValueError):
+    """A step the model cannot take within its work budget; the plant is unchanged."""
+
+
 @dataclass
 class PlantInputs:
-    """Inputs of one communication step (names as in shared/DESIGN.md section 3)."""
+    """Inputs of one communication step (names as in the interface table)."""
 
     u_lev: np.ndarray = field(default_factory=lambda: np.zeros(4))  # V
     u_prop: np.ndarray = field(default_factory=lambda: np.zeros(4))  # V
@@ -134,6 +143,11 @@ class LinearPart:
         corner_compliance = np.linalg.eigvalsh(kin.gap @ m_inv @ kin.gap.T).max()
         self.contact_omega = math.sqrt(p.contact_stiffness * corner_compliance)
         self.contact_damping = limits.contact_damping(p, 1.0 / corner_compliance)
+        # the largest corner acceleration the saturated magnets and gravity can cause
+        strongest = MagnetModel(p).force(np.array(p.coil_turns * p.converter_gain
+                                                  * p.converter_command_limit), np.array(0.0))
+        self.corner_acceleration = corner_compliance * (
+            4.0 * float(strongest) + m[2, 2] * p.gravity)
         self._steps: dict[float, ExponentialQuadrature] = {}
 
     def stepper(self, h: float) -> ExponentialQuadrature:
@@ -212,9 +226,14 @@ class Plant:
         n = self.nonlinear_force(s[None, :], commutation, True, lin.contact_damping)
         return lin.a @ s + lin.b @ self._input_vector(inputs) + lin.e @ n[0]
 
-    @staticmethod
-    def _input_vector(inputs: PlantInputs) -> np.ndarray:
-        return np.concatenate((inputs.u_lev, inputs.u_prop, (1.0,))).astype(float)
+    def _input_vector(self, inputs: PlantInputs) -> np.ndarray:
+        """(u_lev, u_prop, 1) as the converters apply them: each command saturates at
+        its converter's command limit (a +-10 V range gives the 10 A current limit)."""
+        p = self.params
+        return np.concatenate((np.clip(inputs.u_lev, -p.converter_command_limit,
+                                       p.converter_command_limit),
+                               np.clip(inputs.u_prop, -p.drive_command_limit,
+                                       p.drive_command_limit), (1.0,))).astype(float)
 
     # ----- simulation -----
     def reset(self, initial: str = "levitating", x: float = 0.0, speed: float = 0.0,
@@ -267,21 +286,21 @@ class Plant:
         return self.outputs
 
     def step(self, inputs: PlantInputs, dt: float) -> PlantOutputs:
-        """Advance one communication step of ``dt`` seconds with inputs held; return outputs."""
+        """Advance one communication step of ``dt`` seconds with inputs held; return outputs.
+
+        Raises `InputError` for bad inputs and `StepRefused` for a step beyond the work
+        budget or with a non-finite result; the plant is then unchanged.
+        """
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise InputError(f"step size must be a finite positive number of seconds, got {dt!r}")
         inputs.check()
         payload = inputs.payload
         lin = self.linear_part(payload)
-        self.payload = payload
         comm = np.asarray(inputs.comm, dtype=np.int64)
         commutation = self.drives.commutation(comm)
         s = self.state
-        n_sub = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9),
-                    math.ceil(abs(s[7]) * dt / MAX_TRAVEL - 1e-9))
-        contacts = self._near_limits(dt)
-        if contacts:
-            n_sub = max(n_sub, math.ceil(dt * lin.contact_omega / CONTACT_OMEGA_STEP))
+        contacts = self._near_limits(dt, lin)
+        n_sub = self._substeps(dt, abs(float(s[7])), lin.contact_omega if contacts else 0.0)
         stepper = lin.stepper(dt / n_sub)
         u = self._input_vector(inputs)
         damping = lin.contact_damping
@@ -302,19 +321,61 @@ class Plant:
             s = stepper.step(s, u, force, n0)
             impulse += float(GAUSS_WEIGHTS @ node_thrust)
             n0 = None
-        self._thrust_average = impulse / n_sub
         if not math.isfinite(s.sum()):  # a NaN or inf anywhere
-            raise FloatingPointError(f"plant state not finite after the step at t={self.time}")
+            raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
+        self._thrust_average = impulse / n_sub
+        self.payload = payload
         self.state = s
         self.comm = comm
         self.time += dt
         self.outputs = self._outputs(lin)
         return self.outputs
 
-    def _near_limits(self, dt: float) -> bool:
-        """Could a corner reach the rail or a skid within dt (with margin)?"""
+    @staticmethod
+    def _substeps(dt: float, speed: float, contact_omega: float) -> int:
+        """Substeps for a step: coil time constant, 1 cm of travel, contact stiffness."""
+        needed = max(1.0, dt / MAX_SUBSTEP - 1e-9, speed * dt / MAX_TRAVEL - 1e-9,
+                     dt * contact_omega / CONTACT_OMEGA_STEP)
+        if not needed <= MAX_SUBSTEPS:
+            raise StepRefused(
+                f"a step of {dt:g} s at {speed:g} m/s needs {needed:.3g} substeps, more than "
+                f"the budget of {MAX_SUBSTEPS}: use a smaller communication step")
+        return max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9), math.ceil(speed * dt / MAX_TRAVEL - 1e-9),
+                   math.ceil(dt * contact_omega / CONTACT_OMEGA_STEP) if contact_omega else 1)
+
+    # ----- state as plain numbers (the FMU state) -----
+    def snapshot(self) -> dict[str, Any]:
+        """Everything a step changes, as numbers: `restore` on a plant of the same
+        parameters continues bitwise identically."""
+        out = self.outputs
+        return {"state": self.state, "time": self.time, "comm": self.comm,
+                "payload": np.array([self.payload.mass, self.payload.x, self.payload.y]),
+                "noise": self.sensors.noise_state(), "thrust_average": self._thrust_average,
+                "outputs": out.real, "sectors": np.asarray(out.sector, dtype=np.int64),
+                "contact": bool(out.contact), "end_force": self._end_force,
+                "end_current": self._end_state is self.state,
+                "gap_range": np.array(self._gap_range)}
+
+    def restore(self, items: dict[str, Any]) -> None:
+        """Take over a `snapshot` (already validated: shapes and finiteness)."""
+        self.state = np.array(items["state"], dtype=float)
+        self.time = float(items["time"])
+        self.comm = np.array(items["comm"], dtype=np.int64)
+        self.payload = Payload(*(float(v) for v in items["payload"]))
+        self.sensors.set_noise_state(items["noise"])
+        self._thrust_average = float(items["thrust_average"])
+        self.outputs = PlantOutputs(np.array(items["outputs"], dtype=float),
+                                    np.array(items["sectors"], dtype=np.int64),
+                                    bool(items["contact"]))
+        self._end_force = np.array(items["end_force"], dtype=float)
+        self._end_state = self.state if items["end_current"] else None
+        self._gap_range = tuple(float(v) for v in items["gap_range"])
+
+    def _near_limits(self, dt: float, lin: LinearPart) -> bool:
+        """Could a corner reach the rail or a skid within dt (with margin), at its
+        present rate plus the largest acceleration the saturated magnets can give?"""
         low, high, rate = self._gap_range
-        reach = rate * dt + CONTACT_MARGIN
+        reach = rate * dt + 0.5 * lin.corner_acceleration * dt * dt + CONTACT_MARGIN
         return low - reach < 0.0 or high + reach > self.params.skid_gap
 
     def _outputs(self, lin: LinearPart) -> PlantOutputs:

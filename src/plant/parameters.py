@@ -1,7 +1,8 @@
 """Parameter record of the conveyor vehicle plant.
 
 Every field carries its unit and its source in the dataclass metadata: ``paper``
-(the paper in ``shared/seed``, section given) or ``estimate: <reasoning>``.
+(the paper, "Mathematical Description and Control Design for the Simultaneous
+Levitation and Propulsion of a Conveyor Vehicle", section given) or ``estimate: <reasoning>``.
 Derived quantities (``k_d``, the equivalent permanent-magnet MMF, ...) are
 properties, so that the linear magnet model (eq. 5) and the nonlinear
 reluctance law always share one operating point.
@@ -21,10 +22,12 @@ class ParameterError(ValueError):
 
 
 def param(default: Any, unit: str, source: str, *, minimum: float | None = None,
-          exclusive: bool = True) -> Any:
-    """Dataclass field with unit, source and the lower bound checked by ``validate``."""
+          exclusive: bool = True, maximum: float | None = None) -> Any:
+    """Dataclass field with unit, source and the bounds checked by ``validate`` (the
+    lower one exclusive unless said otherwise, the upper one inclusive)."""
     return field(default=default, metadata={"unit": unit, "source": source,
-                                            "minimum": minimum, "exclusive": exclusive})
+                                            "minimum": minimum, "exclusive": exclusive,
+                                            "maximum": maximum})
 
 
 @dataclass(frozen=True)
@@ -36,21 +39,21 @@ class PlantParameters:
     magnet_spacing_lateral: float = param(
         1.6, "m", "paper: eq. 13 with 'a 1 mrad torsion step moves each gap by 0.4 mm' "
         "(VI.A): each gap moves a/4 per rad, so a = 4 * 0.4 mm / 1 mrad = 1.6 m",
-        minimum=0.0)
+        minimum=0.0, maximum=10.0)
     magnet_spacing_longitudinal: float = param(
         1.2, "m", "estimate: H-frame sized for a large suitcase (platform ~1.2 m long)",
-        minimum=0.0)
+        minimum=0.0, maximum=10.0)
     drive_height: float = param(
         0.04, "m", "estimate: the drives sit below the magnets (Fig. 2); z is positive down",
-        minimum=None)
+        minimum=-1.0, exclusive=False, maximum=1.0)
     platform_height: float = param(
         -0.06, "m", "estimate: loading plate on top of the carrier, above the magnet plane",
-        minimum=None)
+        minimum=-1.0, exclusive=False, maximum=1.0)
 
     # --- two-body mechanics (front and rear half of the H-frame) ---
     body_mass: float = param(
         50.0, "kg", "estimate: each half of a 100 kg vehicle (shared/DESIGN.md section 4)",
-        minimum=0.0)
+        minimum=0.0, maximum=1e4)
     body_cog_distance: float = param(
         0.3, "m", "estimate: centre of gravity of each half midway between axle and centre",
         minimum=0.0, exclusive=False)
@@ -62,12 +65,12 @@ class PlantParameters:
         minimum=None)
     body_inertia_roll: float = param(
         19.0, "kg m^2", "estimate: two 10 kg heads at +-0.8 m plus 30 kg of frame and plate "
-        "over 1.6 m width, per half", minimum=0.0)
+        "over 1.6 m width, per half", minimum=0.0, maximum=1e4)
     body_inertia_pitch: float = param(
         2.0, "kg m^2", "estimate: 50 kg over a 0.6 m long half, about its own centre",
-        minimum=0.0)
+        minimum=0.0, maximum=1e4)
     body_inertia_yaw: float = param(
-        21.0, "kg m^2", "estimate: roll plus pitch inertia of a flat half", minimum=0.0)
+        21.0, "kg m^2", "estimate: roll plus pitch inertia of a flat half", minimum=0.0, maximum=1e4)
     torsion_stiffness: float = param(
         1.5e5, "N m/rad", "estimate: aluminium H-frame with plate; stiffer than the magnets' "
         "negative torsion stiffness (a^2/4 * abs(k_d) = 6.8e4), so torsion is open-loop stable "
@@ -77,20 +80,24 @@ class PlantParameters:
         minimum=0.0, exclusive=False)
 
     # --- hybrid levitation magnets (eq. 3-10) ---
-    nominal_gap: float = param(3e-3, "m", "paper: nominal air gap 3 mm (VI.A)", minimum=0.0)
+    nominal_gap: float = param(3e-3, "m", "paper: nominal air gap 3 mm (VI.A)", minimum=0.0, maximum=0.05)
     magnet_force_nominal: float = param(
         245.25, "N", "estimate: permanent magnets sized so that 100 kg float at 3 mm with "
         "zero coil current (zero-power point, VI.B): 100 kg * g / 4", minimum=0.0)
     pm_equivalent_gap: float = param(
         1.6e-3, "m", "estimate: NdFeB magnet height / mu_r, so k_d = -2 F0/(d0 + d_pm) "
-        "= -1.07e5 N/m per magnet", minimum=0.0)
+        "= -1.07e5 N/m per magnet", minimum=0.0, maximum=0.05)
     k_theta: float = param(
         0.16, "N/A", "estimate: force per ampere-turn at the operating point "
         "(dF/dTheta, eq. 4)", minimum=0.0)
     coil_turns: float = param(300.0, "1", "estimate: two coils per U-core", minimum=0.0)
     converter_gain: float = param(1.0, "A/V", "estimate: K of eq. 10", minimum=0.0)
     coil_time_constant: float = param(
-        1e-3, "s", "estimate: current-controlled converter, T of eq. 10", minimum=0.0)
+        1e-3, "s", "estimate: current-controlled converter, T of eq. 10", minimum=0.0, maximum=1.0)
+    converter_command_limit: float = param(
+        10.0, "V", "estimate: +-10 V analog command range of an industrial current converter; "
+        "with K = 1 A/V the coil current saturates at 10 A (lift-off from the skids needs "
+        "about 1.6 A)", minimum=0.0, maximum=1e3)
     coil_resistance: float = param(1.3, "ohm", "estimate: both coils of one magnet",
                                    minimum=0.0)
     magnet_eddy_damping: float = param(
@@ -114,7 +121,10 @@ class PlantParameters:
                                         minimum=0.0)
     drive_time_constant: float = param(
         0.5e-3, "s", "estimate: 'similar description as the hybrid magnet' (III.B)",
-        minimum=0.0)
+        minimum=0.0, maximum=1.0)
+    drive_command_limit: float = param(
+        10.0, "V", "estimate: +-10 V command range as for the magnets' converters; 10 A at "
+        "1 A/V is twice the ~5 A of the rated 30 N per drive", minimum=0.0, maximum=1e3)
     thrust_constant: float = param(
         0.06, "N/A", "estimate: peak thrust per ampere-turn of one drive (6 N/A at 100 "
         "turns), so ~30 N rated thrust per drive", minimum=0.0)
@@ -129,19 +139,19 @@ class PlantParameters:
     cogging_rear_ratio: float = param(
         0.5, "1", "estimate: the paper keeps one stable rest position every 6 cm despite "
         "the 180 deg shift (IV.B), so the front and rear fundamentals cannot cancel; "
-        "attributed to a larger air gap of the rear drives", minimum=0.0, exclusive=False)
+        "attributed to a larger air gap of the rear drives", minimum=0.0, exclusive=False, maximum=1.0)
     rear_drive_shift: float = param(math.pi, "rad", "paper: rear motors 180 deg electrical "
                                     "shifted (IV.B)", minimum=None)
 
     # --- mechanical limits ---
     skid_gap: float = param(
         6e-3, "m", "estimate: landing skids leave 3 mm travel below the operating point",
-        minimum=0.0)
+        minimum=0.0, maximum=0.05)
     contact_stiffness: float = param(
         5e7, "N/m", "estimate: stiff glide pad per corner; 40 um deflection under the 2 kN "
         "a magnet pulls at zero gap", minimum=0.0)
     contact_damping_ratio: float = param(
-        0.3, "1", "estimate: restitution ~0.4 on impact", minimum=0.0, exclusive=False)
+        0.3, "1", "estimate: restitution ~0.4 on impact", minimum=0.0, exclusive=False, maximum=10.0)
 
     # --- sensors ---
     gap_noise_std: float = param(
@@ -155,7 +165,8 @@ class PlantParameters:
         "(Fig. 8b)", minimum=None)
     joint_error_width: float = param(
         4e-3, "m", "estimate: sensor spot size", minimum=0.0)
-    sensor_seed: int = param(0, "1", "estimate: seed of the gap-sensor noise", minimum=None)
+    sensor_seed: int = param(0, "1", "estimate: seed of the gap-sensor noise", minimum=0,
+                             exclusive=False, maximum=2 ** 31 - 1)
 
     # --- losses (VI.B) ---
     iron_loss_magnets_ref: float = param(200.0, "W", "paper: 200 W at 10 m/s (VI.B.1)",
@@ -163,14 +174,14 @@ class PlantParameters:
     iron_loss_drives_ref: float = param(300.0, "W", "paper: 300 W at 10 m/s (VI.B.2)",
                                         minimum=0.0, exclusive=False)
     iron_loss_ref_speed: float = param(10.0, "m/s", "paper: reference speed (VI.B)",
-                                       minimum=0.0)
+                                       minimum=0.0, maximum=100.0)
     electronics_power: float = param(
         30.0, "W", "paper: static levitation electronics (VI.B.1)", minimum=0.0,
         exclusive=False)
     periphery_power: float = param(130.0, "W", "paper: electronic periphery (VI.B)",
                                    minimum=0.0, exclusive=False)
 
-    gravity: float = param(GRAVITY, "m/s^2", "standard gravity", minimum=0.0)
+    gravity: float = param(GRAVITY, "m/s^2", "standard gravity", minimum=0.0, maximum=100.0)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -188,13 +199,14 @@ class PlantParameters:
                 raise ParameterError(f"{f.name} must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ParameterError(f"{f.name} must be finite, got {value!r}")
-            low = f.metadata["minimum"]
-            if low is None:
-                continue
-            if value < low or (f.metadata["exclusive"] and value == low):
+            low, high = f.metadata["minimum"], f.metadata["maximum"]
+            if low is not None and (value < low or (f.metadata["exclusive"] and value == low)):
                 bound = ">" if f.metadata["exclusive"] else ">="
                 raise ParameterError(
                     f"{f.name} must be {bound} {low} {f.metadata['unit']}, got {value!r}")
+            if high is not None and value > high:
+                raise ParameterError(
+                    f"{f.name} must be <= {high} {f.metadata['unit']}, got {value!r}")
         if self.skid_gap <= self.nominal_gap:
             raise ParameterError(f"skid_gap ({self.skid_gap} m) must exceed nominal_gap "
                                  f"({self.nominal_gap} m)")

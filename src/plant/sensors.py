@@ -29,6 +29,23 @@ class GapSensors:
         """Restart the noise sequence from ``sensor_seed``."""
         self.rng = np.random.default_rng(self.p.sensor_seed)
 
+    def noise_state(self) -> np.ndarray:
+        """The noise generator's state (PCG64: 128-bit state and increment) as ten
+        integers, each below 2**32."""
+        st = self.rng.bit_generator.state
+        words = [(st["state"][key] >> (32 * k)) & 0xFFFFFFFF
+                 for key in ("state", "inc") for k in range(4)]
+        return np.array(words + [st["has_uint32"], st["uinteger"]], dtype=np.int64)
+
+    def set_noise_state(self, words: np.ndarray) -> None:
+        """Continue the noise sequence from `noise_state`."""
+        w = [int(v) & 0xFFFFFFFF for v in words]
+        state = sum(w[k] << (32 * k) for k in range(4))
+        inc = sum(w[4 + k] << (32 * k) for k in range(4))
+        self.rng.bit_generator.state = {"bit_generator": "PCG64",
+                                        "state": {"state": state, "inc": inc},
+                                        "has_uint32": w[8] & 1, "uinteger": w[9]}
+
     def joint_error(self, track_position: np.ndarray) -> np.ndarray:
         """Reading error at rail-track positions (m) from the nearest rail joint, m."""
         p = self.p
