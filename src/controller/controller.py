@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from .design import LevitationDesign, design
+from . import store
 from .levitation import LevitationControl
 from .parameters import ControllerParameters
 from .propulsion import PropulsionControl
@@ -29,7 +30,7 @@ REFERENCE_LIMITS = {"z_ref": 2e-3, "alpha_ref": 2.5e-3, "beta_ref": 3.3e-3, "del
 
 @dataclass
 class ControllerInputs:
-    """Measurements and references of one sample (names of shared/DESIGN.md section 3)."""
+    """Measurements and references of one sample (names as in the interface table)."""
 
     d_meas: np.ndarray = field(default_factory=lambda: np.full(4, 3e-3))  # m
     i_meas: np.ndarray = field(default_factory=lambda: np.zeros(4))  # A
@@ -90,8 +91,17 @@ def _propulsion_problem(x: float, sectors: np.ndarray) -> str:
     return ""
 
 
+#: what a sample changes, per part: attribute names (the FMU state)
+STATE = {"": ("references", "x_ref", "bad_samples", "landed"),
+         "levitation.": ("x_hat", "xi", "u_prev", "u_applied", "reference", "ramping", "mode",
+                         "active", "started"),
+         "propulsion.": ("x_hat", "started", "integral", "target")}
+MODES = ("gap", "zero_power")
+
+
 class Controller:
-    """The controller of paper IV: designs its gains at construction (python-control).
+    """The controller of paper IV: its gains come from `store` (designed with
+    python-control once per parameter set).
 
     Parameters
     ----------
@@ -100,10 +110,34 @@ class Controller:
 
     def __init__(self, params: ControllerParameters | None = None) -> None:
         self.params = params if params is not None else ControllerParameters()
-        self.design: LevitationDesign = design(self.params)
+        self.design, feed_gain = store.get(self.params)
         self.levitation = LevitationControl(self.params, self.design)
-        self.propulsion = PropulsionControl(self.params)
+        self.propulsion = PropulsionControl(self.params, feed_gain)
         self.reset()
+
+    def _parts(self) -> dict[str, Any]:
+        return {"": self, "levitation.": self.levitation, "propulsion.": self.propulsion}
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything a sample changes (attributes are rebound, never changed in place,
+        so this is also a cheap undo point)."""
+        return {prefix + name: getattr(part, name) for prefix, part in self._parts().items()
+                for name in STATE[prefix]}
+
+    def restore(self, items: dict[str, Any]) -> None:
+        """Take over a `snapshot` (shapes and finiteness already validated); each value
+        keeps the type of the attribute it replaces."""
+        for prefix, part in self._parts().items():
+            for name in STATE[prefix]:
+                value, current = items[prefix + name], getattr(part, name)
+                if isinstance(current, np.ndarray):
+                    value = np.array(value, dtype=current.dtype).reshape(current.shape)
+                elif isinstance(current, str):
+                    if value not in MODES:
+                        raise ValueError(f"{prefix}{name} must be one of {MODES}, got {value!r}")
+                else:
+                    value = type(current)(value)
+                setattr(part, name, value)
 
     def reset(self) -> None:
         self.levitation.reset()

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
 from .parameters import DOFS, ControllerParameters
@@ -122,6 +121,13 @@ def dof_models(p: ControllerParameters) -> list[DofModel]:
     return models
 
 
+def python_control():
+    """python-control, imported when a design is computed (it takes ~2 s to import, and a
+    stored design needs none of it: `store`)."""
+    import control
+    return control
+
+
 def kalman_filter(model: DofModel, p: ControllerParameters
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steady-state Kalman filter of (q, q', Theta, F_d) from (q, Theta), sampled at Ts.
@@ -132,6 +138,7 @@ def kalman_filter(model: DofModel, p: ControllerParameters
     carry a static load, and so would the rate. Returns the 4x4 transition, 4x1 input
     matrix and the 4x2 current-estimator gain M = P C^T (C P C^T + R)^-1.
     """
+    control = python_control()
     a = np.zeros((4, 4))
     a[:3, :3] = model.a
     a[1, 3] = 1.0 / model.inertia
@@ -217,6 +224,7 @@ def lqr_weights(model: DofModel, p: ControllerParameters,
 def design_dof(model: DofModel, mode: str, targets: np.ndarray, integral_time: float,
                p: ControllerParameters) -> DofDesign:
     """Riccati, fine adjustment to ``targets``, sampled design and Kalman estimator."""
+    control = python_control()
     q, r = lqr_weights(model, p, integral_time)
     if mode == "zero_power":  # integral of the MMF: scale it by the MMF of 1 V
         q[3, 3] = 1 / (p.coil_turns * p.converter_gain * p.lqr_integral_time) ** 2

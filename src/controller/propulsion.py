@@ -17,26 +17,35 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 
 from .parameters import ControllerParameters
 
 
-class PropulsionControl:
-    """State and control law of the feed x."""
+def feed_estimator_gain(p: ControllerParameters) -> np.ndarray:
+    """Steady-state Kalman gain (position, speed) of the feed on the 1 cm counts."""
+    import control
 
-    def __init__(self, p: ControllerParameters) -> None:
+    ts = p.Ts
+    a = np.array([[1.0, ts], [0.0, 1.0]])
+    g = np.array([[ts * ts / 2.0], [ts]])
+    c = np.array([[1.0, 0.0]])
+    rn = np.array([[(p.electrical_period / 6.0) ** 2 / 12.0]])
+    qn = np.array([[p.feed_acceleration_noise ** 2]])
+    _, cov, _ = control.dlqe(a, g, c, qn, rn)
+    return (cov @ c.T / (c @ cov @ c.T + rn))[:, 0]
+
+
+class PropulsionControl:
+    """State and control law of the feed x; ``gain`` is `feed_estimator_gain` (computed
+    here when not given)."""
+
+    def __init__(self, p: ControllerParameters, gain: np.ndarray | None = None) -> None:
         self.p = p
         self.resolution = p.electrical_period / 6.0
         ts = p.Ts
         self.a = np.array([[1.0, ts], [0.0, 1.0]])
-        g = np.array([[ts * ts / 2.0], [ts]])
-        c = np.array([[1.0, 0.0]])
-        rn = np.array([[self.resolution ** 2 / 12.0]])
-        qn = np.array([[p.feed_acceleration_noise ** 2]])
-        _, cov, _ = control.dlqe(self.a, g, c, qn, rn)
-        self.m = (cov @ c.T / (c @ cov @ c.T + rn))[:, 0]
+        self.m = feed_estimator_gain(p) if gain is None else gain
         self.volts_per_newton = 1.0 / (4.0 * 3.0 / math.pi * p.thrust_constant * p.drive_turns
                                        * p.drive_converter_gain)
         self.lead_time = ts / 2.0 + p.drive_time_constant

@@ -1,0 +1,52 @@
+"""Stored designs: exact, and what lets an instance skip python-control."""
+from __future__ import annotations
+
+import dataclasses
+import numpy as np
+
+from controller import Controller, ControllerInputs, ControllerParameters, store
+from controller.design import design
+
+
+def assert_same_design(a, b) -> None:
+    for da, db in zip(a.gap + a.zero_power, b.gap + b.zero_power):
+        for f in dataclasses.fields(da):
+            x, y = getattr(da, f.name), getattr(db, f.name)
+            if f.name == "model":
+                for g in dataclasses.fields(x):
+                    xa, ya = getattr(x, g.name), getattr(y, g.name)
+                    assert np.array_equal(xa, ya) and np.asarray(xa).dtype == np.asarray(ya).dtype
+            elif isinstance(x, np.ndarray):
+                assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f.name
+            else:
+                assert x == y, f.name
+
+
+def test_a_design_file_gives_the_computed_design_bitwise(tmp_path, monkeypatch) -> None:
+    params = [ControllerParameters(), ControllerParameters(Ts=5e-4, fast_omega=30.0)]
+    path = tmp_path / "designs.json"
+    store.write(path, params)
+    monkeypatch.setattr(store, "_MEMORY", {})
+    monkeypatch.setattr(store, "_LOADED", {})
+    monkeypatch.setattr(store, "FILES", [path])
+    for p in params:
+        stored, gain = store.get(p)
+        assert_same_design(stored, design(p))
+        assert gain.tobytes() == store.feed_estimator_gain(p).tobytes()
+    fresh = ControllerParameters(fast_omega=20.0)  # not in the file: designed
+    assert store.key(fresh) not in store._LOADED[path]
+    assert_same_design(store.get(fresh)[0], design(fresh))
+
+
+def test_controller_on_a_stored_design_commands_the_same(tmp_path, monkeypatch) -> None:
+    p = ControllerParameters()
+    computed = Controller(p)
+    path = tmp_path / "designs.json"
+    store.write(path, [p])
+    monkeypatch.setattr(store, "_MEMORY", {})
+    monkeypatch.setattr(store, "FILES", [path])
+    stored = Controller(p)
+    inputs = ControllerInputs(d_meas=np.array([3.1e-3, 3.0e-3, 2.9e-3, 3.0e-3]))
+    for _ in range(50):
+        a, b = computed.step(inputs), stored.step(inputs)
+        assert a.u_lev.tobytes() == b.u_lev.tobytes()
