@@ -3,22 +3,36 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from maglev_fmi import TableSlave
-from pythonfmu.enums import Fmi2Status
+from maglev_fmi import WARNING, TableSlave
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
+from controller import store
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
 D_MEAS, I_MEAS, SECTOR = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d_meas", "i_meas",
                                                                                "sector"))
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
-REALS = [v.name for v in INPUTS if v.type == "Real"]
 SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "lev_on",
            "prop_on", "zero_power")
+#: the layout of Controller.snapshot, for an instance that has no model yet
+EMPTY_SNAPSHOT = {
+    "references": np.zeros(4), "x_ref": 0.0, "bad_samples": 0, "landed": False,
+    "levitation.x_hat": np.zeros((4, 4)), "levitation.xi": np.zeros(4),
+    "levitation.u_prev": np.zeros(4), "levitation.u_applied": np.zeros(4),
+    "levitation.reference": np.zeros(4), "levitation.ramping": False, "levitation.mode": "gap",
+    "levitation.active": False, "levitation.started": False,
+    "propulsion.x_hat": np.zeros(2), "propulsion.started": False, "propulsion.integral": 0.0,
+    "propulsion.target": 0.0}
+
+
+def _no_outputs() -> ControllerOutputs:
+    return ControllerOutputs(np.zeros(4), np.zeros(4), np.zeros(4, dtype=np.int64), np.zeros(4),
+                             0.0, 0.0, 0.0, False, "")
 
 
 class MaglevController(TableSlave):
@@ -29,23 +43,14 @@ class MaglevController(TableSlave):
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
 
     def __init__(self, **kwargs: Any) -> None:
-        self.out = ControllerOutputs(np.zeros(4), np.zeros(4), np.zeros(4, dtype=int),
-                                     np.zeros(4), 0.0, 0.0, 0.0, False, "")
+        if kwargs.get("resources"):  # the design of the default parameters, made at build
+            bundled = Path(kwargs["resources"]) / "designs.json"
+            if bundled not in store.FILES:
+                store.FILES.append(bundled)
+        self.out = _no_outputs()
         self.steps_per_sample = 0
         self.steps = 0
-        self._vector_of = None
         super().__init__(**kwargs)
-
-    real_names = tuple([f"u_lev[{i}]" for i in range(1, 5)] + [f"u_prop[{i}]" for i in range(1, 5)]
-                       + list(ESTIMATES) + ["x_est", "v_x_est", "x_target"])
-
-    def real_vector(self) -> np.ndarray:
-        out = self.out
-        if self._vector_of is not out:  # one vector per sample
-            self._vector = np.concatenate((out.u_lev, out.u_prop, out.estimates,
-                                           (out.x_est, out.v_x_est, out.x_target)))
-            self._vector_of = out
-        return self._vector
 
     def output_getter(self, name: str) -> Callable[[], Any]:
         stem, _, index = name.partition("[")
@@ -71,33 +76,52 @@ class MaglevController(TableSlave):
             controller.reset()
         else:
             controller = Controller(params)
+        self.steps = self.steps_per_sample = 0
         self.out = controller.step(self._inputs())  # the first sample, at the start time
         return controller
 
     def advance(self, current_time: float, step_size: float) -> None:
         """Sample every Ts (an integer number of steps). Sensor faults the controller
-        rides out are logged as warnings; a non-finite input is an error (Discard) after
-        the controller has set its safe outputs."""
+        rides out are logged as warnings. A sample whose commands are not finite (only
+        possible with extreme tuning) is refused and undone."""
         ts = self.model.params.Ts
-        ratio = ts / step_size if step_size > 0 else 0.0
+        ratio = ts / step_size
         n = round(ratio)
         if n < 1 or abs(ratio - n) > 1e-6 * ratio or (self.steps_per_sample
                                                       and n != self.steps_per_sample):
             raise ValueError(f"the communication step {step_size} s does not fit the sample time "
                              f"Ts = {ts} s: Ts must equal the step or be an integer multiple of "
                              f"it (and the step must stay the same)")
+        if (self.steps + 1) % n == 0:
+            before, message = self.model.snapshot(), self.out.fault_message
+            out = self.model.step(self._inputs())
+            commands = np.concatenate((out.u_lev, out.u_prop, out.estimates))
+            if not (np.isfinite(commands).all() and math.isfinite(out.x_est + out.v_x_est)):
+                self.model.restore(before)
+                raise ValueError("the control law gave non-finite commands (check the tuning "
+                                 "parameters)")
+            self.out = out
+            if out.fault and out.fault_message != message:
+                self.report(f"{self.instance_name} at t={current_time + step_size} s: "
+                            f"{out.fault_message}", WARNING)
         self.steps_per_sample = n
         self.steps += 1
-        if self.steps % n == 0:
-            message = self.out.fault_message
-            self.out = self.model.step(self._inputs())
-            if self.out.fault and self.out.fault_message != message:
-                self.report(f"{self.instance_name} at t={current_time + step_size} s: "
-                            f"{self.out.fault_message}", Fmi2Status.warning)
-        for name in REALS:
-            if not math.isfinite(self.values[name]):
-                raise ValueError(f"input {name} = {self.values[name]} is not finite")
 
     def state_items(self) -> dict[str, Any]:
-        return {**super().state_items(), "out": self.out, "steps": self.steps,
+        out = self.out
+        model = self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
+        return {**model, "out.u_lev": out.u_lev, "out.u_prop": out.u_prop,
+                "out.comm": np.asarray(out.comm, dtype=np.int64), "out.estimates": out.estimates,
+                "out.x_est": float(out.x_est), "out.v_x_est": float(out.v_x_est),
+                "out.x_target": float(out.x_target), "out.fault": bool(out.fault),
+                "out.fault_message": out.fault_message, "steps": self.steps,
                 "steps_per_sample": self.steps_per_sample}
+
+    def load_state(self, items: dict[str, Any]) -> None:
+        self.model.restore(items)
+        self.out = ControllerOutputs(*(np.array(items[f"out.{k}"]) for k in
+                                       ("u_lev", "u_prop", "comm", "estimates")),
+                                     items["out.x_est"], items["out.v_x_est"],
+                                     items["out.x_target"], items["out.fault"],
+                                     items["out.fault_message"])
+        self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]

@@ -9,11 +9,17 @@ from maglev_fmi import TableSlave
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
-from plant.model import REAL_OUTPUT_INDEX, PlantOutputs
+from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 U_LEV, U_PROP, COMM = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("u_lev", "u_prop",
                                                                             "comm"))
+#: the layout of Plant.snapshot, for an instance that has no model yet
+EMPTY_SNAPSHOT = {"state": np.zeros(N_STATE), "time": 0.0, "comm": np.zeros(4, dtype=np.int64),
+                  "payload": np.zeros(3), "noise": np.zeros(10, dtype=np.int64),
+                  "thrust_average": 0.0, "outputs": np.zeros(len(REAL_OUTPUT_INDEX)),
+                  "sectors": np.zeros(4, dtype=np.int64), "contact": False,
+                  "end_force": np.zeros(7), "end_current": False, "gap_range": np.zeros(3)}
 
 
 class MaglevPlant(TableSlave):
@@ -33,11 +39,6 @@ class MaglevPlant(TableSlave):
         if name == "contact":
             return lambda: self.out.contact
         return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
-
-    real_names = tuple(REAL_OUTPUT_INDEX)
-
-    def real_vector(self) -> np.ndarray:
-        return self.out.real
 
     def _inputs(self) -> PlantInputs:
         v = self.values
@@ -62,4 +63,8 @@ class MaglevPlant(TableSlave):
         self.out = self.model.step(self._inputs(), step_size)
 
     def state_items(self) -> dict[str, Any]:
-        return {**super().state_items(), "out": self.out}
+        return self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
+
+    def load_state(self, items: dict[str, Any]) -> None:
+        self.model.restore(items)
+        self.out = self.model.outputs

@@ -1,18 +1,27 @@
-"""Build MaglevPlant.fmu and MaglevController.fmu: pythonfmu, then a clean modelDescription.
+"""Build MaglevPlant.fmu and MaglevController.fmu: pythonfmu, our binary, a clean
+modelDescription.
 
     python fmus/build.py [--out fmus]
 
-Each FMU bundles its `src/` package and `maglev_fmi.py` in resources/ with a
-requirements.txt of the third-party packages it needs at run time. The build then
-writes units (with SI base units) on every Real variable, output dependencies (no
-direct feedthrough: outputs change only in doStep), InitialUnknowns and a
-DefaultExperiment, and fails unless fmpy's validate_fmu reports nothing.
+Each FMU bundles its `src/` package, `maglev_fmi.py` and `fmu_state.py` in resources/
+with a requirements.txt of the third-party packages it needs at run time, and
+python.txt: the libpython, home and site-packages of the building interpreter, which
+the binary uses in a host that has no Python of its own. pythonfmu's builder writes
+the modelDescription from the slave class; its binary is replaced by ours,
+fmus/native/fmi2_python.c compiled with `cc` (why: fmus/README.md). The build then
+writes units (with SI base units) and declared ranges on the variables, output
+dependencies (no direct feedthrough: outputs change only in doStep), InitialUnknowns
+and a DefaultExperiment, and fails unless fmpy's validate_fmu reports nothing.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import site
+import subprocess
 import sys
+import sysconfig
 import tempfile
 import zipfile
 from pathlib import Path
@@ -32,7 +41,8 @@ import plant.interface  # noqa: E402
 COMPONENTS = {
     "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2"], plant.interface),
     "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2",
-                                        "control>=0.10,<0.11"], controller.interface),
+                                        "control>=0.10,<0.11", "threadpoolctl>=3,<4"],
+                         controller.interface),
 }
 
 #: SI base-unit exponents (kg, m, s, A, rad) of the units the tables use
@@ -72,6 +82,10 @@ def postprocess(model_description: bytes, table: list) -> bytes:
     for sv in variables:
         v = by_name[sv.get("name")]
         sv.set("description", v.description)
+        typed = sv.find(v.type)
+        for attribute, bound in (("min", v.minimum), ("max", v.maximum)):
+            if bound is not None and v.type in ("Real", "Integer"):
+                typed.set(attribute, repr(float(bound)) if v.type == "Real" else str(int(bound)))
         real = sv.find("Real")
         if real is not None:
             unit = v.unit or "1"
@@ -100,6 +114,31 @@ def postprocess(model_description: bytes, table: list) -> bytes:
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
+NATIVE = FMUS / "native" / "fmi2_python.c"
+
+
+def compile_binary(target: Path) -> None:
+    """Our FMI binary for this platform (linux64), with the system's C compiler."""
+    compiler = os.environ.get("CC", "cc")
+    command = [compiler, "-shared", "-fPIC", "-O2", "-Wall", "-Wno-format-truncation",
+               "-o", str(target), str(NATIVE), "-ldl", "-lpthread"]
+    try:
+        subprocess.run(command, check=True)
+    except (OSError, subprocess.CalledProcessError) as error:
+        raise SystemExit(f"compiling {NATIVE.name} failed ({error}); a C compiler (`cc`, or "
+                         f"$CC) is needed to build the FMUs") from None
+
+
+def python_config() -> str:
+    """python.txt: libpython, home, then site-packages folders of this interpreter."""
+    library = Path(sysconfig.get_config_var("LIBDIR") or "") / (
+        sysconfig.get_config_var("LDLIBRARY") or "")
+    sites = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"],
+             *site.getsitepackages()]
+    unique = list(dict.fromkeys(sites))
+    return "\n".join([str(library), sys.base_prefix, *unique]) + "\n"
+
+
 def build(name: str, out_dir: Path) -> Path:
     """Build, post-process and validate one FMU; return its path."""
     from fmpy.validation import validate_fmu
@@ -110,19 +149,32 @@ def build(name: str, out_dir: Path) -> Path:
         stage = Path(tmp)
         shutil.copytree(ROOT / "src" / package, stage / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
-        shutil.copy(FMUS / "maglev_fmi.py", stage / "maglev_fmi.py")
+        glue = ["maglev_fmi.py", "fmu_state.py"]
+        for file in glue:
+            shutil.copy(FMUS / file, stage / file)
         (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")
+        (stage / "python.txt").write_text(python_config())
+        if package == "controller":  # instances with the default parameters skip the design
+            from controller import ControllerParameters, store
+            store.write(stage / "designs.json", [ControllerParameters()])
+            glue.append("designs.json")
         built = FmuBuilder.build_FMU(
             FMUS / f"{name}.py", dest=stage / "out",
-            project_files=[stage / package, stage / "maglev_fmi.py", stage / "requirements.txt"],
+            project_files=[stage / package, *(stage / f for f in glue),
+                           stage / "requirements.txt", stage / "python.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        binary = stage / f"{name}.so"
+        compile_binary(binary)
         final = stage / f"{name}.fmu"
         with zipfile.ZipFile(built) as src, zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as dst:
             for info in src.infolist():
+                if info.filename.startswith("binaries/"):
+                    continue  # pythonfmu's binary: replaced by ours
                 data = src.read(info.filename)
                 if info.filename == "modelDescription.xml":
                     data = postprocess(data, table)
                 dst.writestr(info, data)
+            dst.write(binary, f"binaries/linux64/{name}.so")
         problems = validate_fmu(str(final))
         if problems:
             raise SystemExit(f"{name}.fmu does not validate:\n" + "\n".join(problems))

@@ -1,27 +1,70 @@
-"""FMI glue shared by the two adapters: an interface table becomes pythonfmu variables.
+"""FMI 2.0 co-simulation behind the FMUs' own binary (fmus/native/fmi2_python.c).
 
-Bundled into both FMUs (same code, one module name, so two FMUs in one process share
-it harmlessly). A Python exception never reaches pythonfmu, which would turn it into
-fmi2Fatal: failures are logged with the FMU logger at status error, and `do_step`
-returns False, which the host sees as fmi2Discard. Setters only store values; they
-are checked where they are used, so a NaN input is reported by the step that would
-have used it and the model state stays as it was.
+Two layers, bundled into both FMUs (same code, one module name):
 
-Outputs are defined in initialization mode too (FMI 2.0 InitialUnknowns): an output
-read there builds the model from the parameters and inputs set so far, again after
-each change. Masters that iterate over connections during initialization (libcosim)
-thereby see the same initial values as one that initializes component by component.
+- `TableSlave`: a pythonfmu `Fmi2Slave` declared by the interface tables (name,
+  causality, type, unit, description, start, range). pythonfmu's builder writes the
+  modelDescription from it; at run time it binds the values to the model
+  (`create`, `advance`, outputs, state items).
+- `Instance`: what the binary calls, one method per FMI function, each returning an
+  fmi2Status. It keeps the FMI 2.0 co-simulation state machine and checks every
+  value where it enters:
+
+  ============================  ==============================================
+  call                          answer
+  ============================  ==============================================
+  setReal non-finite or outside fmi2Error, value not taken; log names variable,
+  the declared min/max          value and range
+  setXXX of a fixed parameter   fmi2Error (FMI 2.0: fixed parameters are set
+  after initialization          only before exitInitializationMode)
+  exitInitializationMode with   fmi2Error naming the parameter and its range
+  invalid parameters
+  doStep whose communication    fmi2Error: t must be the end of the previous
+  point is not the previous end step within 1e-9 max(1 s, t) (round-off)
+  doStep the model refuses      fmi2Discard with the cause; the model stays at
+  (bad input, step budget,      the start of the step; a later doStep is
+  non-finite result)            fmi2Error until setFMUstate or reset (FMI 2.0
+                                stepFailed state)
+  any call out of order         fmi2Error naming the call and the state
+  (before instantiate's setup,
+  after terminate, after an
+  error)
+  ============================  ==============================================
+
+  A refused value, state or out-of-order call changes nothing: the instance stays
+  where it was (more lenient than FMI 2.0 requires after fmi2Error). A failed
+  initialization or an internal error puts the instance into the error state, where it
+  only answers getXXX, setFMUstate (of a state taken before), reset and freeInstance.
+  Getters work in every state (after terminate they give the final values, FMI 2.0
+  fmi2Terminate).
+  No Python exception leaves this module: an unexpected one is logged and answered
+  with fmi2Error.
 """
 from __future__ import annotations
 
-import pickle
+import ctypes
+import importlib
+import inspect
+import math
+import re
+import traceback
+from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
-from pythonfmu.enums import Fmi2Status
 
+import fmu_state
+
+OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
+            ERROR: "logStatusError", FATAL: "logStatusFatal"}
+TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
+
+INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED = (
+    "instantiated", "initialization mode", "stepping", "a discarded step", "terminated",
+    "the error state")
+PHASES = (INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED)
 
 
 def _variability(causality: str, type_: str) -> Fmi2Variability:
@@ -30,10 +73,33 @@ def _variability(causality: str, type_: str) -> Fmi2Variability:
     return Fmi2Variability.continuous if type_ == "Real" else Fmi2Variability.discrete
 
 
+class Spec:
+    """What the FMI layer checks of one variable: causality, type and declared range."""
+
+    CAST = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+
+    def __init__(self, v: Any) -> None:
+        self.name, self.causality, self.type = v.name, v.causality, v.type
+        self.minimum = getattr(v, "minimum", None)
+        self.maximum = getattr(v, "maximum", None)
+        self.cast = self.CAST[v.type]
+
+    def problem(self, value: Any) -> str:
+        """'' if ``value`` may be set, else why not (naming variable, value and range)."""
+        if self.type == "Real" and not math.isfinite(value):
+            return f"{self.name} = {value!r} is not finite"
+        if self.type in ("Real", "Integer"):
+            low = -math.inf if self.minimum is None else self.minimum
+            high = math.inf if self.maximum is None else self.maximum
+            if not low <= value <= high:
+                return (f"{self.name} = {value!r} is outside its range "
+                        f"[{self.minimum}, {self.maximum}]")
+        return ""
+
+
 class TableSlave(Fmi2Slave):
-    """A slave declared by tables of variables (objects with name, causality, type,
-    unit, description, start). Subclasses set the tables and implement `create`,
-    `advance` and `output_getter`."""
+    """A slave declared by tables of variables. Subclasses set the tables and
+    implement `create`, `advance`, `output_getter`, `state_items` and `load_state`."""
 
     inputs: list = []
     outputs: list = []
@@ -41,126 +107,401 @@ class TableSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.values = {v.name: v.start for v in self.inputs + self.parameters}
+        self.table = {v.name: Spec(v) for v in self.inputs + self.outputs + self.parameters}
+        self.values = {v.name: self.table[v.name].cast(v.start)
+                       for v in self.inputs + self.parameters}
         self.model: Any = None
-        self.failure = ""  # why this instance can no longer step
         self.changed = True  # values changed since the model was built
-        self._stepping = False
-        self._read_plans: dict = {}
+        self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
+        self.getters: dict[str, Callable[[], Any]] = {}
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
                 variability=_variability(v.causality, v.type), description=v.description,
-                getter=lambda name=v.name: self.values[name],
-                setter=lambda value, name=v.name: self._set(name, value)))
-        self._step_getters = {}
+                getter=lambda name=v.name: self.values[name], setter=lambda value: None))
         for v in self.outputs:
-            plain = self.output_getter(v.name)
-            self._step_getters[v.name] = plain
+            self.getters[v.name] = self.output_getter(v.name)
             self.register_variable(TYPES[v.type](
                 v.name, causality=Fmi2Causality.output,
                 variability=_variability("output", v.type), description=v.description,
-                getter=lambda plain=plain: self._initial_value(plain)))
+                getter=self.getters[v.name]))
 
-    def _set(self, name: str, value: Any) -> None:
-        self.values[name] = value
-        if not self._stepping:
-            self.changed = True
-
-    def _initial_value(self, getter: Callable[[], Any]) -> Any:
-        """An output read in initialization mode: from a model of the current values."""
-        if self.changed:
-            self._build()
-        return getter()
-
-    def _build(self) -> None:
+    def build(self) -> str:
+        """Build the model from the values; '' or why the values are invalid."""
         self.changed = False
         try:
             self.model = self.create()
-            self.failure = ""
-        except Exception as error:  # parameters: named in the message
-            self.failure = f"{self.instance_name}: initialization failed: {error}"
+        except Exception as error:  # invalid parameters: the message names them
+            self.model = None
+            return str(error)
+        return ""
 
-    # ----- fast reads of Real outputs held in one vector -----
-    def real_vector(self) -> Any:
-        """The Real outputs as one array in `real_names` order, or None (then every
-        value goes through its getter)."""
-        return None
-
-    real_names: tuple = ()
-
-    def get_real(self, vrs: list) -> list:
-        if self._stepping:
-            plan = self._read_plans.get(tuple(vrs))
-            if plan is None:
-                plan = self._read_plans[tuple(vrs)] = self._plan(vrs)
-            if plan is not False:
-                return self.real_vector()[plan].tolist()
-        return super().get_real(vrs)
-
-    def _plan(self, vrs: list) -> Any:
-        index = {name: i for i, name in enumerate(self.real_names)}
-        names = [self.vars[vr].name for vr in vrs]
-        if not all(name in index for name in names):
-            return False
-        return np.array([index[name] for name in names], dtype=int)
+    def do_step(self, current_time: float, step_size: float) -> bool:  # pythonfmu's API
+        self.advance(current_time, step_size)
+        return True
 
     # ----- to implement -----
     def create(self) -> Any:
-        """Build (or reset) the model from ``self.values`` and set its initial outputs;
-        called in initialization mode, again after values changed."""
+        """Build (or reset) the model from ``self.values`` and set its initial outputs."""
         raise NotImplementedError
 
     def advance(self, current_time: float, step_size: float) -> None:
-        """One communication step; raise ValueError with a clear message on bad input."""
+        """One communication step; raise ValueError with a clear message when the model
+        refuses it, leaving the model as it was."""
         raise NotImplementedError
 
     def output_getter(self, name: str) -> Callable[[], Any]:
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
-    # ----- FMI callbacks -----
-    def report(self, message: str, status: Fmi2Status = Fmi2Status.error) -> None:
-        """Log through the FMU logger (the host formats it printf-style: escape %)."""
-        self.log(message.replace("%", "%%"), status)
-
-    def exit_initialization_mode(self) -> bool:
-        if self.changed or self.model is None:
-            self._build()
-        if self.failure:
-            self.report(self.failure)
-        for var in self.vars.values():  # stepping: outputs are plain reads
-            if var.name in self._step_getters:
-                var.getter = self._step_getters[var.name]
-        self._stepping = True
-        return True
-
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.failure:
-            self.report(self.failure + " (no step taken)")
-            return False
-        try:
-            self.advance(current_time, step_size)
-            return True
-        except Exception as error:  # bad input, or a numerical failure of the model
-            self.report(f"{self.instance_name}: step at t={current_time} s failed: {error}")
-            return False
-
-    # ----- whole state, not only the registered variables -----
     def state_items(self) -> dict[str, Any]:
-        return {"values": self.values, "model": self.model, "failure": self.failure}
+        """Everything that changes while stepping, as plain numbers and text."""
+        raise NotImplementedError
 
-    def _get_fmu_state(self) -> bytes:
-        return pickle.dumps(self.state_items())
+    def load_state(self, items: dict[str, Any]) -> None:
+        """Restore `state_items` (validated by the caller) onto ``self.model``."""
+        raise NotImplementedError
 
-    def _set_fmu_state(self, state: bytes) -> None:
-        for name, value in pickle.loads(state).items():
-            setattr(self, name, value)
 
-    @staticmethod
-    def _fmu_state_to_bytes(state: bytes) -> bytes:
-        return state
+class FmiError(Exception):
+    """Answer the current FMI call with `status` and log the message; ``poison``: the
+    instance is broken (failed initialization) and enters the error state."""
 
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> bytes:
-        return bytes(state)
+    def __init__(self, message: str, status: int = ERROR, poison: bool = False) -> None:
+        super().__init__(message)
+        self.status, self.poison = status, poison
+
+
+FMI_NAMES = {"check_state": "fmi2DeSerializeFMUstate", "set_state": "fmi2SetFMUstate"}
+
+
+def _fmi_call(allowed: tuple[str, ...]) -> Callable:
+    """Decorate an Instance method: state check, exceptions to statuses, logging."""
+    def wrap(method: Callable) -> Callable:
+        name = FMI_NAMES.get(method.__name__) or "fmi2" + "".join(
+            p.capitalize() for p in method.__name__.split("_"))
+
+        def call(self: "Instance", *args: Any) -> int:
+            if self.phase not in allowed:
+                return self.refuse(f"{name} is not allowed in {self.phase}"
+                                   + (f" ({self.failure})" if self.phase == FAILED else ""))
+            try:
+                status = method(self, *args)
+                return OK if status is None else status
+            except FmiError as error:
+                self.log(f"{name}: {error}", error.status)
+                if error.poison:
+                    self.fail(str(error))
+                return error.status
+            except Exception as error:  # a bug: say where, keep the host alive
+                text = "".join(traceback.format_exception_only(error)).strip()
+                self.log(f"{name}: internal error: {text}", ERROR)
+                self.fail(f"internal error in {name}: {text}")
+                return ERROR
+        call.__name__ = method.__name__
+        return call
+    return wrap
+
+
+LIVE = (INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED)
+ANY = PHASES
+
+
+class Instance:
+    """One FMU instance as the binary sees it (see the module docstring)."""
+
+    def __init__(self, factory: Callable[[], TableSlave], name: str, guid: str,
+                 log: Callable[[int, str, str], None], logging_on: bool) -> None:
+        self.factory, self.name, self.guid = factory, name, guid
+        self._log, self.logging_on = log, logging_on
+        self.strings: list[bytes] = []  # getString results stay valid until the next call
+        self._new_slave()
+
+    def _new_slave(self) -> None:
+        self.slave = self.factory()
+        self.slave.report = self.log
+        self.phase = INSTANTIATED
+        self.failure = ""
+        self.start_time = 0.0
+        self.time = 0.0  # end of the last step
+        self.last_good_time = 0.0
+        self.variables: dict[tuple[str, int], Any] = {}
+        for vr, var in self.slave.vars.items():
+            self.variables[(type(var).__name__, vr)] = self.slave.table[var.name]
+
+    # ----- logging and failures -----
+    def log(self, message: str, status: int = ERROR) -> None:
+        if status >= WARNING or self.logging_on:
+            self._log(status, CATEGORY[status], message)
+
+    def refuse(self, message: str) -> int:
+        self.log(message, ERROR)
+        return ERROR
+
+    def fail(self, message: str) -> None:
+        self.phase, self.failure = FAILED, message
+
+    def alive(self) -> int:
+        return 1
+
+    # ----- life cycle -----
+    @_fmi_call(ANY)
+    def set_debug_logging(self, on: int) -> None:
+        self.logging_on = bool(on)
+
+    @_fmi_call((INSTANTIATED,))
+    def setup_experiment(self, tolerance_defined: int, tolerance: float, start: float,
+                         stop_defined: int, stop: float) -> None:
+        if not math.isfinite(start) or (stop_defined and not (math.isfinite(stop)
+                                                               and stop >= start)):
+            raise FmiError(f"start time {start!r} and stop time {stop!r} must be finite "
+                           f"with stop >= start")
+        self.start_time = self.time = self.last_good_time = float(start)
+
+    @_fmi_call((INSTANTIATED,))
+    def enter_initialization_mode(self) -> None:
+        self.phase = INITIALIZING
+
+    @_fmi_call((INITIALIZING,))
+    def exit_initialization_mode(self) -> None:
+        problem = self.slave.build() if self.slave.changed or self.slave.model is None else ""
+        if problem:
+            raise FmiError(f"initialization failed: {problem}", poison=True)
+        bad = self._non_finite_outputs()
+        if bad:
+            raise FmiError(f"initialization failed: the parameters give non-finite initial "
+                           f"outputs ({bad})", poison=True)
+        self.phase = STEPPING
+
+    @_fmi_call((STEPPING, STEP_FAILED))
+    def terminate(self) -> None:
+        self.phase = TERMINATED
+
+    @_fmi_call(ANY)
+    def reset(self) -> None:
+        self._new_slave()
+
+    def free(self) -> int:
+        self.slave = None  # type: ignore[assignment]
+        return OK
+
+    # ----- stepping -----
+    @_fmi_call((STEPPING,))
+    def do_step(self, t: float, h: float) -> int:
+        if not (math.isfinite(h) and h > 0.0):
+            raise FmiError(f"communication step {h!r} s must be finite and positive")
+        if not (math.isfinite(t) and abs(t - self.time)
+                <= TIME_TOLERANCE * max(1.0, abs(self.time))):
+            raise FmiError(f"communication point t={t!r} s is not the end of the previous "
+                           f"step ({self.time!r} s)")
+        try:
+            self.slave.advance(t, h)
+        except (ValueError, ArithmeticError) as error:  # the model refused; it is unchanged
+            self.phase = STEP_FAILED
+            raise FmiError(f"step at t={t} s discarded: {error}", DISCARD) from None
+        bad = self._non_finite_outputs()
+        if bad:  # cannot happen by construction; never hand out such a value
+            raise FmiError(f"step at t={t} s gave non-finite outputs ({bad})", poison=True)
+        self.time = t + h
+        self.last_good_time = self.time
+        return OK
+
+    def last_successful_time(self) -> float:
+        return self.last_good_time
+
+    def _non_finite_outputs(self) -> str:
+        bad = [v.name for v in self.slave.outputs if v.type == "Real"
+               and not math.isfinite(self.slave.getters[v.name]())]
+        return ", ".join(bad[:5])
+
+    # ----- values -----
+    def _lookup(self, type_: str, vr_address: int, n: int) -> list:
+        refs = (ctypes.c_uint * n).from_address(vr_address)
+        out = []
+        for vr in refs:
+            var = self.variables.get((type_, vr))
+            if var is None:
+                raise FmiError(f"no {type_} variable has value reference {vr}")
+            out.append(var)
+        return out
+
+    def _read(self, type_: str, vr_address: int, n: int) -> list:
+        table = self._lookup(type_, vr_address, n)
+        slave = self.slave
+        if slave.changed and self.phase in (INSTANTIATED, INITIALIZING) and any(
+                v.causality == "output" for v in table):
+            problem = slave.build()  # outputs in initialization mode follow the values
+            if problem:
+                raise FmiError(f"outputs are undefined: {problem}")
+        return [slave.getters[v.name]() if v.causality == "output" else slave.values[v.name]
+                for v in table]
+
+    @_fmi_call(ANY)
+    def get_real(self, vr_address: int, n: int, value_address: int) -> None:
+        values = [float(x) for x in self._read("Real", vr_address, n)]
+        if not all(math.isfinite(x) for x in values):
+            raise FmiError("an output is not finite; refusing to report it")
+        (ctypes.c_double * n).from_address(value_address)[:] = values
+
+    @_fmi_call(ANY)
+    def get_integer(self, vr_address: int, n: int, value_address: int) -> None:
+        (ctypes.c_int * n).from_address(value_address)[:] = [
+            int(x) for x in self._read("Integer", vr_address, n)]
+
+    @_fmi_call(ANY)
+    def get_boolean(self, vr_address: int, n: int, value_address: int) -> None:
+        (ctypes.c_int * n).from_address(value_address)[:] = [
+            int(bool(x)) for x in self._read("Boolean", vr_address, n)]
+
+    @_fmi_call(ANY)
+    def get_string(self, vr_address: int, n: int, value_address: int) -> None:
+        self.strings = [str(x).encode("utf-8") for x in self._read("String", vr_address, n)]
+        (ctypes.c_char_p * n).from_address(value_address)[:] = self.strings
+
+    def _write(self, type_: str, vr_address: int, n: int, values: list) -> None:
+        table = self._lookup(type_, vr_address, n)
+        for var, value in zip(table, values):
+            if var.causality == "output":
+                raise FmiError(f"{var.name} is an output and cannot be set")
+            if var.causality == "parameter" and self.phase == STEPPING:
+                raise FmiError(f"{var.name} is a fixed parameter: set it before "
+                               f"exitInitializationMode (or reset the instance)")
+            problem = var.problem(value)
+            if problem:
+                raise FmiError(problem)
+        slave = self.slave
+        for var, value in zip(table, values):
+            slave.values[var.name] = var.cast(value)
+        if self.phase != STEPPING:
+            slave.changed = True
+
+    @_fmi_call((INSTANTIATED, INITIALIZING, STEPPING))
+    def set_real(self, vr_address: int, n: int, value_address: int) -> None:
+        self._write("Real", vr_address, n, list((ctypes.c_double * n).from_address(value_address)))
+
+    @_fmi_call((INSTANTIATED, INITIALIZING, STEPPING))
+    def set_integer(self, vr_address: int, n: int, value_address: int) -> None:
+        self._write("Integer", vr_address, n, list((ctypes.c_int * n).from_address(value_address)))
+
+    @_fmi_call((INSTANTIATED, INITIALIZING, STEPPING))
+    def set_boolean(self, vr_address: int, n: int, value_address: int) -> None:
+        self._write("Boolean", vr_address, n,
+                    [bool(x) for x in (ctypes.c_int * n).from_address(value_address)])
+
+    @_fmi_call((INSTANTIATED, INITIALIZING, STEPPING))
+    def set_string(self, vr_address: int, n: int, value_address: int) -> None:
+        raw = (ctypes.c_char_p * n).from_address(value_address)
+        if any(x is None for x in raw):
+            raise FmiError("a string value is NULL")
+        try:
+            texts = [x.decode("utf-8") for x in raw]
+        except UnicodeDecodeError:
+            raise FmiError("a string value is not valid UTF-8") from None
+        self._write("String", vr_address, n, texts)
+
+    # ----- FMU state -----
+    def _items(self) -> dict[str, Any]:
+        slave = self.slave
+        items: dict[str, Any] = {"phase": PHASES.index(self.phase), "failure": self.failure,
+                                 "start_time": self.start_time, "time": self.time,
+                                 "last_good_time": self.last_good_time,
+                                 "changed": slave.changed, "has_model": slave.model is not None}
+        for v in slave.inputs + slave.parameters:
+            items[f"value.{v.name}"] = slave.table[v.name].cast(slave.values[v.name])
+        items.update({f"model.{k}": v for k, v in slave.state_items().items()})
+        return items
+
+    def get_state(self) -> Any:
+        try:
+            return fmu_state.encode(self.guid, self._items())
+        except Exception as error:
+            self.log(f"fmi2GetFMUstate: {error}", ERROR)
+            return None
+
+    def _decode(self, address: int, n: int) -> dict[str, Any]:
+        blob = ctypes.string_at(address, n) if n else b""
+        try:
+            items = fmu_state.decode(blob, self.guid, fmu_state.layout_of(self._items()))
+        except fmu_state.StateError as error:
+            raise FmiError(f"state refused, instance unchanged: {error}") from None
+        if not 0 <= items["phase"] < len(PHASES):
+            raise FmiError("state refused, instance unchanged: unknown phase")
+        for v in self.slave.inputs + self.slave.parameters:
+            problem = self.slave.table[v.name].problem(items[f"value.{v.name}"])
+            if problem and items["has_model"]:
+                raise FmiError(f"state refused, instance unchanged: {problem}")
+        return items
+
+    @_fmi_call(LIVE)
+    def check_state(self, address: int, n: int) -> None:
+        self._decode(address, n)
+
+    @_fmi_call(ANY)
+    def set_state(self, address: int, n: int) -> None:
+        items = self._decode(address, n)
+        slave = self.slave
+        old_values, old_model = dict(slave.values), slave.model
+        try:
+            for v in slave.inputs + slave.parameters:
+                slave.values[v.name] = items[f"value.{v.name}"]
+            if items["has_model"]:
+                problem = slave.build()
+                if problem:
+                    raise FmiError(f"state refused, instance unchanged: {problem}")
+                slave.load_state({k[6:]: v for k, v in items.items() if k.startswith("model.")})
+            else:
+                slave.model = None
+        except Exception:
+            slave.values, slave.model = old_values, old_model
+            raise
+        slave.changed = bool(items["changed"])
+        self.phase, self.failure = PHASES[items["phase"]], items["failure"]
+        self.start_time, self.time = items["start_time"], items["time"]
+        self.last_good_time = items["last_good_time"]
+
+
+def _missing_package(error: ImportError, resources: Path) -> str:
+    name = getattr(error, "name", None) or str(error)
+    requirements = resources / "requirements.txt"
+    return (f"the FMU needs the Python package {name!r}, which the host's Python cannot "
+            f"import: install the FMU's requirements into that Python with "
+            f"`python -m pip install -r {requirements}` (or `pythonfmu deploy -f FMU`)")
+
+
+def _slave_class(resources: Path) -> type:
+    module_name = (resources / "slavemodule.txt").read_text().strip()
+    module = importlib.import_module(module_name)
+    for _, cls in inspect.getmembers(module, inspect.isclass):
+        if issubclass(cls, TableSlave) and cls.__module__ == module.__name__:
+            return cls
+    raise RuntimeError(f"{module_name} defines no TableSlave")
+
+
+def _model_guid(resources: Path) -> str:
+    text = (resources.parent / "modelDescription.xml").read_text(encoding="utf-8")
+    found = re.search(r'\bguid="([^"]*)"', text)
+    return found.group(1) if found else ""
+
+
+def instantiate(resources: str, name: str, guid: str, log_address: int, instance_address: int,
+                visible: int, logging_on: int) -> Any:
+    """Called by the binary's fmi2Instantiate: an `Instance`, or None (reason logged)."""
+    logger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
+                              ctypes.c_char_p)(log_address)
+
+    def log(status: int, category: str, message: str) -> None:
+        logger(instance_address, status, category.encode(), message.encode("utf-8", "replace"))
+
+    folder = Path(resources)
+    try:
+        expected = _model_guid(folder)
+        if guid != expected:
+            raise RuntimeError(f"GUID {guid!r} does not match this FMU's {expected!r}")
+        cls = _slave_class(folder)
+        return Instance(lambda: cls(instance_name=name, resources=resources,
+                                    visible=bool(visible)), name, guid, log, bool(logging_on))
+    except ImportError as error:
+        log(ERROR, "logStatusError", f"fmi2Instantiate: {_missing_package(error, folder)}")
+    except Exception as error:
+        log(ERROR, "logStatusError", f"fmi2Instantiate failed: {error}")
+    return None

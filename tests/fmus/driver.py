@@ -13,8 +13,8 @@ from typing import Any
 from cosim.fmu import Component, FmuError
 
 
-def start(spec: dict, name: str = "fmu") -> Component:
-    c = Component(spec["fmu"], name)
+def start(spec: dict, name: str = "fmu", c: Component | None = None) -> Component:
+    c = c or Component(spec["fmu"], name)
     c.instantiate()
     c.setup(0.0)
     c.set({**spec.get("parameters", {}), **spec.get("start_inputs", {})})
@@ -66,17 +66,16 @@ def state(spec: dict) -> dict:
 def bad(spec: dict) -> dict:
     """Run until the FMU refuses; report the failure; then check this process goes on."""
     result: dict[str, Any] = {"failed": None}
-    c = None
+    c = Component(spec["fmu"], "fmu")
     try:
-        c = start(spec)
+        start(spec, c=c)
         result["rows"], _ = run_steps(c, spec["steps"], spec.get("record", []))
     except FmuError as error:
         result["failed"] = {"function": error.function, "status": error.status,
                             "time": error.time, "message": str(error)}
-    if c is not None:
-        result["log"] = list(c.log)
-        result["outputs_after"] = c.get(spec.get("record", [])) if not c.dead else None
-        c.terminate_and_free()
+    result["log"] = list(c.log)
+    result["outputs_after"] = c.get(spec.get("record", [])) if not c.dead else None
+    c.terminate_and_free()
     again = start({"fmu": spec["fmu"]}, "after")  # the host process is alive and well
     run_steps(again, [{"h": 1e-3}], [])
     again.terminate_and_free()
@@ -147,6 +146,67 @@ def libcosim(spec: dict) -> dict:
             return {"rows": rows, "error": "step failed"}
         rows.append(observer.last_real_values(index, reals))
     return {"rows": rows}
+
+
+def tamper(spec: dict) -> dict:
+    """A serialized state with flipped bytes, cut short, or from the other FMU: each is
+    refused, and the instance afterwards steps exactly as it would have without them."""
+    import random
+
+    c = start(spec)
+    run_steps(c, spec["steps"][:10], [])
+    t = 10 * spec["steps"][0]["h"]
+    data = c.serialize_state(c.get_state())
+    foreign = start({"fmu": spec["foreign"]}, "foreign")
+    foreign_data = foreign.serialize_state(foreign.get_state())
+    foreign.terminate_and_free()
+    positions = random.Random(spec.get("seed", 1)).sample(range(len(data)), spec["n_flips"])
+    cases = {f"flip {p}": data[:p] + bytes([data[p] ^ 0x10]) + data[p + 1:] for p in positions}
+    cases |= {"empty": b"", "header only": data[:40], "one byte short": data[:-1],
+              "one byte more": data + b"\0", "other FMU": foreign_data}
+    accepted = []
+    for name, blob in cases.items():
+        try:
+            c.deserialize_state(blob)
+            accepted.append(name)
+        except FmuError as error:
+            if error.status != "error":
+                accepted.append(f"{name}: {error.status}")
+            c.dead = False  # a refused state is an fmi2Error that changes nothing
+    rest = spec["steps"][10:]
+    after, _ = run_steps(c, rest, spec["record"], t)
+    c.set_state(c.deserialize_state(data))
+    again, _ = run_steps(c, rest, spec["record"], t)
+    c.terminate_and_free()
+    return {"accepted": accepted, "cases": len(cases), "after": after, "again": again,
+            "log": list(c.log)[-3:]}
+
+
+def misuse(spec: dict) -> dict:
+    """Calls out of order: each answered fmi2Error (status names per call)."""
+    c = start(spec)
+    h = spec["steps"][0]["h"]
+    statuses: dict[str, str] = {}
+
+    def attempt(name: str, call: Any) -> None:
+        try:
+            call()
+            statuses[name] = "ok"
+        except FmuError as error:
+            statuses[name] = error.status
+        c.dead = False
+
+    run_steps(c, spec["steps"][:3], [])
+    attempt("repeated communication point", lambda: c.do_step(2 * h, h))
+    attempt("skipped ahead to 5 s", lambda: c.do_step(5.0, h))
+    attempt("parameter after initialization", lambda: c.set(spec["parameter"]))
+    attempt("next step on time", lambda: c.do_step(3 * h, h))
+    c._call("terminate")
+    attempt("doStep after terminate", lambda: c.do_step(4 * h, h))
+    attempt("setReal after terminate", lambda: c.set(spec["input"]))
+    attempt("getReal after terminate", lambda: c.get(spec["record"]))
+    c.terminate_and_free()
+    return {"statuses": statuses, "log": list(c.log)}
 
 
 if __name__ == "__main__":

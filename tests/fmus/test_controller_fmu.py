@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,22 +85,29 @@ def test_sampling_every_second_step(controller_fmu, sequence, tmp_path) -> None:
     np.testing.assert_allclose(u[0::2], reference[:-1], rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("parameters, steps, message", [
-    ({}, [{"h": 0.4e-3}], "does not fit the sample time"),
-    ({"Ts": 1e-3}, [{"h": 2e-3}], "does not fit the sample time"),
-    ({}, [{"h": H}, {"h": H, "inputs": {"d_meas[3]": math.nan}}], r"d_meas\[3\] = nan is not finite"),
-    ({}, [{"h": H}, {"h": H, "inputs": {"z_ref": math.inf}}], "z_ref = inf is not finite"),
-    ({"mass": -100.0}, [{"h": H}], "mass must be > 0"),
-    ({"coil_turns": 0.0}, [{"h": H}], "coil_turns must be > 0"),
+@pytest.mark.parametrize("parameters, steps, function, status, message", [
+    ({}, [{"h": 0.4e-3}], "fmi2DoStep", "discard", "does not fit the sample time"),
+    ({"Ts": 1e-3}, [{"h": 2e-3}], "fmi2DoStep", "discard", "does not fit the sample time"),
+    ({}, [{"h": H}, {"h": H, "inputs": {"d_meas[3]": math.nan}}], "fmi2SetReal", "error",
+     r"d_meas\[3\] = nan is not finite"),
+    ({}, [{"h": H}, {"h": H, "inputs": {"z_ref": math.inf}}], "fmi2SetReal", "error",
+     "z_ref = inf is not finite"),
+    ({"mass": -100.0}, [{"h": H}], "fmi2SetReal", "error", "mass = -100.0 is outside its range"),
+    ({"coil_turns": 0.0}, [{"h": H}], "fmi2ExitInitializationMode", "error",
+     "coil_turns must be > 0"),
+    ({"torsion_time_constant": 1e300}, [{"h": H}], "fmi2SetReal", "error",
+     "torsion_time_constant = 1e\\+300 is outside its range"),
 ])
-def test_bad_input_gives_discard_and_a_log_message(controller_fmu, tmp_path, parameters: dict,
-                                                   steps: list, message: str) -> None:
+def test_bad_input_is_refused_where_it_enters(controller_fmu, tmp_path, parameters: dict,
+                                              steps: list, function: str, status: str,
+                                              message: str) -> None:
     result = drive("bad", {"fmu": controller_fmu, "parameters": parameters, "steps": steps,
                            "record": ["u_lev[1]", "u_lev[3]", "u_prop[2]"]}, tmp_path)
-    assert result["failed"]["status"] == "discard"
-    assert any(re.search(message, line) and line.startswith("[error]") for line in result["log"]), \
+    assert (result["failed"]["function"], result["failed"]["status"]) == (function, status)
+    assert any(re.search(message, line) and line.startswith(f"[{status}]") for line in result["log"]), \
         result["log"]
-    assert all(math.isfinite(v) for v in result["outputs_after"].values())  # never a NaN command
+    if result["outputs_after"] is not None:  # readable after a discard: never a NaN command
+        assert all(math.isfinite(v) for v in result["outputs_after"].values())
     assert result["alive"]
 
 
@@ -146,3 +156,20 @@ def test_design_parameters_are_tunable_at_initialization(controller_fmu, sequenc
     ctrl = Controller(ControllerParameters(**params))
     reference = [ctrl.step(u).u_lev[0] for u in sequence[:50]]
     np.testing.assert_allclose([r[0] for r in result["rows"]], reference[1:], rtol=1e-12, atol=1e-12)
+
+
+def test_the_fmu_with_default_parameters_never_imports_python_control(controller_fmu) -> None:
+    """First instance in a fresh process: the bundled design is used; changing a design
+    parameter designs anew (and imports python-control)."""
+    code = f"""
+import sys
+from cosim.fmu import Component
+for name, params in (("a", {{}}), ("b", {{"fast_omega": 20.0}})):
+    c = Component({str(controller_fmu)!r}, name)
+    c.instantiate(); c.setup(0.0); c.set(params); c.exit_initialization()
+    print(name, "control" in sys.modules)
+    c.terminate_and_free()
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, cwd=Path(__file__).resolve().parents[2])
+    assert done.stdout.split() == ["a", "False", "b", "True"], done.stderr[-2000:]

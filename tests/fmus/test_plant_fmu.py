@@ -75,24 +75,28 @@ def test_state_get_set_and_serialize_round_trip(plant_fmu, sequence, tmp_path) -
     assert len(result["first"]) == 80 and result["bytes"] > 1000
 
 
-@pytest.mark.parametrize("parameters, inputs, message", [
-    ({}, {"u_lev[2]": math.nan}, r"u_lev\[2\] must be finite"),
-    ({}, {"payload_mass": math.inf}, "payload_mass must be finite"),
-    ({}, {"comm[1]": 9}, r"comm\[1\] must be an integer 0..5"),
-    ({}, {"payload_mass": 10.0, "payload_x": 3.0}, "off the platform"),
-    ({"body_mass": -50.0}, {}, "body_mass must be > 0"),
-    ({"coil_turns": 0.0}, {}, "coil_turns must be > 0"),
-    ({"initial_condition": "upside-down"}, {}, "initial condition must be one of"),
+@pytest.mark.parametrize("parameters, inputs, function, status, message", [
+    ({}, {"u_lev[2]": math.nan}, "fmi2SetReal", "error", r"u_lev\[2\] = nan is not finite"),
+    ({}, {"payload_mass": math.inf}, "fmi2SetReal", "error", "payload_mass = inf is not finite"),
+    ({}, {"payload_mass": 1e300}, "fmi2SetReal", "error",
+     r"payload_mass = 1e\+300 is outside its range \[0.0, 200.0\]"),
+    ({}, {"comm[1]": 9}, "fmi2SetInteger", "error", r"comm\[1\] = 9 is outside its range"),
+    ({}, {"payload_mass": 10.0, "payload_x": 3.0}, "fmi2DoStep", "discard", "off the platform"),
+    ({"body_mass": -50.0}, {}, "fmi2SetReal", "error", "body_mass = -50.0 is outside its range"),
+    ({"coil_turns": 0.0}, {}, "fmi2ExitInitializationMode", "error", "coil_turns must be > 0"),
+    ({"initial_condition": "upside-down"}, {}, "fmi2ExitInitializationMode", "error",
+     "initial condition must be one of"),
 ])
-def test_bad_input_gives_discard_and_a_log_message(plant_fmu, tmp_path, parameters: dict,
-                                                   inputs: dict, message: str) -> None:
+def test_bad_input_is_refused_where_it_enters(plant_fmu, tmp_path, parameters: dict,
+                                              inputs: dict, function: str, status: str,
+                                              message: str) -> None:
     steps = [{"h": H}] * 3 + [{"h": H, "inputs": inputs}] + [{"h": H}]
     result = drive("bad", {"fmu": plant_fmu, "parameters": parameters, "steps": steps,
                            "record": ["d[1]", "z", "P_total"]}, tmp_path)
-    assert result["failed"]["status"] == "discard"
-    assert result["failed"]["function"] == "fmi2DoStep"
-    assert any(re.search(message, line) and line.startswith("[error]") for line in result["log"])
-    assert all(math.isfinite(v) for v in result["outputs_after"].values())  # no NaN output
+    assert (result["failed"]["function"], result["failed"]["status"]) == (function, status)
+    assert any(re.search(message, line) and line.startswith(f"[{status}]") for line in result["log"])
+    if result["outputs_after"] is not None:  # readable after a discard: never a NaN
+        assert all(math.isfinite(v) for v in result["outputs_after"].values())
     assert result["alive"]
 
 

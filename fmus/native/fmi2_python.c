@@ -1,0 +1,589 @@
+/* FMI 2.0 co-simulation functions of an FMU implemented in Python.
+ *
+ * This is the FMU's binary: every fmi2XXX call becomes one call of a method of the
+ * Python object that `maglev_fmi.instantiate` returns, which answers with an fmi2Status
+ * (the Python side checks values, the state machine and the model). This file only
+ * carries the calls across:
+ *
+ * - Python is borrowed from the host when the host already runs it (fmpy, libcosimpy);
+ *   otherwise (a C host) the libpython named in resources/python.txt is loaded with
+ *   RTLD_GLOBAL and initialized once, with the interpreter's home and site-packages
+ *   recorded there at build time (PYTHONHOME in the environment wins).
+ * - The binary resolves every Python C-API function it uses at run time (dlsym), so it
+ *   loads in any host: no undefined Python symbols at load time.
+ * - Every Python call holds the GIL (PyGILState_Ensure/Release) and owns its references
+ *   exactly once; no Python object outlives the call that made it except the instance.
+ * - Python is never finalized by this library: a process exit tears nothing down that
+ *   threads (BLAS pools, the host's own) may still use. See fmus/README.md.
+ * - FMU states are plain bytes copied into memory this library owns; the Python side
+ *   validates them completely before they touch an instance.
+ *
+ * Memory is allocated with malloc/free: nothing allocated here is handed to the host
+ * for it to free, and the host's callbacks (Python functions under fmpy) would need
+ * the GIL at times the standard does not define.
+ */
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ---- FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h) ---- */
+typedef void* fmi2Component;
+typedef void* fmi2ComponentEnvironment;
+typedef void* fmi2FMUstate;
+typedef unsigned int fmi2ValueReference;
+typedef double fmi2Real;
+typedef int fmi2Integer;
+typedef int fmi2Boolean;
+typedef char fmi2Char;
+typedef const fmi2Char* fmi2String;
+typedef char fmi2Byte;
+typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
+typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime,
+               fmi2Terminated } fmi2StatusKind;
+typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status,
+                                   fmi2String, fmi2String, ...);
+typedef struct {
+    fmi2CallbackLogger logger;
+    void* (*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void*);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* ---- the Python C-API functions used, resolved at run time ---- */
+typedef struct _object PyObject;
+typedef ptrdiff_t Py_ssize_t;
+static struct {
+    int (*IsInitialized)(void);
+    void (*InitializeEx)(int);
+    void* (*EvalSaveThread)(void);
+    int (*GILStateEnsure)(void);
+    void (*GILStateRelease)(int);
+    PyObject* (*ImportModule)(const char*);
+    PyObject* (*GetAttrString)(PyObject*, const char*);
+    PyObject* (*CallMethod)(PyObject*, const char*, const char*, ...);
+    long (*LongAsLong)(PyObject*);
+    double (*FloatAsDouble)(PyObject*);
+    int (*BytesAsStringAndSize)(PyObject*, char**, Py_ssize_t*);
+    void (*DecRef)(PyObject*);
+    PyObject* (*ErrOccurred)(void);
+    void (*ErrClear)(void);
+} py;
+
+static pthread_once_t python_once = PTHREAD_ONCE_INIT;
+static char python_problem[1024] = "";  /* why Python is unusable, or "" */
+static int python_initialized_here = 0;
+
+typedef struct {
+    PyObject* object;  /* the Python instance (maglev_fmi.Instance) */
+    fmi2CallbackLogger logger;
+    fmi2ComponentEnvironment environment;
+    char* name;
+} Instance;
+
+typedef struct {
+    uint32_t magic;
+    size_t size;
+    fmi2Byte data[];
+} State;
+#define STATE_MAGIC 0x4d475354u  /* "MGST" */
+
+/* ---- logging ---- */
+static void log_message(fmi2CallbackLogger logger, fmi2ComponentEnvironment environment,
+                        const char* name, fmi2Status status, const char* category,
+                        const char* message) {
+    if (logger != NULL)
+        logger(environment, name, status, category, "%s", message);
+}
+
+/* called from Python through ctypes: (instance, status, category, message) */
+static void python_log(void* instance, int status, const char* category, const char* message) {
+    Instance* self = (Instance*)instance;
+    if (self != NULL)
+        log_message(self->logger, self->environment, self->name, (fmi2Status)status,
+                    category, message);
+}
+
+/* ---- starting Python ---- */
+static void* resolve(void* library, const char* symbol) {
+    void* f = dlsym(library, symbol);
+    if (f == NULL && python_problem[0] == '\0')
+        snprintf(python_problem, sizeof python_problem,
+                 "the Python C-API function %s is not available", symbol);
+    return f;
+}
+
+static char* read_line(FILE* file, char* buffer, size_t size) {
+    if (fgets(buffer, (int)size, file) == NULL)
+        return NULL;
+    buffer[strcspn(buffer, "\r\n")] = '\0';
+    return buffer;
+}
+
+static char resources_of_first[4096] = "";  /* resources folder whose python.txt is used */
+
+static void start_python(void) {
+    void* library = RTLD_DEFAULT;
+    char path[4096], home[4096];
+    FILE* config = NULL;
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") == NULL) {  /* a host without Python */
+        snprintf(path, sizeof path, "%s/python.txt", resources_of_first);
+        config = fopen(path, "r");
+        if (config == NULL || read_line(config, path, sizeof path) == NULL) {
+            snprintf(python_problem, sizeof python_problem,
+                     "the host has no Python and %s/python.txt (libpython to load) is missing",
+                     resources_of_first);
+            if (config) fclose(config);
+            return;
+        }
+        const char* chosen = getenv("MAGLEV_LIBPYTHON");
+        library = dlopen(chosen ? chosen : path, RTLD_NOW | RTLD_GLOBAL);
+        if (library == NULL) {
+            snprintf(python_problem, sizeof python_problem, "cannot load libpython %s: %s",
+                     chosen ? chosen : path, dlerror());
+            fclose(config);
+            return;
+        }
+    }
+    py.IsInitialized = resolve(library, "Py_IsInitialized");
+    py.InitializeEx = resolve(library, "Py_InitializeEx");
+    py.EvalSaveThread = resolve(library, "PyEval_SaveThread");
+    py.GILStateEnsure = resolve(library, "PyGILState_Ensure");
+    py.GILStateRelease = resolve(library, "PyGILState_Release");
+    py.ImportModule = resolve(library, "PyImport_ImportModule");
+    py.GetAttrString = resolve(library, "PyObject_GetAttrString");
+    py.CallMethod = resolve(library, "PyObject_CallMethod");
+    py.LongAsLong = resolve(library, "PyLong_AsLong");
+    py.FloatAsDouble = resolve(library, "PyFloat_AsDouble");
+    py.BytesAsStringAndSize = resolve(library, "PyBytes_AsStringAndSize");
+    py.DecRef = resolve(library, "Py_DecRef");
+    py.ErrOccurred = resolve(library, "PyErr_Occurred");
+    py.ErrClear = resolve(library, "PyErr_Clear");
+    if (python_problem[0] != '\0') {
+        if (config) fclose(config);
+        return;
+    }
+    if (!py.IsInitialized()) {
+        if (config != NULL && read_line(config, home, sizeof home) != NULL && home[0] != '\0')
+            setenv("PYTHONHOME", home, 0);  /* the user's PYTHONHOME wins */
+        py.InitializeEx(0);  /* no signal handlers: the host owns them */
+        python_initialized_here = 1;
+        PyObject* site = py.ImportModule("site");
+        while (site != NULL && config != NULL && read_line(config, path, sizeof path) != NULL) {
+            if (path[0] == '\0') continue;
+            PyObject* done = py.CallMethod(site, "addsitedir", "(s)", path);
+            if (done) py.DecRef(done);
+        }
+        if (site) py.DecRef(site);
+        if (py.ErrOccurred()) py.ErrClear();
+        py.EvalSaveThread();  /* release the GIL: every call below takes it */
+    }
+    if (config) fclose(config);
+}
+
+/* ---- calling the Python instance ---- */
+static fmi2Status finish(Instance* self, PyObject* result, const char* function) {
+    long status = fmi2Error;
+    if (result == NULL) {
+        py.ErrClear();
+        log_message(self->logger, self->environment, self->name, fmi2Error, "logStatusError",
+                    function);
+    } else {
+        status = py.LongAsLong(result);
+        py.DecRef(result);
+        if (status < fmi2OK || status > fmi2Fatal) {
+            py.ErrClear();
+            status = fmi2Error;
+        }
+    }
+    return (fmi2Status)status;
+}
+
+#define CALL(self, function, format, ...)                                                   \
+    do {                                                                                   \
+        int gil_ = py.GILStateEnsure();                                                    \
+        PyObject* result_ = py.CallMethod((self)->object, function, format, __VA_ARGS__); \
+        fmi2Status status_ = finish((self), result_, "internal error in " function);       \
+        py.GILStateRelease(gil_);                                                          \
+        return status_;                                                                    \
+    } while (0)
+
+#define INSTANCE(c) Instance* self = (Instance*)(c); if (self == NULL) return fmi2Error
+
+static int bad_arrays(Instance* self, const void* vr, size_t nvr, const void* value,
+                      const char* function) {
+    if (nvr > 0 && (vr == NULL || value == NULL)) {
+        char message[256];
+        snprintf(message, sizeof message, "%s: NULL array for %zu values", function, nvr);
+        log_message(self->logger, self->environment, self->name, fmi2Error, "logStatusError",
+                    message);
+        return 1;
+    }
+    return 0;
+}
+
+static int not_supported(Instance* self, const char* function) {
+    char message[256];
+    snprintf(message, sizeof message, "%s is not supported by this FMU (see its "
+             "modelDescription capability flags)", function);
+    log_message(self->logger, self->environment, self->name, fmi2Error, "logStatusError",
+                message);
+    return fmi2Error;
+}
+
+/* ---- inquiry ---- */
+EXPORT const char* fmi2GetTypesPlatform(void) { return "default"; }
+EXPORT const char* fmi2GetVersion(void) { return "2.0"; }
+
+/* ---- life cycle ---- */
+static void decode_uri(const char* uri, char* out, size_t size) {
+    const char* p = uri;
+    if (strncmp(p, "file://", 7) == 0) {
+        p += 7;
+        if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    } else if (strncmp(p, "file:", 5) == 0) {
+        p += 5;
+    }
+    size_t n = 0;
+    while (*p != '\0' && n + 1 < size) {
+        unsigned int byte;
+        if (p[0] == '%' && p[1] != '\0' && p[2] != '\0' && sscanf(p + 1, "%2x", &byte) == 1) {
+            out[n++] = (char)byte;
+            p += 3;
+        } else {
+            out[n++] = *p++;
+        }
+    }
+    out[n] = '\0';
+    while (n > 1 && out[n - 1] == '/') out[--n] = '\0';
+}
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                                     fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                                     const fmi2CallbackFunctions* functions,
+                                     fmi2Boolean visible, fmi2Boolean loggingOn) {
+    fmi2CallbackLogger logger = functions ? functions->logger : NULL;
+    fmi2ComponentEnvironment environment = functions ? functions->componentEnvironment : NULL;
+    const char* name = instanceName ? instanceName : "";
+    char resources[4096];
+    if (fmuType != fmi2CoSimulation || fmuGUID == NULL || fmuResourceLocation == NULL) {
+        log_message(logger, environment, name, fmi2Error, "logStatusError",
+                    "fmi2Instantiate: this FMU is co-simulation only and needs its GUID and "
+                    "resource location");
+        return NULL;
+    }
+    decode_uri(fmuResourceLocation, resources, sizeof resources);
+    if (resources_of_first[0] == '\0')
+        snprintf(resources_of_first, sizeof resources_of_first, "%s", resources);
+    pthread_once(&python_once, start_python);
+    if (python_problem[0] != '\0') {
+        log_message(logger, environment, name, fmi2Error, "logStatusError", python_problem);
+        return NULL;
+    }
+    Instance* self = calloc(1, sizeof(Instance));
+    if (self == NULL) return NULL;
+    self->logger = logger;
+    self->environment = environment;
+    self->name = strdup(name);
+    int gil = py.GILStateEnsure();
+    PyObject* sys = py.ImportModule("sys");
+    PyObject* path = sys ? py.GetAttrString(sys, "path") : NULL;
+    PyObject* inserted = path ? py.CallMethod(path, "insert", "(is)", 0, resources) : NULL;
+    PyObject* module = inserted ? py.ImportModule("maglev_fmi") : NULL;
+    if (module != NULL)
+        self->object = py.CallMethod(module, "instantiate", "(sssKKii)", resources, name,
+                                     fmuGUID, (unsigned long long)(uintptr_t)&python_log,
+                                     (unsigned long long)(uintptr_t)self, (int)visible,
+                                     (int)loggingOn);
+    if (self->object == NULL) py.ErrClear();
+    PyObject* objects[] = {module, inserted, path, sys};
+    for (size_t i = 0; i < sizeof objects / sizeof objects[0]; i++)
+        if (objects[i]) py.DecRef(objects[i]);
+    if (self->object != NULL) {  /* None (no method `alive`): failed, the reason is logged */
+        PyObject* answer = py.CallMethod(self->object, "alive", NULL);
+        long alive = answer ? py.LongAsLong(answer) : 0;
+        if (answer) py.DecRef(answer);
+        if (!alive) {
+            py.ErrClear();
+            py.DecRef(self->object);
+            self->object = NULL;
+        }
+    }
+    py.GILStateRelease(gil);
+    if (self->object == NULL) {
+        if (module == NULL)
+            log_message(logger, environment, name, fmi2Error, "logStatusError",
+                        "fmi2Instantiate: cannot import the FMU's Python module maglev_fmi "
+                        "from its resources (is the FMU's Python environment installed?)");
+        free(self->name);
+        free(self);
+        return NULL;
+    }
+    return self;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c) {
+    Instance* self = (Instance*)c;
+    if (self == NULL) return;
+    int gil = py.GILStateEnsure();
+    PyObject* result = py.CallMethod(self->object, "free", NULL);
+    if (result) py.DecRef(result); else py.ErrClear();
+    py.DecRef(self->object);
+    py.GILStateRelease(gil);
+    free(self->name);
+    free(self);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
+                                      size_t nCategories, const fmi2String categories[]) {
+    INSTANCE(c);
+    (void)nCategories; (void)categories;
+    CALL(self, "set_debug_logging", "(i)", (int)loggingOn);
+}
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                                      fmi2Real tolerance, fmi2Real startTime,
+                                      fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    INSTANCE(c);
+    CALL(self, "setup_experiment", "(iddid)", (int)toleranceDefined, tolerance, startTime,
+         (int)stopTimeDefined, stopTime);
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    INSTANCE(c);
+    CALL(self, "enter_initialization_mode", "()", NULL);
+}
+
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    INSTANCE(c);
+    CALL(self, "exit_initialization_mode", "()", NULL);
+}
+
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
+    INSTANCE(c);
+    CALL(self, "terminate", "()", NULL);
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    INSTANCE(c);
+    CALL(self, "reset", "()", NULL);
+}
+
+/* ---- values: the Python side reads and writes the host's arrays by address ---- */
+#define ADDRESS(p) ((unsigned long long)(uintptr_t)(p))
+#define ACCESS(function, method)                                                          \
+    INSTANCE(c);                                                                          \
+    if (bad_arrays(self, vr, nvr, value, function)) return fmi2Error;                      \
+    if (nvr == 0) return fmi2OK;                                                          \
+    CALL(self, method, "(KnK)", ADDRESS(vr), (Py_ssize_t)nvr, ADDRESS(value))
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                              fmi2Real value[]) { ACCESS("fmi2GetReal", "get_real"); }
+EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 fmi2Integer value[]) { ACCESS("fmi2GetInteger", "get_integer"); }
+EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 fmi2Boolean value[]) { ACCESS("fmi2GetBoolean", "get_boolean"); }
+EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                fmi2String value[]) { ACCESS("fmi2GetString", "get_string"); }
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                              const fmi2Real value[]) { ACCESS("fmi2SetReal", "set_real"); }
+EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 const fmi2Integer value[]) { ACCESS("fmi2SetInteger", "set_integer"); }
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 const fmi2Boolean value[]) { ACCESS("fmi2SetBoolean", "set_boolean"); }
+EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                const fmi2String value[]) { ACCESS("fmi2SetString", "set_string"); }
+
+/* ---- FMU state: bytes owned here, validated by the Python side ---- */
+static State* make_state(const char* data, size_t size) {
+    State* state = malloc(sizeof(State) + size);
+    if (state == NULL) return NULL;
+    state->magic = STATE_MAGIC;
+    state->size = size;
+    memcpy(state->data, data, size);
+    return state;
+}
+
+static State* own_state(Instance* self, fmi2FMUstate s, const char* function) {
+    State* state = (State*)s;
+    if (state == NULL || state->magic != STATE_MAGIC) {
+        char message[256];
+        snprintf(message, sizeof message, "%s: not an FMU state of this FMU", function);
+        log_message(self->logger, self->environment, self->name, fmi2Error, "logStatusError",
+                    message);
+        return NULL;
+    }
+    return state;
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* FMUstate) {
+    INSTANCE(c);
+    if (FMUstate == NULL) return fmi2Error;
+    int gil = py.GILStateEnsure();
+    PyObject* bytes = py.CallMethod(self->object, "get_state", NULL);
+    char* data = NULL;
+    Py_ssize_t size = 0;
+    fmi2Status status = fmi2Error;
+    if (bytes != NULL && py.BytesAsStringAndSize(bytes, &data, &size) == 0) {
+        State* state = make_state(data, (size_t)size);
+        if (state != NULL) {
+            if (*FMUstate != NULL && ((State*)*FMUstate)->magic == STATE_MAGIC)
+                free(*FMUstate);  /* the standard: overwrite a state given back to us */
+            *FMUstate = state;
+            status = fmi2OK;
+        }
+    }
+    if (bytes) py.DecRef(bytes);
+    if (status != fmi2OK) {
+        py.ErrClear();
+        log_message(self->logger, self->environment, self->name, fmi2Error, "logStatusError",
+                    "fmi2GetFMUstate: the instance has no state to take (see the log above)");
+    }
+    py.GILStateRelease(gil);
+    return status;
+}
+
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    INSTANCE(c);
+    State* state = own_state(self, FMUstate, "fmi2SetFMUstate");
+    if (state == NULL) return fmi2Error;
+    CALL(self, "set_state", "(Kn)", ADDRESS(state->data), (Py_ssize_t)state->size);
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* FMUstate) {
+    INSTANCE(c);
+    if (FMUstate == NULL || *FMUstate == NULL) return fmi2OK;
+    State* state = own_state(self, *FMUstate, "fmi2FreeFMUstate");
+    if (state == NULL) return fmi2Error;
+    state->magic = 0;
+    free(state);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate,
+                                             size_t* size) {
+    INSTANCE(c);
+    State* state = own_state(self, FMUstate, "fmi2SerializedFMUstateSize");
+    if (state == NULL || size == NULL) return fmi2Error;
+    *size = state->size;
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                        fmi2Byte serializedState[], size_t size) {
+    INSTANCE(c);
+    State* state = own_state(self, FMUstate, "fmi2SerializeFMUstate");
+    if (state == NULL || serializedState == NULL || size < state->size) return fmi2Error;
+    memcpy(serializedState, state->data, state->size);
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
+                                          size_t size, fmi2FMUstate* FMUstate) {
+    INSTANCE(c);
+    if (FMUstate == NULL || (serializedState == NULL && size > 0)) return fmi2Error;
+    int gil = py.GILStateEnsure();
+    PyObject* result = py.CallMethod(self->object, "check_state", "(Kn)",
+                                     ADDRESS(serializedState), (Py_ssize_t)size);
+    fmi2Status status = finish(self, result, "internal error in check_state");
+    py.GILStateRelease(gil);
+    if (status > fmi2Warning) return status;
+    State* state = make_state(serializedState, size);
+    if (state == NULL) return fmi2Error;
+    *FMUstate = state;
+    return fmi2OK;
+}
+
+/* ---- derivatives: not provided (capability flags say so) ---- */
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
+                                               size_t nu, const fmi2ValueReference z[],
+                                               size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
+    INSTANCE(c);
+    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
+    return not_supported(self, "fmi2GetDirectionalDerivative");
+}
+
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                              size_t nvr, const fmi2Integer order[],
+                                              const fmi2Real value[]) {
+    INSTANCE(c);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return not_supported(self, "fmi2SetRealInputDerivatives");
+}
+
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                               size_t nvr, const fmi2Integer order[],
+                                               fmi2Real value[]) {
+    INSTANCE(c);
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return not_supported(self, "fmi2GetRealOutputDerivatives");
+}
+
+/* ---- stepping ---- */
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                             fmi2Real communicationStepSize,
+                             fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    INSTANCE(c);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    CALL(self, "do_step", "(dd)", currentCommunicationPoint, communicationStepSize);
+}
+
+EXPORT fmi2Status fmi2CancelStep(fmi2Component c) {
+    INSTANCE(c);
+    return not_supported(self, "fmi2CancelStep (doStep never returns fmi2Pending)");
+}
+
+EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status* value) {
+    INSTANCE(c);
+    (void)s; (void)value;
+    return not_supported(self, "fmi2GetStatus (doStep never returns fmi2Pending)");
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real* value) {
+    INSTANCE(c);
+    if (s != fmi2LastSuccessfulTime || value == NULL)
+        return not_supported(self, "fmi2GetRealStatus other than fmi2LastSuccessfulTime");
+    int gil = py.GILStateEnsure();
+    PyObject* result = py.CallMethod(self->object, "last_successful_time", NULL);
+    fmi2Status status = fmi2Error;
+    if (result != NULL) {
+        *value = py.FloatAsDouble(result);
+        py.DecRef(result);
+        status = fmi2OK;
+    }
+    py.ErrClear();
+    py.GILStateRelease(gil);
+    return status;
+}
+
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s,
+                                       fmi2Integer* value) {
+    INSTANCE(c);
+    (void)s; (void)value;
+    return not_supported(self, "fmi2GetIntegerStatus");
+}
+
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s,
+                                       fmi2Boolean* value) {
+    INSTANCE(c);
+    if (s != fmi2Terminated || value == NULL)
+        return not_supported(self, "fmi2GetBooleanStatus other than fmi2Terminated");
+    *value = 0;  /* the FMU never asks to end the simulation */
+    return fmi2OK;
+}
+
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s,
+                                      fmi2String* value) {
+    INSTANCE(c);
+    (void)s; (void)value;
+    return not_supported(self, "fmi2GetStringStatus");
+}

@@ -1,0 +1,68 @@
+"""Both FMUs under a hostile host: refused state blobs, calls out of order, amplifiers
+driven to absurd commands. (The full value matrix is tests/fuzz.)"""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from tests.fmus.conftest import drive
+
+H = 1e-3
+
+
+@pytest.fixture(params=["plant", "controller"])
+def fmus(request, plant_fmu, controller_fmu) -> tuple:
+    """(the FMU under test, the other one, a recorded output, a parameter, an input)"""
+    if request.param == "plant":
+        return plant_fmu, controller_fmu, "z", {"body_mass": 60.0}, {"u_lev[1]": 0.5}
+    return controller_fmu, plant_fmu, "u_lev[1]", {"mass": 90.0}, {"z_ref": 1e-4}
+
+
+def test_tampered_truncated_or_foreign_states_are_refused(fmus, tmp_path) -> None:
+    fmu, other, output, _, _ = fmus
+    result = drive("tamper", {"fmu": fmu, "foreign": str(other), "n_flips": 200, "record": [output],
+                              "steps": [{"h": H}] * 40}, tmp_path)
+    assert result["cases"] == 205
+    assert result["accepted"] == []
+    assert result["after"] == result["again"]  # the refusals left the instance as it was
+
+
+def test_calls_out_of_order_are_errors_that_change_nothing(fmus, tmp_path) -> None:
+    fmu, _, output, parameter, inputs = fmus
+    result = drive("misuse", {"fmu": fmu, "record": [output], "parameter": parameter,
+                              "input": inputs, "steps": [{"h": H}] * 3}, tmp_path)
+    assert result["statuses"] == {
+        "repeated communication point": "error", "skipped ahead to 5 s": "error",
+        "parameter after initialization": "error", "next step on time": "ok",
+        "doStep after terminate": "error", "setReal after terminate": "error",
+        "getReal after terminate": "ok"}  # FMI 2.0: final values are readable
+    assert any("not the end of the previous step" in line for line in result["log"])
+    assert any("fixed parameter" in line for line in result["log"])
+
+
+@pytest.mark.parametrize("magnet_model", ["linear", "nonlinear"])
+def test_absurd_coil_commands_hit_the_stops_not_infinity(plant_fmu, tmp_path,
+                                                         magnet_model: str) -> None:
+    """+-1e6 V, alternating every 0.1 s for 2 s (a controller with a sign error): the
+    converters saturate at their command limit, the magnets stop at the rail and the
+    skids stop the fall; every output stays finite, inside the reachable set."""
+    steps = [{"h": H, "inputs": {f"u_lev[{i}]": (1e6 if (k // 100) % 2 == 0 else -1e6)
+                                 for i in range(1, 5)}} for k in range(2000)]
+    record = ["d[1]", "d[3]", "z", "alpha", "beta", "delta", "v_z", "F_mag[1]", "i_meas[1]",
+              "P_total", "contact"]
+    result = drive("replay", {"fmu": plant_fmu, "parameters": {"magnet_model": magnet_model},
+                              "record": record, "steps": steps}, tmp_path)
+    rows = [dict(zip(record, row)) for row in result["rows"]]
+    assert len(rows) == 2000
+    for row in rows:
+        assert all(math.isfinite(v) for k, v in row.items() if k != "contact"), row
+        assert 0.0 <= row["d[1]"] <= 6e-3 and 0.0 <= row["d[3]"] <= 6e-3
+        # z = 3 mm is the rail, the skids are 3 mm below the operating point; the glide
+        # pads yield under the saturated pull (F/k = 7.9 kN / 5e7 N/m = 0.16 mm static,
+        # about twice that on impact)
+        assert -3.5e-3 <= row["z"] <= 3.5e-3, row
+        assert abs(row["v_z"]) < 5.0 and abs(row["i_meas[1]"]) <= 10.0 + 1e-9
+    at_rail = [r["contact"] for r in rows if r["d[1]"] == 0.0]
+    on_skids = [r["contact"] for r in rows if r["d[1]"] == 6e-3]
+    assert at_rail and on_skids and all(at_rail) and all(on_skids)
