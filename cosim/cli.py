@@ -1,8 +1,23 @@
 """`maglev`: run scenarios, list them, validate FMUs and system, plot results.
 
-Exit codes: 0 success; 1 an FMU (or Ctrl-C) stopped the run (partial results written
-and flagged); 2 bad input (unknown scenario, bad file, bad option), with one line on
-stderr and nothing written.
+Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged);
+2 bad input (unknown scenario, bad file, bad option, unknown variable to plot or record,
+an `--out` folder that cannot be written), with one line on stderr and nothing written;
+130 Ctrl-C.
+
+`run` checks everything it can (options, files, the `--out` folder, the variables to set,
+plot and record) before any FMU is instantiated. A completed run writes
+`STEM.csv`, `STEM.json` and `STEM.png` into the output folder, replacing the previous ones
+(and any `STEM.partial.*`) only once all of them are written. A run that stops early (an
+FMU fails, Ctrl-C) never replaces a complete result: its rows go to `STEM.partial.csv` and
+`STEM.partial.json` (status, `"partial": true`; and `STEM.partial.png` after an FMU
+failure) beside it.
+
+Ctrl-C at any moment exits with 130 and no traceback. Before the FMUs are loaded nothing
+is written; from then on the rows so far (none, during instantiation) are written to
+`STEM.partial.*` with status "interrupted", also when Ctrl-C comes while the result is
+being written or plotted. A second Ctrl-C while the FMUs run stops at once; one while the
+partial result is written leaves nothing of this run.
 """
 from __future__ import annotations
 
@@ -10,18 +25,25 @@ import argparse
 import logging
 import sys
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
-from .master import ConfigurationError, simulate
-from .scenario import ALGORITHMS, ScenarioError, list_scenarios, load_scenario
-from .system import PRODUCT_SYSTEM, SystemFileError, load_system
+# only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
+# handled
+from .scenario import ALGORITHMS, Scenario, ScenarioError, list_scenarios, load_scenario
 
-EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+if TYPE_CHECKING:
+    from .master import RunResult
+
+EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 RESULTS = Path("results")
 
 
 class BadInput(Exception):
     """Reported as one line on stderr with exit code 2."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C: reported as one line on stderr with exit code 130."""
 
 
 def _progress(quiet: bool) -> Any:
@@ -47,29 +69,83 @@ def _parse_params(items: Sequence[str]) -> dict[str, str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .plot import plot_result
-    from .results import load_result, write_result
+    from .results import ResultFolderError, check_folder
+    from .system import PRODUCT_SYSTEM, load_system
 
     scenario = load_scenario(args.scenario)
     system = load_system(args.system or scenario.system or PRODUCT_SYSTEM)
-    result = simulate(system, scenario, overrides=_parse_params(args.param), step=args.step,
-                      stop_time=args.stop, algorithm=args.algorithm,
-                      progress=_progress(args.quiet))
+    overrides = _parse_params(args.param)
     out = Path(args.out) if args.out else RESULTS / scenario.name
-    paths = write_result(result, out, scenario.name)
-    lines = [f"result  {paths['csv']}", f"meta    {paths['json']}"]
-    variables = [v for v in scenario.plot
-                 if all(n in result.names for n in (v if isinstance(v, list) else [v]))]
-    if variables and len(result.data) > 1:
-        png = plot_result(load_result(paths["csv"]), variables, out / f"{scenario.name}.png",
-                          title=scenario.description)
-        lines.append(f"plot    {png}")
-    print("\n".join(lines))
+    try:
+        check_folder(out)
+    except ResultFolderError as error:
+        raise BadInput(f"--out {error}") from None
+    result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario)
+    print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
+                    (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
+    at = result.metadata.get("reached_time")
+    where = f"at t={at:.9g} s" if at is not None else "before the first communication point"
+    if result.status == "interrupted":
+        print(f"maglev: {result.message} ({where.replace('at t=', 'reached t=')}); the rows "
+              f"so far are in {paths['csv']}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if not result.completed:
-        print(f"maglev: run stopped at t={result.metadata['reached_time']} s "
-              f"({result.status}): {result.message}", file=sys.stderr)
+        print(f"maglev: run stopped {where} ({result.status}): {result.message}",
+              file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
+
+
+def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
+              overrides: dict[str, str]) -> RunResult:
+    """The run, with Ctrl-C held while it lasts (a Ctrl-C makes it "interrupted")."""
+    from .master import held_interrupts, simulate
+
+    result: RunResult | None = None
+    late = False
+    try:
+        with held_interrupts() as interrupt:
+            result = simulate(system, scenario, overrides=overrides, step=args.step,
+                              stop_time=args.stop, algorithm=args.algorithm,
+                              plot=list(scenario.plot), progress=_progress(args.quiet))
+    except KeyboardInterrupt:  # pending as the holding ended
+        if result is None:
+            raise
+        late = True
+    if (late or interrupt.requested) and result.status != "interrupted":
+        result = result.interrupted("interrupted by the user after the last step")
+    return result
+
+
+def _plotter(result: RunResult, scenario: Scenario) -> Callable[[Path], Any] | None:
+    """What writes the PNG of the scenario's variables, if there is one to draw."""
+    if not scenario.plot or len(result.data) < 2 or result.status == "interrupted":
+        return None
+
+    def plot(path: Path) -> None:
+        from .plot import plot_result
+        from .results import as_loaded
+
+        plot_result(as_loaded(result), list(scenario.plot), path, title=scenario.description)
+    return plot
+
+
+def _save(result: RunResult, out: Path, scenario: Scenario) -> tuple[RunResult, dict[str, Path]]:
+    """Write the result (and its plot); Ctrl-C meanwhile writes it as interrupted."""
+    from .results import write_result
+
+    try:
+        try:
+            return result, write_result(result, out, scenario.name, _plotter(result, scenario))
+        except KeyboardInterrupt:
+            result = result.interrupted("interrupted by the user while the result was written")
+        try:
+            return result, write_result(result, out, scenario.name)
+        except KeyboardInterrupt:
+            raise Interrupted("interrupted again while the partial result was written; "
+                              "nothing of this run was written") from None
+    except OSError as error:
+        raise BadInput(f"cannot write the result into {out}: {error}") from None
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -82,7 +158,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
     from .fmu import Component
-    from .system import check_connections
+    from .system import PRODUCT_SYSTEM, check_connections, load_system
 
     system = load_system(args.system or PRODUCT_SYSTEM)
     components = {}
@@ -123,9 +199,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .report import make_report
+    from .report import make_report, run_experiment
 
-    return make_report(Path(args.out), quiet=args.quiet)
+    def runner(name: str, model: str) -> RunResult:
+        result = run_experiment(name, model)
+        if result.status == "interrupted":  # Ctrl-C stops the report, not one experiment
+            raise KeyboardInterrupt
+        return result
+    return make_report(Path(args.out), quiet=args.quiet, runner=runner)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -162,6 +243,20 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="maglev: %(message)s")
     args = parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except Interrupted as error:
+        print(f"maglev: {error}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        print("maglev: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from .master import ConfigurationError
+    from .system import SystemFileError
+
     try:
         return args.func(args)
     except (BadInput, ScenarioError, SystemFileError, ConfigurationError) as error:

@@ -18,13 +18,24 @@ value references once, instantiate, initialize, loop, terminate in `finally`.
 - Status: warnings are logged and the run goes on; discard, error or fatal stop the
   run at the last complete communication point, with the FMU's name, the time and its
   last log lines; a failed instance is not called again. The rows so far are kept.
+- Ctrl-C: from loading the FMUs to freeing them, SIGINT is held (`held_interrupts`): it
+  stops the run at the next communication point (or between the initialization calls)
+  with status "interrupted". Python FMUs (pythonfmu) run their code in this interpreter,
+  so a KeyboardInterrupt raised inside one would come back as the FMU's fatal status; a
+  second Ctrl-C still raises at once (a hung FMU), and whatever fails after a Ctrl-C is
+  reported as "interrupted", never blamed on an FMU.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import platform
+import signal
+import sys
+import threading
 import time as clock
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
@@ -60,6 +71,73 @@ class RunResult:
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, self.names.index(name)]
+
+    def interrupted(self, message: str) -> "RunResult":
+        """The same rows, flagged as stopped by the user (e.g. while they were written)."""
+        if self.status == "interrupted":
+            return self
+        if not self.completed:  # keep why it had stopped
+            message += f" (the run had stopped: {self.status}: {self.message})"
+        metadata = {**self.metadata, "status": "interrupted", "message": message}
+        return dataclasses.replace(self, status="interrupted", message=message,
+                                   metadata=metadata)
+
+
+class Interrupt:
+    """What Ctrl-C did while SIGINT was held (see `held_interrupts`)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.escalate = True  # a second Ctrl-C raises at once; off while cleaning up
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.requested and self.escalate:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt here, at a safe point, if Ctrl-C was pressed."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+
+_HELD: list[Interrupt] = []
+
+
+@contextmanager
+def held_interrupts() -> Iterator[Interrupt]:
+    """Hold SIGINT: the first Ctrl-C only sets ``requested`` (see `Interrupt`).
+
+    Nested uses share the outermost holder. Off the main thread, or when the program has
+    its own SIGINT handler, nothing is held and KeyboardInterrupt behaves as usual.
+    """
+    if _HELD:
+        yield _HELD[-1]
+        return
+    interrupt = Interrupt()
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield interrupt
+        return
+    unraisable = sys.unraisablehook
+
+    def swallow(info: Any) -> None:
+        # a KeyboardInterrupt raised in a ctypes callback (the FMU logger) cannot
+        # propagate; ctypes would print it as a traceback
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            interrupt.requested = True
+        else:
+            unraisable(info)
+
+    previous = signal.signal(signal.SIGINT, interrupt.handle)
+    sys.unraisablehook = swallow
+    _HELD.append(interrupt)
+    try:
+        yield interrupt
+    finally:
+        _HELD.pop()
+        signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = unraisable
 
 
 def parse_value(variable: Any, text: Any, where: str) -> Any:
@@ -148,7 +226,7 @@ class _Plan:
         self.names, self.units = ["time"], ["s"]
         picks: dict[tuple[str, str], tuple[list, list]] = {}
         for name in record:
-            comp, var = _split(name, components, "recorded variable")
+            comp, var = _split(name, components, f"recorded variable {name}")
             if var.causality != "output" or var.type not in NUMERIC:
                 raise ConfigurationError(f"recorded variable {name} must be a numeric output")
             type_, index = position[(comp, var.name)]
@@ -161,15 +239,43 @@ class _Plan:
             self.columns.setdefault(comp, {})[type_] = (np.array(cols), np.array(idx))
 
 
+def _check_plot(plot: Any, plan: _Plan, components: dict[str, Component]) -> None:
+    """Every variable to plot (a name, or a list of names for one axis) is recorded."""
+    for entry in plot:
+        for name in entry if isinstance(entry, (list, tuple)) else [entry]:
+            if not isinstance(name, str):
+                raise ConfigurationError(f"plot: {name!r} is not a variable name")
+            if name in plan.names:
+                continue
+            _, var = _split(name, components, f"plot variable {name}")
+            if var.causality != "output" or var.type not in NUMERIC:
+                raise ConfigurationError(f"plot variable {name} is a {var.type} {var.causality}; "
+                                         f"only numeric outputs are recorded")
+            raise ConfigurationError(f"plot variable {name} is not in the record list")
+
+
 def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any] | None = None,
              step: float | None = None, stop_time: float | None = None,
              algorithm: str | None = None, record: list[str] | None = None,
+             plot: list | None = None,
              progress: Callable[[int], Iterator] | None = None) -> RunResult:
     """Run the scenario on the system; never raises for FMU failures (see `status`).
 
     Raises `ConfigurationError` (and `SystemFileError`) before anything runs when the
-    setup is wrong. ``progress(n)`` may wrap the step loop (e.g. a tqdm bar).
+    setup is wrong, including a name in ``plot`` that is not recorded. ``progress(n)``
+    may wrap the step loop (e.g. a tqdm bar). Ctrl-C stops the run with status
+    "interrupted" (see the module docstring).
     """
+    with held_interrupts() as interrupt:
+        return _simulate(system, scenario, interrupt, overrides=overrides, step=step,
+                         stop_time=stop_time, algorithm=algorithm, record=record, plot=plot,
+                         progress=progress)
+
+
+def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
+              overrides: dict[str, Any] | None, step: float | None, stop_time: float | None,
+              algorithm: str | None, record: list[str] | None, plot: list | None,
+              progress: Callable[[int], Iterator] | None) -> RunResult:
     algorithm = algorithm or scenario.algorithm
     if algorithm not in ALGORITHMS:
         raise ConfigurationError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
@@ -182,10 +288,12 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     try:
         for spec in system.components:
             components[spec.name] = Component(spec.source, spec.name)
-    except FmuError as error:
+    except BaseException as error:
         for c in components.values():
             c.terminate_and_free()
-        raise ConfigurationError(str(error)) from None
+        if isinstance(error, FmuError):
+            raise ConfigurationError(str(error)) from None
+        raise
     order = [spec.name for spec in system.components]
     try:
         check_connections(system, components)
@@ -208,7 +316,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
                 f"{c}.{v.name}" for c in order for v in components[c].variables.values()
                 if v.causality == "output" and v.type in NUMERIC]
         plan = _Plan(order, components, system, scenario, record)
-    except Exception:
+        _check_plot(plot or [], plan, components)
+    except BaseException:
         for c in components.values():
             c.terminate_and_free()
         raise
@@ -265,15 +374,20 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             for type_, (cols, idx) in types.items():
                 data[row, cols] = np.asarray(values[comp][type_], dtype=float)[idx]
 
+    check = interrupt.check
+    interrupt.escalate = True
     try:
         for comp in order:
+            check()
             components[comp].instantiate()
         for comp in order:
+            check()
             c = components[comp]
             c.setup(t0, stop)
             c.set(start_values[comp])
         ready: list[str] = []
         for comp in order:
+            check()
             feed(comp, t0, ready)
             components[comp].exit_initialization()
             read(comp)
@@ -284,6 +398,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
         rows = 1
         steps = progress(n_steps) if progress else range(n_steps)
         for k in steps:
+            if interrupt.requested:
+                raise KeyboardInterrupt
             t = t0 + k * h
             if algorithm == "gauss-seidel":
                 for comp in order:
@@ -300,12 +416,15 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             store(k + 1, stop if k + 1 == n_steps else t0 + (k + 1) * h)
             rows = k + 2
     except FmuError as error:
-        status, message = error.status, str(error)
-        log.error("%s", message)
+        if interrupt.requested:  # a second Ctrl-C inside the FMU's code: not its failure
+            status, message = "interrupted", "interrupted by the user"
+        else:
+            status, message = error.status, str(error)
+            log.error("%s", message)
     except KeyboardInterrupt:
         status, message = "interrupted", "interrupted by the user"
-        log.error("%s at t=%s s", message, float(data[max(rows - 1, 0), 0]))
     finally:
+        interrupt.escalate = False
         for c in components.values():
             c.terminate_and_free()
     warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -29,6 +30,20 @@ def plot_result(result: LoadedResult, variables: list, path: Path, title: str = 
             groups.setdefault(result.units.get(v, ""), []).append(v)
     fig, axes = plt.subplots(len(groups), 1, sharex=True, squeeze=False,
                              figsize=(8, 2.2 + 1.8 * len(groups)))
+    tmp = path.with_name(path.stem + ".part.png")
+    try:
+        _draw(result, groups, axes, title, fig)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(tmp, dpi=110)
+        tmp.replace(path)
+    finally:  # also on Ctrl-C: no figure left open, no half-written PNG
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _draw(result: LoadedResult, groups: dict[str, list[str]], axes: Any, title: str,
+          fig: Any) -> None:
     t = result["time"]
     for ax, names in zip(axes[:, 0], groups.values()):
         unit = result.units.get(names[0], "")
@@ -42,9 +57,3 @@ def plot_result(result: LoadedResult, variables: list, path: Path, title: str = 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".part.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path

@@ -1,5 +1,7 @@
 """The `maglev` command: results and plots on success, exit 2 with one line for bad input
-(nothing written), exit 1 with flagged partial results when an FMU stops the run."""
+(nothing written), exit 1 with flagged partial results (STEM.partial.*) when an FMU stops
+the run. Unwritable --out, unknown plot/record variables, reruns and Ctrl-C:
+test_cli_nothing_lost.py."""
 from __future__ import annotations
 
 import json
@@ -74,9 +76,8 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(product_system, tmp_
     assert not out.exists()
 
 
-def test_fmu_failure_mid_run_exits_1_with_flagged_partial_results(product_system,
-                                                                   tmp_path) -> None:
-    text = SHORT + """
+#: a run that an FMU stops at t = 0.04 s (a load off the platform: the plant discards)
+FAILING = SHORT + """
 [[inputs]]
 variable = "plant.payload_mass"
 time = [0.0, 0.04]
@@ -86,15 +87,21 @@ variable = "plant.payload_y"
 time = [0.0]
 value = [3.0]
 """
-    scenario = write_scenario(tmp_path, "failing", text)
+
+
+def test_fmu_failure_mid_run_exits_1_with_flagged_partial_results(product_system,
+                                                                   tmp_path) -> None:
+    scenario = write_scenario(tmp_path, "failing", FAILING)
     done = maglev("run", scenario, "--out", tmp_path / "out")
     assert done.returncode == 1
     assert "plant: fmi2DoStep returned discard at t=0.04 s" in done.stderr
     assert "off the platform" in done.stderr
-    info = json.loads((tmp_path / "out" / "failing.json").read_text())
+    assert "maglev: run stopped at t=0.04 s (discard)" in done.stderr
+    assert not (tmp_path / "out" / "failing.csv").exists()  # only complete runs get STEM.csv
+    info = json.loads((tmp_path / "out" / "failing.partial.json").read_text())
     assert info["partial"] and info["status"] == "discard"
     assert info["reached_time"] == pytest.approx(0.04)
-    result = load_result(tmp_path / "out" / "failing.csv")
+    result = load_result(tmp_path / "out" / "failing.partial.csv")
     assert len(result["time"]) == 41 and np.isfinite(result["plant.z"]).all()
 
 
