@@ -5,11 +5,11 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
-FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py
+FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
 
 SCENARIO ?= feed-2m
 
-.PHONY: install fmus run test bench clean
+.PHONY: install fmus run test bench fuzz exits clean
 
 install: $(INSTALLED)
 
@@ -36,6 +36,15 @@ run: $(INSTALLED) fmus
 
 test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
+
+# the hostile-host matrix: every Real input and parameter x nan/inf/-inf/+-1e300/-1 x
+# before/during initialization and stepping, each case in its own process (not in CI)
+fuzz: $(INSTALLED) fmus
+	$(BIN)/python tests/fuzz/fuzz.py --jobs 2
+
+# 500 process exits per FMU, half from fmpy, half from a C host (not in CI)
+exits: $(INSTALLED) fmus
+	$(BIN)/python tests/fmus/exits.py --n 500
 
 # speed, accuracy and memory side by side with libcosim and simulate_ssp (not in CI)
 bench: $(INSTALLED) fmus

@@ -206,6 +206,29 @@ def memory() -> dict:
                                       for k, v in (("15 s", runs[15.0]), ("60 s", runs[60.0]))}}
 
 
+def instantiation() -> dict:
+    """instantiate + setupExperiment + initialization of each FMU, in a fresh process:
+    the first instance (imports, the controller's design) and the next four (cached)."""
+    out = {}
+    for name in ("MaglevPlant", "MaglevController"):
+        out[name] = in_fresh_process(f"""
+            import json, time
+            from cosim.fmu import Component
+            times = []
+            for k in range(5):
+                start = time.perf_counter()
+                c = Component("fmus/{name}.fmu", f"i{{k}}")
+                c.instantiate()
+                c.setup(0.0)
+                c.exit_initialization()
+                times.append(time.perf_counter() - start)
+                c.terminate_and_free()
+            print(json.dumps({{"first_ms": 1e3 * times[0],
+                              "next_ms": 1e3 * sorted(times[1:])[len(times[1:]) // 2]}}))
+            """)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
@@ -224,7 +247,8 @@ def main() -> None:
              ("breakdown of ours, h = 1 ms", breakdown),
              ("plant step cost (us)", lambda: plant_step_cost(r)),
              ("plant accuracy vs solve_ivp", accuracy),
-             ("memory", memory)]
+             ("memory", memory),
+             ("instantiation", instantiation)]
     for name, fn in steps:
         print(f"... {name}", file=sys.stderr, flush=True)
         results[name] = fn()
@@ -271,6 +295,10 @@ def table(results: dict) -> str:
         rows.append(f"| RSS growth over a {label} run beyond its recorded data "
                     f"({m[label]['data_mb']:.1f} MB) | {m['growth_beyond_data_mb'][label]:.1f} MB"
                     f" | ~0, not growing with run length |")
+    for name, t in results["instantiation"].items():
+        target = "< 200 ms / < 50 ms" if name == "MaglevController" else ""
+        rows.append(f"| {name}: instantiate + initialize, first / next instances in a process | "
+                    f"{t['first_ms']:.0f} ms / {t['next_ms']:.0f} ms | {target} |")
     return "\n".join(rows)
 
 
