@@ -19,6 +19,9 @@ D_MEAS, I_MEAS, SECTOR = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
 SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "lev_on",
            "prop_on", "zero_power")
+#: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
+#: final 1e-13 s remainder), not a step: the controller holds its outputs
+REMAINDER = 1e-6
 #: the layout of Controller.snapshot, for an instance that has no model yet
 EMPTY_SNAPSHOT = {
     "references": np.zeros(4), "x_ref": 0.0, "bad_samples": 0, "landed": False,
@@ -83,8 +86,11 @@ class MaglevController(TableSlave):
     def advance(self, current_time: float, step_size: float) -> None:
         """Sample every Ts (an integer number of steps). Sensor faults the controller
         rides out are logged as warnings. A sample whose commands are not finite (only
-        possible with extreme tuning) is refused and undone."""
+        possible with extreme tuning) is refused and undone. A step below `REMAINDER` Ts
+        (a master's accumulated round-off) takes no sample and holds the outputs."""
         ts = self.model.params.Ts
+        if step_size < REMAINDER * ts:
+            return
         ratio = ts / step_size
         n = round(ratio)
         if n < 1 or abs(ratio - n) > 1e-6 * ratio or (self.steps_per_sample

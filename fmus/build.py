@@ -37,6 +37,11 @@ from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loade
 import controller.interface  # noqa: E402
 import plant.interface  # noqa: E402
 
+#: the inputs the outputs depend on at initialization (besides the parameters): the
+#: plant's initial state depends on the payload only (commands act from the first step
+#: on); the controller's outputs are its first sample of all its inputs
+INITIAL_INPUTS = {"plant": ("payload_mass", "payload_x", "payload_y"), "controller": None}
+
 #: the FMUs: script, bundled package, run-time requirements, interface tables
 COMPONENTS = {
     "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2"], plant.interface),
@@ -72,7 +77,7 @@ def _insert(root: etree._Element, element: etree._Element) -> None:
     root.append(element)
 
 
-def postprocess(model_description: bytes, table: list) -> bytes:
+def postprocess(model_description: bytes, table: list, initial_inputs: tuple | None) -> bytes:
     """Units, descriptions, ModelStructure and DefaultExperiment for a built FMU."""
     root = etree.fromstring(model_description, etree.XMLParser(remove_blank_text=True))
     by_name = {v.name: v for v in table}
@@ -108,9 +113,16 @@ def postprocess(model_description: bytes, table: list) -> bytes:
     listed = etree.SubElement(structure, "Outputs")
     for sv in outputs:  # outputs change only in doStep: no direct feedthrough
         etree.SubElement(listed, "Unknown", index=str(index[sv.get("name")]), dependencies="")
+    # InitialUnknowns with their true dependencies: without them every output depends on
+    # every input, and the connections form an algebraic loop at initialization
+    known = [sv for sv in variables if sv.get("causality") == "parameter"
+             or (sv.get("causality") == "input"
+                 and (initial_inputs is None or sv.get("name") in initial_inputs))]
+    depends = " ".join(str(index[sv.get("name")]) for sv in known)
     initial = etree.SubElement(structure, "InitialUnknowns")
-    for sv in outputs:  # computed at the end of initialization from parameters and inputs
-        etree.SubElement(initial, "Unknown", index=str(index[sv.get("name")]))
+    for sv in outputs:
+        etree.SubElement(initial, "Unknown", index=str(index[sv.get("name")]),
+                         dependencies=depends)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
@@ -172,7 +184,7 @@ def build(name: str, out_dir: Path) -> Path:
                     continue  # pythonfmu's binary: replaced by ours
                 data = src.read(info.filename)
                 if info.filename == "modelDescription.xml":
-                    data = postprocess(data, table)
+                    data = postprocess(data, table, INITIAL_INPUTS[package])
                 dst.writestr(info, data)
             dst.write(binary, f"binaries/linux64/{name}.so")
         problems = validate_fmu(str(final))

@@ -461,7 +461,7 @@ class Instance:
 
 
 def _missing_package(error: ImportError, resources: Path) -> str:
-    name = getattr(error, "name", None) or str(error)
+    name = (getattr(error, "name", None) or str(error)).split(".")[0]
     requirements = resources / "requirements.txt"
     return (f"the FMU needs the Python package {name!r}, which the host's Python cannot "
             f"import: install the FMU's requirements into that Python with "

@@ -209,6 +209,54 @@ def misuse(spec: dict) -> dict:
     return {"statuses": statuses, "log": list(c.log)}
 
 
+def initial_dependencies(spec: dict) -> dict:
+    """For each input: which outputs change at the end of initialization when that input
+    alone is changed in initialization mode (a fresh instance each)."""
+    probe = Component(spec["fmu"], "probe")
+    outputs = [v.name for v in probe.description.modelVariables if v.causality == "output"]
+    probe.terminate_and_free()
+
+    def initial_outputs(name: str, changes: dict) -> dict:
+        c = start({"fmu": spec["fmu"], "start_inputs": {**spec["base"], **changes}}, name)
+        values = c.get(outputs)
+        c.terminate_and_free()
+        return values
+
+    base = initial_outputs("base", {})
+    changed = {}
+    for k, (variable, value) in enumerate(spec["changes"].items()):
+        after = initial_outputs(f"changed{k}", {variable: value})
+        changed[variable] = sorted(n for n in outputs if after[n] != base[n])
+    return {"changed": changed}
+
+
+def float_time(spec: dict) -> dict:
+    """Plant and controller Gauss-Seidel for spec["steps"] steps of h, with the time as
+    an integer count (t = k h) or accumulated in floating point (t += h), optionally
+    ending with a remainder step; the plant's z after every step."""
+    h, n = spec["h"], spec["steps"]
+    plant, ctrl = start({"fmu": spec["plant"]}, "plant"), start({"fmu": spec["controller"]},
+                                                               "controller")
+    links = {name: name for name in spec["plant_to_controller"]}
+    back = {name: name for name in spec["controller_to_plant"]}
+    z, t = [], 0.0
+    times = [k * h for k in range(n)] if not spec["accumulate"] else None
+    steps = [(times[k] if times else None, h) for k in range(n)]
+    if spec.get("remainder"):
+        steps.append((None, spec["remainder"]))
+    for fixed, step in steps:
+        t = fixed if fixed is not None else t
+        plant.do_step(t, step)
+        ctrl.set(plant.get(links))
+        ctrl.do_step(t, step)
+        plant.set(ctrl.get(back))
+        z.append(plant.get(["z"])["z"])
+        t = t + step
+    plant.terminate_and_free()
+    ctrl.terminate_and_free()
+    return {"z": z, "t_end": t, "log": list(plant.log) + list(ctrl.log)}
+
+
 if __name__ == "__main__":
     program, path = sys.argv[1], sys.argv[2]
     with open(path) as f:

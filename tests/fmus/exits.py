@@ -2,7 +2,7 @@
 
 Each run is a fresh process that instantiates one FMU, initializes it, takes 20 steps,
 terminates, frees it and exits: half the runs from fmpy (a Python host), half from
-chost.c (a C host, compiled here with `cc`, started with an empty environment: the
+cosim_host.c (a C host, compiled here with `cc`, started with an empty environment: the
 FMU finds its Python by itself). Counts exits by return code; a negative code is a
 signal (a crash). pythonfmu's own binary crashed in about 3 % of such exits.
 """
@@ -41,17 +41,20 @@ slave.freeInstance()
 
 
 def build_host(folder: Path) -> Path:
-    host = folder / "chost"
-    subprocess.run(["cc", "-O2", "-o", str(host), str(Path(__file__).with_name("chost.c")),
-                    "-ldl"], check=True)
+    host = folder / "cosim_host"
+    subprocess.run(["cc", "-O2", "-o", str(host),
+                    str(Path(__file__).with_name("cosim_host.c")), "-ldl"], check=True)
     return host
 
 
-def unpack(fmu: Path, folder: Path) -> tuple[Path, str]:
+def host_plan(fmu: Path, folder: Path, name: str) -> Path:
+    """Unpack the FMU; a plan for the C host: this FMU alone, 20 steps of 1 ms."""
     with zipfile.ZipFile(fmu) as archive:
         archive.extractall(folder)
     guid = re.search(r'guid="([^"]*)"', (folder / "modelDescription.xml").read_text()).group(1)
-    return folder, guid
+    plan = folder / "plan.txt"
+    plan.write_text(f"fmu 0 {folder} {name} {guid}\nsteps 20 0.001\n")
+    return plan
 
 
 def run_exits(n: int, jobs: int = 2, names: tuple[str, ...] = tuple(FMUS)) -> dict:
@@ -60,10 +63,11 @@ def run_exits(n: int, jobs: int = 2, names: tuple[str, ...] = tuple(FMUS)) -> di
         host = build_host(Path(tmp))
         commands = []
         for name in names:
-            folder, guid = unpack(FMUS[name], Path(tmp) / name)
+            folder = Path(tmp) / name
+            plan = host_plan(FMUS[name], folder, name)
             for k in range(n):
                 if k % 2:
-                    commands.append((name, "c", [str(host), str(folder), name, guid, "20"],
+                    commands.append((name, "c", [str(host), str(plan)],
                                      {"EXIT_RUN": "y" * (k % 97)}))
                 else:
                     commands.append((name, "python", [sys.executable, "-c", PYTHON_HOST,
