@@ -77,8 +77,10 @@ def _insert(root: etree._Element, element: etree._Element) -> None:
     root.append(element)
 
 
-def postprocess(model_description: bytes, table: list, initial_inputs: tuple | None) -> bytes:
-    """Units, descriptions, ModelStructure and DefaultExperiment for a built FMU."""
+def postprocess(model_description: bytes, table: list, initial_inputs: tuple | None = None
+                ) -> bytes:
+    """Units, descriptions, ModelStructure and DefaultExperiment for a built FMU;
+    ``initial_inputs``: the inputs its outputs depend on at initialization (None: all)."""
     root = etree.fromstring(model_description, etree.XMLParser(remove_blank_text=True))
     by_name = {v.name: v for v in table}
     variables = root.find("ModelVariables").findall("ScalarVariable")
