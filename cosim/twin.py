@@ -2,7 +2,7 @@
 
 The same loop the master runs on the FMUs (Gauss-Seidel: plant, then controller on
 the plant's new outputs; or Jacobi: both on the values of the last communication
-point), wired by the interface names of shared/DESIGN.md section 3. It is the
+point), wired by the interface names of plant/interface.py and controller/interface.py. It is the
 reference the FMUs are checked against and the cost floor of the models.
 """
 from __future__ import annotations

@@ -40,6 +40,9 @@ class MaglevPlant(TableSlave):
             return lambda: self.out.contact
         return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
 
+    def outputs_finite(self) -> bool:
+        return bool(np.isfinite(self.out.real).all())
+
     def _inputs(self) -> PlantInputs:
         v = self.values
         return PlantInputs(u_lev=np.array([v[n] for n in U_LEV], dtype=float),

@@ -154,6 +154,12 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
+    def outputs_finite(self) -> bool:
+        """Are all Real outputs finite? Called after every step: override with one
+        vector check where the outputs are held in arrays."""
+        return all(math.isfinite(self.getters[v.name]()) for v in self.outputs
+                   if v.type == "Real")
+
     def state_items(self) -> dict[str, Any]:
         """Everything that changes while stepping, as plain numbers and text."""
         raise NotImplementedError
@@ -310,6 +316,8 @@ class Instance:
         return self.last_good_time
 
     def _non_finite_outputs(self) -> str:
+        if self.slave.outputs_finite():
+            return ""
         bad = [v.name for v in self.slave.outputs if v.type == "Real"
                and not math.isfinite(self.slave.getters[v.name]())]
         return ", ".join(bad[:5])
