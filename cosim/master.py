@@ -163,7 +163,9 @@ def parse_value(variable: Any, text: Any, where: str) -> Any:
             raise ValueError
         return str(text)
     except (TypeError, ValueError):
-        raise ConfigurationError(f"{where}: {text!r} is not a valid {variable.type} value") from None
+        described = f" ({variable.description})" if variable.description else ""
+        raise ConfigurationError(f"{where}: {text!r} is not a valid {variable.type} "
+                                 f"value{described}") from None
 
 
 def _split(name: str, components: dict[str, Component], where: str) -> tuple[str, Any]:

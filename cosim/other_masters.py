@@ -88,8 +88,8 @@ def packed(system_path: Path, archive: Path) -> Path:
 def run_fmpy_ssp(system_path: Path, scenario: Scenario, stop_time: float | None = None,
                  scratch: Path | None = None) -> dict[str, Any]:
     """Run in FMPy's simulate_ssp (which ignores the .ssd's parameter bindings, so they
-    are passed as a parameter set, without the String ones it cannot set: the product's
-    are the FMU defaults); scenario inputs are not applied."""
+    are passed as a parameter set, leaving out String values, which it cannot set);
+    scenario inputs are not applied."""
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import Parameter, ParameterSet
 

@@ -11,7 +11,8 @@ A scenario is a TOML file::
     base = "z-step"            # optional: start from another scenario (its keys, merged
                                # parameters) and change what this file says
     [parameters]               # overrides of FMU parameters, "component.variable" = value
-    "plant.magnet_model" = "nonlinear"
+    "plant.magnet_model" = 1   # an Integer choice: 0 = linear, 1 = nonlinear (its
+                               # description in the modelDescription lists the values)
     [[inputs]]                 # time tables for unconnected FMU inputs
     variable = "controller.z_ref"
     time = [0.0, 0.2]          # s, increasing

@@ -12,6 +12,8 @@ from plant.interface import INPUTS, OUTPUTS, parameter_variables
 from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
+#: the Integer parameters that select a name, and their names
+CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 U_LEV, U_PROP, COMM = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("u_lev", "u_prop",
                                                                             "comm"))
 #: the layout of Plant.snapshot, for an instance that has no model yet
@@ -52,7 +54,7 @@ class MaglevPlant(TableSlave):
                            payload_y=v["payload_y"])
 
     def create(self) -> Plant:
-        v = self.values
+        v = {**self.values, **{name: names[self.values[name]] for name, names in CHOICES.items()}}
         params = PlantParameters(**{name: v[name] for name in FIELDS})
         same = self.model is not None and self.model.params == params
         plant = self.model if same else Plant(params)

@@ -16,7 +16,9 @@ from .parameters import PlantParameters
 @dataclass(frozen=True)
 class Variable:
     """One interface variable: FMI name, causality, type, unit, description, start and
-    the declared range (modelDescription min/max; values outside are refused)."""
+    the declared range (modelDescription min/max; values outside are refused). An Integer
+    with ``choices`` selects one of those names by its index (FMI tools and SSP masters
+    all set Integers; several cannot set Strings)."""
 
     name: str
     causality: str  # "input", "output" or "parameter"
@@ -26,6 +28,7 @@ class Variable:
     start: Any = None
     minimum: float | None = None
     maximum: float | None = None
+    choices: tuple[str, ...] | None = None
 
 
 def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
@@ -91,19 +94,27 @@ OUTPUTS = REAL_OUTPUTS + INTEGER_OUTPUTS + BOOLEAN_OUTPUTS
 INITIAL_CONDITIONS = ("levitating", "skids")
 
 
+def choice(name: str, description: str, choices: tuple[str, ...], default: str) -> Variable:
+    """An Integer parameter selecting one of ``choices`` by index, the values documented."""
+    listed = ", ".join(f"{i} = {c}" for i, c in enumerate(choices))
+    return Variable(name, "parameter", "Integer", "", f"{description} ({listed})",
+                    choices.index(default), 0, len(choices) - 1, choices)
+
+
 def parameter_variables(defaults: PlantParameters = PlantParameters()) -> list[Variable]:
     """Every field of the parameter record, plus the initial condition."""
     out = []
     for f in dataclasses.fields(defaults):
-        value = getattr(defaults, f.name)
-        type_ = ("String" if isinstance(value, str) else
-                 "Integer" if isinstance(value, int) else "Real")
+        value, source = getattr(defaults, f.name), f.metadata["source"]
+        if f.metadata["choices"] is not None:
+            out.append(choice(f.name, source, f.metadata["choices"], value))
+            continue
+        type_ = "Integer" if isinstance(value, int) else "Real"
         unit = "" if type_ != "Real" else "1" if f.metadata["unit"] == "-" else f.metadata["unit"]
-        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value,
+        out.append(Variable(f.name, "parameter", type_, unit, source, value,
                             f.metadata["minimum"], f.metadata["maximum"]))
-    out.append(Variable("initial_condition", "parameter", "String", "",
-                        "'levitating' at the operating point or resting on the 'skids'",
-                        "levitating"))
+    out.append(choice("initial_condition", "the state at initialization: at the operating point "
+                      "or resting on the skids", INITIAL_CONDITIONS, "levitating"))
     out.append(Variable("initial_x", "parameter", "Real", "m", "initial feed position", 0.0,
                         -1e4, 1e4))
     out.append(Variable("initial_speed", "parameter", "Real", "m/s", "initial feed speed "

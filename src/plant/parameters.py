@@ -22,12 +22,18 @@ class ParameterError(ValueError):
 
 
 def param(default: Any, unit: str, source: str, *, minimum: float | None = None,
-          exclusive: bool = True, maximum: float | None = None) -> Any:
+          exclusive: bool = True, maximum: float | None = None,
+          choices: tuple[str, ...] | None = None) -> Any:
     """Dataclass field with unit, source and the bounds checked by ``validate`` (the
-    lower one exclusive unless said otherwise, the upper one inclusive)."""
+    lower one exclusive unless said otherwise, the upper one inclusive); a field with
+    ``choices`` takes one of those names (an Integer, their index, in the FMU)."""
     return field(default=default, metadata={"unit": unit, "source": source,
                                             "minimum": minimum, "exclusive": exclusive,
-                                            "maximum": maximum})
+                                            "maximum": maximum, "choices": choices})
+
+
+#: the magnet force laws (the FMU's Integer magnet_model is the index)
+MAGNET_MODELS = ("linear", "nonlinear")
 
 
 @dataclass(frozen=True)
@@ -110,7 +116,8 @@ class PlantParameters:
                                    minimum=0.0, exclusive=False)
     magnet_model: str = param(
         "linear", "-", "paper: 'linear' is eq. 5; 'nonlinear' is the reluctance law "
-        "F = k (Theta_pm + Theta)^2 / (d + d_pm)^2 with the same linearization")
+        "F = k (Theta_pm + Theta)^2 / (d + d_pm)^2 with the same linearization",
+        choices=MAGNET_MODELS)
 
     # --- homopolar linear drives (eq. 11) ---
     electrical_period: float = param(
@@ -190,10 +197,11 @@ class PlantParameters:
         """Raise `ParameterError` naming the first field that is not finite or out of range."""
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name == "magnet_model":
-                if value not in ("linear", "nonlinear"):
-                    raise ParameterError(
-                        f"magnet_model must be 'linear' or 'nonlinear', got {value!r}")
+            choices = f.metadata["choices"]
+            if choices is not None:
+                if value not in choices:
+                    raise ParameterError(f"{f.name} must be "
+                                         f"{' or '.join(map(repr, choices))}, got {value!r}")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ParameterError(f"{f.name} must be a number, got {value!r}")

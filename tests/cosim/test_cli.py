@@ -36,7 +36,7 @@ def maglev(*args: str) -> subprocess.CompletedProcess:
 
 def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
     scenario = write_scenario(tmp_path, "short", SHORT)
-    done = maglev("run", scenario, "--out", tmp_path / "out", "--param", "plant.magnet_model=nonlinear")
+    done = maglev("run", scenario, "--out", tmp_path / "out", "--param", "plant.magnet_model=1")
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""  # no progress bar when stderr is not a terminal
     csv, meta, png = (tmp_path / "out" / f"short.{ext}" for ext in ("csv", "json", "png"))
@@ -48,7 +48,7 @@ def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
     assert 0.1e-3 < result["plant.z"][-1] < 0.6e-3  # the 0.5 mm step is under way
     info = json.loads(meta.read_text())
     assert info["status"] == "completed" and not info["partial"]
-    assert info["overrides"] == {"plant.magnet_model": "nonlinear"}
+    assert info["overrides"] == {"plant.magnet_model": "1"}
     assert set(info["fmus"]) == {"plant", "controller"}
     assert info["fmus"]["plant"]["guid"] and info["step"] == 0.001 and info["wall_seconds"] > 0
 
@@ -57,6 +57,8 @@ def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
     (["run", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
     (["run", "{short}", "--param", "plant.body_mas=3"], "plant has no variable 'body_mas'"),
     (["run", "{short}", "--param", "plant.body_mass=heavy"], "'heavy' is not a valid Real value"),
+    (["run", "{short}", "--param", "plant.magnet_model=nonlinear"],
+     "(0 = linear, 1 = nonlinear)"),  # the error lists the choices
     (["run", "{short}", "--param", "nonsense"], "expected component.name=value"),
     (["run", "{short}", "--step", "0.0003"], "does not divide the run"),
     (["run", "{broken}"], "not valid TOML"),

@@ -17,7 +17,7 @@ def test_every_shipped_scenario_loads() -> None:
 def test_nonlinear_variant_inherits_its_base() -> None:
     base, variant = load_scenario("z-step"), load_scenario("z-step-nonlinear")
     assert variant.inputs == base.inputs and variant.stop_time == base.stop_time
-    assert variant.parameters == {**base.parameters, "plant.magnet_model": "nonlinear"}
+    assert variant.parameters == {**base.parameters, "plant.magnet_model": 1}
 
 
 @pytest.mark.parametrize("interpolation, t, value", [

@@ -48,7 +48,7 @@ def as_fmi(inputs: PlantInputs) -> dict:
     return values
 
 
-PARAMS = {"magnet_model": "nonlinear", "initial_condition": "skids"}
+PARAMS = {"magnet_model": 1, "initial_condition": 1}  # nonlinear, on the skids
 
 
 @pytest.fixture(scope="module")
@@ -84,8 +84,8 @@ def test_state_get_set_and_serialize_round_trip(plant_fmu, sequence, tmp_path) -
     ({}, {"payload_mass": 10.0, "payload_x": 3.0}, "fmi2DoStep", "discard", "off the platform"),
     ({"body_mass": -50.0}, {}, "fmi2SetReal", "error", "body_mass = -50.0 is outside its range"),
     ({"coil_turns": 0.0}, {}, "fmi2ExitInitializationMode", "error", "coil_turns must be > 0"),
-    ({"initial_condition": "upside-down"}, {}, "fmi2ExitInitializationMode", "error",
-     "initial condition must be one of"),
+    ({"initial_condition": 2}, {}, "fmi2SetInteger", "error",
+     r"initial_condition = 2 is outside its range \[0, 1\]"),
 ])
 def test_bad_input_is_refused_where_it_enters(plant_fmu, tmp_path, parameters: dict,
                                               inputs: dict, function: str, status: str,

@@ -41,9 +41,9 @@ def test_calls_out_of_order_are_errors_that_change_nothing(fmus, tmp_path) -> No
     assert any("fixed parameter" in line for line in result["log"])
 
 
-@pytest.mark.parametrize("magnet_model", ["linear", "nonlinear"])
+@pytest.mark.parametrize("magnet_model", [0, 1])  # linear, nonlinear
 def test_absurd_coil_commands_hit_the_stops_not_infinity(plant_fmu, tmp_path,
-                                                         magnet_model: str) -> None:
+                                                         magnet_model: int) -> None:
     """+-1e6 V, alternating every 0.1 s for 2 s (a controller with a sign error): the
     converters saturate at their command limit, the magnets stop at the rail and the
     skids stop the fall; every output stays finite, inside the reachable set."""
