@@ -1,12 +1,18 @@
-"""The same system and scenario in other masters: OSP libcosim and FMPy's simulate_ssp.
+"""The same system and scenario in other masters: OSP libcosim, Ecos and FMPy's simulate_ssp.
 
-    python -m cosim.other_masters libcosim SCENARIO --out run.npz [--stop T] [--record ...]
+    python -m cosim.other_masters {libcosim,ecos} SCENARIO --out run.npz [--stop T]
+                                  [--record ...]
 
 libcosim reads the system folder unchanged (`CosimExecution.from_ssp_file`, parameter
 bindings applied, Jacobi fixed-step); scenario parameters become initial values and
 scenario inputs are applied before each step with an override manipulator, which is
-what our master does at t_k. libcosim aborts the process on an exception during
-initialization, so callers that must survive run this module as a subprocess.
+what our master does at t_k. Ecos (pip `ecospy`, a C++ engine) reads the system folder
+zipped unchanged as an .ssp; scenario values are set through its Python API before
+initialization and before each step. Ecos needs `libtbb.so.12`, which the pip package
+`tbb` puts into the environment's lib/ folder, outside the loader's search path: it is
+loaded first. libcosim aborts the process on an exception during initialization and
+Ecos segfaults on a missing library, so callers that must survive run this module as a
+subprocess.
 """
 from __future__ import annotations
 
@@ -76,6 +82,66 @@ def run_libcosim(system_path: Path, scenario: Scenario, record: list[str],
             clock.perf_counter() - started, "steps": len(rows) - 1}
 
 
+def run_ecos(system_path: Path, scenario: Scenario, record: list[str],
+             stop_time: float | None = None, scratch: Path | None = None) -> dict[str, Any]:
+    """Run in Ecos; rows of the recorded Real outputs at t0 and after each step."""
+    import ctypes
+    import sys
+    import tempfile
+
+    tbb = Path(sys.prefix) / "lib" / "libtbb.so.12"
+    if tbb.is_file():
+        ctypes.CDLL(str(tbb), mode=ctypes.RTLD_GLOBAL)
+    from ecospy import EcosLib, EcosSimulation
+
+    EcosLib.set_log_level("warn")
+    stop = scenario.stop_time if stop_time is None else stop_time
+    n = int(round((stop - scenario.start_time) / scenario.step))
+    folder = Path(scratch or tempfile.mkdtemp(prefix="maglev-ecos-"))
+    started = clock.perf_counter()
+    simulation = EcosSimulation(step_size=scenario.step,
+                                ssp_path=str(packed(system_path, folder / "system.ssp")))
+    variables = {f"{c.name}.{v.name}": v.type for spec in [load_system(system_path)]
+                 for c in spec.components for v in _model_variables(c.source)}
+
+    def assign(name: str, value: Any) -> None:
+        identifier = name.replace(".", "::", 1)
+        kind = variables[name]
+        if kind == "Real":
+            simulation.set_real(identifier, float(value))
+        elif kind == "Boolean":
+            simulation.set_bool(identifier, bool(value))
+        elif kind in ("Integer", "Enumeration"):
+            simulation.set_integer(identifier, int(value))
+        else:
+            simulation.set_string(identifier, str(value))
+
+    try:
+        for name, value in scenario.parameters.items():
+            assign(name, value)
+        for table in scenario.inputs:
+            assign(table.variable, table.at(scenario.start_time))
+        simulation.init(start_time=scenario.start_time)
+        identifiers = [name.replace(".", "::", 1) for name in record]
+        rows = [[simulation.get_real(i) for i in identifiers]]
+        for k in range(n):
+            t = scenario.start_time + k * scenario.step
+            for table in scenario.inputs:
+                assign(table.variable, table.at(t))
+            simulation.step(1)
+            rows.append([simulation.get_real(i) for i in identifiers])
+    finally:
+        simulation.terminate()
+    return {"rows": np.array(rows), "names": record, "wall_seconds":
+            clock.perf_counter() - started, "steps": len(rows) - 1}
+
+
+def _model_variables(fmu: Path) -> list[Any]:
+    from fmpy import read_model_description
+
+    return read_model_description(str(fmu)).modelVariables
+
+
 def packed(system_path: Path, archive: Path) -> Path:
     """The system folder as an .ssp archive (what fmpy's simulate_ssp reads)."""
     with zipfile.ZipFile(archive, "w") as z:
@@ -124,7 +190,7 @@ def _ssp_type(value: str) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("master", choices=["libcosim"])
+    parser.add_argument("master", choices=["libcosim", "ecos"])
     parser.add_argument("scenario")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--stop", type=float)
@@ -132,7 +198,8 @@ def main() -> None:
     parser.add_argument("--record", nargs="+", default=["plant.d[1]", "plant.d[2]",
                                                         "plant.d[3]", "plant.d[4]"])
     args = parser.parse_args()
-    out = run_libcosim(args.system, load_scenario(args.scenario), args.record, args.stop)
+    run = {"libcosim": run_libcosim, "ecos": run_ecos}[args.master]
+    out = run(args.system, load_scenario(args.scenario), args.record, args.stop)
     np.savez(args.out, rows=out["rows"], names=np.array(out["names"]),
              wall_seconds=out["wall_seconds"])
 

@@ -2,13 +2,18 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
 
 from cosim.master import simulate
+from cosim.other_masters import packed
 from cosim.scenario import load_scenario
 from cosim.system import load_system
 from tests.cosim.conftest import write_scenario
@@ -16,21 +21,38 @@ from tests.cosim.conftest import write_scenario
 GAPS = [f"plant.d[{i}]" for i in range(1, 5)]
 
 
-def test_same_system_in_libcosim_gives_the_same_gaps(product_system, tmp_path) -> None:
-    """The 2 m feed move (drives, rail joints) for 1.5 s: ours with Jacobi vs libcosim."""
-    out = tmp_path / "libcosim.npz"
-    done = subprocess.run([sys.executable, "-m", "cosim.other_masters", "libcosim", "feed-2m",
+def run_other_master(master: str, tmp_path: Path) -> np.ndarray:
+    """The 2 m feed move (drives, rail joints) for 1.5 s in another master, as a process."""
+    out = tmp_path / f"{master}.npz"
+    done = subprocess.run([sys.executable, "-m", "cosim.other_masters", master, "feed-2m",
                            "--stop", "1.5", "--out", str(out)], capture_output=True, text=True,
                           timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    theirs = np.load(out)["rows"][1:]
+    return np.load(out)["rows"]
+
+
+@pytest.fixture(scope="module")
+def ours_jacobi(product_system) -> Any:
     ours = simulate(load_system(product_system), load_scenario("feed-2m"), stop_time=1.5,
                     algorithm="jacobi", record=GAPS + ["plant.x"])
     assert ours.completed
-    assert theirs.shape == (1500, 4)
-    np.testing.assert_allclose(theirs, ours.data[1:, 1:5], rtol=0, atol=1e-9)
     assert ours.column("plant.x")[-1] > 0.3  # it did move
     assert np.ptp(ours.data[:, 1:5]) > 1e-6  # and the gaps did move
+    return ours
+
+
+def test_same_system_in_libcosim_gives_the_same_gaps(ours_jacobi, tmp_path) -> None:
+    theirs = run_other_master("libcosim", tmp_path)[1:]  # its first row is not observed
+    assert theirs.shape == (1500, 4)
+    np.testing.assert_allclose(theirs, ours_jacobi.data[1:, 1:5], rtol=0, atol=1e-9)
+
+
+def test_same_system_zipped_in_ecos_gives_the_same_gaps(ours_jacobi, tmp_path) -> None:
+    """Ecos steps in floating-point time (t = 0.10000000000000007 after 100 steps), which
+    the FMUs accept (round-off tolerance); it then equals our Jacobi master."""
+    theirs = run_other_master("ecos", tmp_path)
+    assert theirs.shape == (1501, 4)
+    np.testing.assert_allclose(theirs, ours_jacobi.data[:, 1:5], rtol=0, atol=1e-12)
 
 
 BUILD_REPLAY = """
@@ -93,3 +115,40 @@ step = 0.001
     assert swapped.completed, swapped.message
     np.testing.assert_allclose(swapped.data[:, 1:], original.data[:, 1:5], rtol=0, atol=1e-15)
     assert original.data[-1, 1] > 3.9e-3  # the recorded run did step by 1 mm
+
+
+def test_ecos_command_line_runs_the_zipped_system_from_an_empty_environment(
+        product_system, tmp_path) -> None:
+    """Ecos's own executable, with nothing of Python in its environment (only the loader
+    path to libtbb and Ecos's libraries): the FMUs find their Python from
+    resources/python.txt. Its CSV (6 decimals) equals our Jacobi run to rounding."""
+    spec = importlib.util.find_spec("ecospy")  # not imported: it needs libtbb loaded first
+    binaries = Path(spec.origin).parent / "binaries"
+    executable = tmp_path / "ecos"
+    shutil.copy(binaries / "ecos", executable)  # pip installs it without the exec bit
+    executable.chmod(0o755)
+    archive = packed(product_system, tmp_path / "system.ssp")
+    library_path = f"{Path(sys.prefix) / 'lib'}:{binaries}"
+    done = subprocess.run([str(executable), "simulate", "--path", str(archive), "--stopTime",
+                           "0.5", "--stepSize", "0.001", "--logLevel", "warn"],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                          env={"LD_LIBRARY_PATH": library_path})
+    assert done.returncode == 0, (done.stdout + done.stderr)[-2000:]
+    assert "error" not in (done.stdout + done.stderr).lower()
+    with open(tmp_path / "system.csv", newline="") as f:
+        rows = list(csv.reader(f, skipinitialspace=True))
+    header = [name.removesuffix("[REAL]") for name in rows[0]]
+    commands = [f"controller.u_lev[{i}]" for i in range(1, 5)]
+    columns = [header.index(name.replace(".", "::")) for name in commands]
+    times = np.array([float(row[1]) for row in rows[1:]])
+    theirs = np.array([[float(row[c]) for c in columns] for row in rows[1:]])
+    scenario = load_scenario(write_scenario(tmp_path, "plain", """
+description = "the system as it is"
+stop_time = 0.5
+step = 0.001
+"""))
+    ours = simulate(load_system(product_system), scenario, algorithm="jacobi", record=commands)
+    n = len(times)  # its floating-point clock stops at 0.4999...: 500 rows, t0 included
+    assert n >= 500 and np.allclose(times, ours.data[:n, 0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(theirs, ours.data[:n, 1:], rtol=0, atol=5.1e-7)
+    assert np.ptp(ours.data[:n, 1:]) > 1e-3  # the rail joints move the commands
