@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
-FMU_TOOLS := fmus/build.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
+FMU_TOOLS := fmus/build.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
 
 SCENARIO ?= feed-2m
 

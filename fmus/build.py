@@ -3,8 +3,9 @@ modelDescription.
 
     python fmus/build.py [--out fmus]
 
-Each FMU bundles its `src/` package, `maglev_fmi.py` and `fmu_state.py` in resources/
-with a requirements.txt of the third-party packages it needs at run time, and
+Each FMU bundles in resources/ its `src/` package, `maglev_boot.py` (which loads that
+code as the FMU's own, apart from whatever the host imported), `maglev_fmi.py` and
+`fmu_state.py`, with a requirements.txt of the third-party packages it needs at run time, and
 python.txt: the libpython, home and site-packages of the building interpreter, which
 the binary uses in a host that has no Python of its own. pythonfmu's builder writes
 the modelDescription from the slave class; its binary is replaced by ours,
@@ -163,7 +164,7 @@ def build(name: str, out_dir: Path) -> Path:
         stage = Path(tmp)
         shutil.copytree(ROOT / "src" / package, stage / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
-        glue = ["maglev_fmi.py", "fmu_state.py"]
+        glue = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py"]
         for file in glue:
             shutil.copy(FMUS / file, stage / file)
         (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")

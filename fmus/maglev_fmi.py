@@ -43,7 +43,6 @@ Two layers, bundled into both FMUs (same code, one module name):
 from __future__ import annotations
 
 import ctypes
-import importlib
 import inspect
 import math
 import re
@@ -468,21 +467,11 @@ class Instance:
         self.last_good_time = items["last_good_time"]
 
 
-def _missing_package(error: ImportError, resources: Path) -> str:
-    name = (getattr(error, "name", None) or str(error)).split(".")[0]
-    requirements = resources / "requirements.txt"
-    return (f"the FMU needs the Python package {name!r}, which the host's Python cannot "
-            f"import: install the FMU's requirements into that Python with "
-            f"`python -m pip install -r {requirements}` (or `pythonfmu deploy -f FMU`)")
-
-
-def _slave_class(resources: Path) -> type:
-    module_name = (resources / "slavemodule.txt").read_text().strip()
-    module = importlib.import_module(module_name)
+def _slave_class(module: Any) -> type:
     for _, cls in inspect.getmembers(module, inspect.isclass):
         if issubclass(cls, TableSlave) and cls.__module__ == module.__name__:
             return cls
-    raise RuntimeError(f"{module_name} defines no TableSlave")
+    raise RuntimeError(f"{module.__name__} defines no TableSlave")
 
 
 def _model_guid(resources: Path) -> str:
@@ -492,8 +481,9 @@ def _model_guid(resources: Path) -> str:
 
 
 def instantiate(resources: str, name: str, guid: str, log_address: int, instance_address: int,
-                visible: int, logging_on: int) -> Any:
-    """Called by the binary's fmi2Instantiate: an `Instance`, or None (reason logged)."""
+                visible: int, logging_on: int, slave_module: Any) -> Any:
+    """Called through maglev_boot by the binary's fmi2Instantiate: an `Instance` of the
+    slave class of ``slave_module``, or None (reason logged)."""
     logger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
                               ctypes.c_char_p)(log_address)
 
@@ -505,11 +495,9 @@ def instantiate(resources: str, name: str, guid: str, log_address: int, instance
         expected = _model_guid(folder)
         if guid != expected:
             raise RuntimeError(f"GUID {guid!r} does not match this FMU's {expected!r}")
-        cls = _slave_class(folder)
+        cls = _slave_class(slave_module)
         return Instance(lambda: cls(instance_name=name, resources=resources,
                                     visible=bool(visible)), name, guid, log, bool(logging_on))
-    except ImportError as error:
-        log(ERROR, "logStatusError", f"fmi2Instantiate: {_missing_package(error, folder)}")
     except Exception as error:
         log(ERROR, "logStatusError", f"fmi2Instantiate failed: {error}")
     return None

@@ -294,17 +294,20 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     self->environment = environment;
     self->name = strdup(name);
     int gil = py.GILStateEnsure();
-    PyObject* sys = py.ImportModule("sys");
-    PyObject* path = sys ? py.GetAttrString(sys, "path") : NULL;
-    PyObject* inserted = path ? py.CallMethod(path, "insert", "(is)", 0, resources) : NULL;
-    PyObject* module = inserted ? py.ImportModule("maglev_fmi") : NULL;
-    if (module != NULL)
-        self->object = py.CallMethod(module, "instantiate", "(sssKKii)", resources, name,
+    /* maglev_boot.py runs by path: it loads the FMU's own code (see its docstring) */
+    char boot_path[sizeof resources + 32];
+    snprintf(boot_path, sizeof boot_path, "%s/maglev_boot.py", resources);
+    PyObject* runpy = py.ImportModule("runpy");
+    PyObject* boot = runpy ? py.CallMethod(runpy, "run_path", "(s)", boot_path) : NULL;
+    PyObject* function = boot ? py.CallMethod(boot, "get", "(s)", "instantiate") : NULL;
+    PyObject* module = function;  /* non-NULL: the FMU's Python code could be started */
+    if (function != NULL)
+        self->object = py.CallMethod(function, "__call__", "(sssKKii)", resources, name,
                                      fmuGUID, (unsigned long long)(uintptr_t)&python_log,
                                      (unsigned long long)(uintptr_t)self, (int)visible,
                                      (int)loggingOn);
     if (self->object == NULL) py.ErrClear();
-    PyObject* objects[] = {module, inserted, path, sys};
+    PyObject* objects[] = {function, boot, runpy};
     for (size_t i = 0; i < sizeof objects / sizeof objects[0]; i++)
         if (objects[i]) py.DecRef(objects[i]);
     if (self->object != NULL) {  /* None (no method `alive`): failed, the reason is logged */
@@ -321,8 +324,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     if (self->object == NULL) {
         if (module == NULL)
             log_message(logger, environment, name, fmi2Error, "logStatusError",
-                        "fmi2Instantiate: cannot import the FMU's Python module maglev_fmi "
-                        "from its resources (is the FMU's Python environment installed?)");
+                        "fmi2Instantiate: cannot run the FMU's resources/maglev_boot.py "
+                        "(is the FMU unpacked completely, and is its Python complete?)");
         free(self->name);
         free(self);
         return NULL;

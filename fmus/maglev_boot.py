@@ -1,0 +1,99 @@
+"""The first Python an FMU runs: its own bundled code, whatever the host has imported.
+
+The binary runs this file (`runpy.run_path`, so it has no module name a host could
+shadow) and calls `instantiate`. The FMU's modules (`maglev_fmi`, `fmu_state`, the slave
+module, the `plant` or `controller` package) have plain top-level names, and one process
+holds one `sys.modules`: without care, a second build of the same FMU, or a host with a
+module of its own named `plant`, would silently run code other than the FMU's.
+
+So the bundled modules of one build are imported once, in a window in which those
+names are taken out of `sys.modules` and the FMU's resources are first on `sys.path`;
+afterwards the host's entries are put back and the build's modules are kept under a
+private name, `_maglev_fmu_<digest of the bundled files>.<name>`. The modules bind what
+they import at import time (none imports its own code lazily), so they keep running
+their own build's code. Instances of one build share its modules (instantiation stays
+cheap); two builds, or a build and the host, share nothing but third-party packages.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import importlib
+import sys
+import types
+from pathlib import Path
+from typing import Any
+
+ERROR = 3  # fmi2Error
+
+
+def _digest(resources: Path) -> str:
+    files = sorted(p for p in resources.rglob("*") if p.is_file() and p.suffix != ".pyc")
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.relative_to(resources).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _bundled_names(resources: Path) -> set[str]:
+    """Top-level module names of the bundled code: .py files and packages."""
+    return ({p.stem for p in resources.glob("*.py")}
+            | {p.name for p in resources.iterdir() if (p / "__init__.py").is_file()})
+
+
+def load(resources: Path) -> dict[str, types.ModuleType]:
+    """maglev_fmi and the slave module of the build in ``resources`` (imported once)."""
+    private = f"_maglev_fmu_{_digest(resources)}"
+    package = sys.modules.get(private)
+    if package is None:
+        slave_name = (resources / "slavemodule.txt").read_text().strip()
+        names = _bundled_names(resources)
+        ours = lambda key: key.partition(".")[0] in names  # noqa: E731
+        hosts = {key: module for key, module in sys.modules.items() if ours(key)}
+        for key in hosts:
+            del sys.modules[key]
+        sys.path.insert(0, str(resources))
+        try:
+            modules = {"maglev_fmi": importlib.import_module("maglev_fmi"),
+                       "slave": importlib.import_module(slave_name)}
+            imported = {key: module for key, module in sys.modules.items() if ours(key)}
+        finally:
+            sys.path.remove(str(resources))
+            for key in [key for key in sys.modules if ours(key)]:
+                del sys.modules[key]
+            sys.modules.update(hosts)
+        package = types.ModuleType(private, f"the bundled code of the FMU in {resources}")
+        package.modules = modules
+        sys.modules[private] = package
+        for key, module in imported.items():
+            sys.modules[f"{private}.{key}"] = module
+    return package.modules
+
+
+def missing_package(error: ImportError, resources: Path) -> str:
+    """What to tell a user whose Python lacks a package the FMU needs."""
+    name = (getattr(error, "name", None) or str(error)).split(".")[0]
+    requirements = resources / "requirements.txt"
+    return (f"the FMU needs the Python package {name!r}, which the host's Python cannot "
+            f"import: install the FMU's requirements into that Python with "
+            f"`python -m pip install -r {requirements}` (or `pythonfmu deploy -f FMU`)")
+
+
+def instantiate(resources: str, name: str, guid: str, log_address: int,
+                instance_address: int, visible: int, logging_on: int) -> Any:
+    """Called by the binary's fmi2Instantiate: an `Instance`, or None (reason logged)."""
+    folder = Path(resources)
+    try:
+        modules = load(folder)
+    except Exception as error:
+        text = (missing_package(error, folder) if isinstance(error, ImportError)
+                else f"cannot load the FMU's Python code: {error}")
+        logger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
+                                  ctypes.c_char_p)(log_address)
+        logger(instance_address, ERROR, b"logStatusError",
+               f"fmi2Instantiate: {text}".encode("utf-8", "replace"))
+        return None
+    return modules["maglev_fmi"].instantiate(resources, name, guid, log_address,
+                                             instance_address, visible, logging_on,
+                                             modules["slave"])
