@@ -209,6 +209,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     return make_report(Path(args.out), quiet=args.quiet, runner=runner)
 
 
+def cmd_fmu_env(args: argparse.Namespace) -> int:
+    from .fmu_env import exports
+
+    try:
+        print(exports(), end="")
+    except FileNotFoundError as error:
+        raise BadInput(str(error)) from None
+    return EXIT_OK
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)")
@@ -237,6 +247,9 @@ def parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default="report")
     report.add_argument("--quiet", action="store_true")
     report.set_defaults(func=cmd_report)
+    env = sub.add_parser("fmu-env", help="print the environment (export lines) a host "
+                         "without Python needs to run the FMUs with this Python")
+    env.set_defaults(func=cmd_fmu_env)
     return p
 
 

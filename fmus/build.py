@@ -19,10 +19,8 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import site
 import subprocess
 import sys
-import sysconfig
 import tempfile
 import zipfile
 from pathlib import Path
@@ -36,6 +34,7 @@ sys.path[:0] = [str(ROOT / "src"), str(FMUS)]
 from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loaded)
 
 import controller.interface  # noqa: E402
+from cosim.fmu_env import python_txt  # noqa: E402
 import plant.interface  # noqa: E402
 
 #: the inputs the outputs depend on at initialization (besides the parameters): the
@@ -144,16 +143,6 @@ def compile_binary(target: Path) -> None:
                          f"$CC) is needed to build the FMUs") from None
 
 
-def python_config() -> str:
-    """python.txt: libpython, home, then site-packages folders of this interpreter."""
-    library = Path(sysconfig.get_config_var("LIBDIR") or "") / (
-        sysconfig.get_config_var("LDLIBRARY") or "")
-    sites = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"],
-             *site.getsitepackages()]
-    unique = list(dict.fromkeys(sites))
-    return "\n".join([str(library), sys.base_prefix, *unique]) + "\n"
-
-
 def build(name: str, out_dir: Path) -> Path:
     """Build, post-process and validate one FMU; return its path."""
     from fmpy.validation import validate_fmu
@@ -168,7 +157,7 @@ def build(name: str, out_dir: Path) -> Path:
         for file in glue:
             shutil.copy(FMUS / file, stage / file)
         (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")
-        (stage / "python.txt").write_text(python_config())
+        (stage / "python.txt").write_text(python_txt())
         if package == "controller":  # instances with the default parameters skip the design
             from controller import ControllerParameters, store
             store.write(stage / "designs.json", [ControllerParameters()])
@@ -188,8 +177,10 @@ def build(name: str, out_dir: Path) -> Path:
                 data = src.read(info.filename)
                 if info.filename == "modelDescription.xml":
                     data = postprocess(data, table, INITIAL_INPUTS[package])
+                    guid = etree.fromstring(data).get("guid")
                 dst.writestr(info, data)
             dst.write(binary, f"binaries/linux64/{name}.so")
+            dst.writestr("resources/guid.txt", guid + "\n")  # checked at instantiation
         problems = validate_fmu(str(final))
         if problems:
             raise SystemExit(f"{name}.fmu does not validate:\n" + "\n".join(problems))

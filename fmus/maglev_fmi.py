@@ -45,7 +45,6 @@ from __future__ import annotations
 import ctypes
 import inspect
 import math
-import re
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -475,9 +474,9 @@ def _slave_class(module: Any) -> type:
 
 
 def _model_guid(resources: Path) -> str:
-    text = (resources.parent / "modelDescription.xml").read_text(encoding="utf-8")
-    found = re.search(r'\bguid="([^"]*)"', text)
-    return found.group(1) if found else ""
+    """The build's GUID, from resources/ (hosts such as FMPy's simulate_fmu unpack only
+    binaries/ and resources/, not the modelDescription)."""
+    return (resources / "guid.txt").read_text(encoding="utf-8").strip()
 
 
 def instantiate(resources: str, name: str, guid: str, log_address: int, instance_address: int,

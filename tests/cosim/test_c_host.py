@@ -1,11 +1,15 @@
 """The product system under a C host of our own (tests/fmus/cosim_host.c, built with cc,
-started with an empty environment): Gauss-Seidel in C equals our master bit for bit."""
+started with an empty environment): Gauss-Seidel in C equals our master bit for bit,
+also for FMUs built elsewhere, with the environment `maglev fmu-env` prints."""
 from __future__ import annotations
 
 import re
+import shlex
 import subprocess
+import sys
 import zipfile
 from pathlib import Path
+from typing import Any
 
 from fmpy import read_model_description
 
@@ -25,8 +29,9 @@ step = 0.001
 TYPES = {"Real": "R", "Integer": "I", "Boolean": "B"}
 
 
-def test_a_c_host_running_both_fmus_equals_our_master_bitwise(product_system,
-                                                              tmp_path) -> None:
+def c_host_run(tmp_path: Path, python_txt: str | None = None) -> tuple[Any, Path, Path]:
+    """Our master's run of SCENARIO, the C host and its plan (FMUs unpacked into
+    tmp_path; with ``python_txt``, that replaces the FMUs' resources/python.txt)."""
     system = load_system(PRODUCT_SYSTEM)
     scenario = load_scenario(write_scenario(tmp_path, "cz", SCENARIO))
     ours = simulate(system, scenario, record=["plant.z", "plant.d[1]", "plant.i_meas[3]"])
@@ -41,6 +46,8 @@ def test_a_c_host_running_both_fmus_equals_our_master_bitwise(product_system,
         folder = tmp_path / spec.name
         with zipfile.ZipFile(spec.source) as archive:
             archive.extractall(folder)
+        if python_txt is not None:
+            (folder / "resources" / "python.txt").write_text(python_txt)
         md = read_model_description(str(spec.source))
         refs[spec.name] = {v.name: v for v in md.modelVariables}
         guid = re.search(r'guid="([^"]*)"', (folder / "modelDescription.xml").read_text())[1]
@@ -56,15 +63,43 @@ def test_a_c_host_running_both_fmus_equals_our_master_bitwise(product_system,
                      f"{start.valueReference} {end.valueReference}")
     for name in ("z", "d[1]", "i_meas[3]"):
         lines.append(f"record {refs['plant'][name].valueReference}")
-    n = len(ours.data) - 1
-    lines.append(f"steps {n} {ours.metadata['step']!r}")
+    lines.append(f"steps {len(ours.data) - 1} {ours.metadata['step']!r}")
     plan = tmp_path / "plan.txt"
     plan.write_text("\n".join(lines) + "\n")
+    return ours, host, plan
 
-    done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
-                          env={})
+
+def assert_equal_to_ours(done: subprocess.CompletedProcess, ours: Any) -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     theirs = [[float(x) for x in row.split()] for row in done.stdout.splitlines()]
-    assert len(theirs) == n
+    assert len(theirs) == len(ours.data) - 1
     assert theirs == ours.data[1:, 1:].tolist()
     assert max(abs(r[0]) for r in theirs) > 1e-4  # the z step really moved the vehicle
+
+
+def test_a_c_host_running_both_fmus_equals_our_master_bitwise(product_system,
+                                                              tmp_path) -> None:
+    ours, host, plan = c_host_run(tmp_path)
+    done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
+                          env={})
+    assert_equal_to_ours(done, ours)
+
+
+def test_fmus_built_elsewhere_run_with_the_environment_fmu_env_prints(product_system,
+                                                                      tmp_path) -> None:
+    """python.txt names a Python this machine does not have: the host fails with that
+    reason; with `maglev fmu-env`'s variables it runs, equal to our master."""
+    elsewhere = "/opt/elsewhere/lib/libpython3.99.so\n/opt/elsewhere\n/opt/elsewhere/site\n"
+    ours, host, plan = c_host_run(tmp_path, python_txt=elsewhere)
+    failed = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                            timeout=300, env={})
+    assert failed.returncode != 0
+    assert "cannot load libpython /opt/elsewhere/lib/libpython3.99.so" in failed.stderr
+
+    printed = subprocess.run([sys.executable, "-m", "cosim.cli", "fmu-env"], check=True,
+                             capture_output=True, text=True).stdout
+    env = dict(shlex.split(line)[1].split("=", 1) for line in printed.splitlines())
+    assert set(env) == {"MAGLEV_LIBPYTHON", "PYTHONHOME", "PYTHONPATH"}
+    done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
+                          env=env)
+    assert_equal_to_ours(done, ours)

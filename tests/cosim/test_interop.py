@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import os
 import shutil
 import subprocess
 import sys
@@ -152,3 +153,80 @@ step = 0.001
     assert n >= 500 and np.allclose(times, ours.data[:n, 0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(theirs, ours.data[:n, 1:], rtol=0, atol=5.1e-7)
     assert np.ptp(ours.data[:n, 1:]) > 1e-3  # the rail joints move the commands
+
+
+def omsimulator() -> str | None:
+    return os.environ.get("OMSIMULATOR") or shutil.which("OMSimulator")
+
+
+@pytest.mark.skipif(omsimulator() is None,
+                    reason="no OMSimulator executable on PATH or in $OMSIMULATOR")
+def test_omsimulator_command_line_runs_the_zipped_system(product_system, tmp_path) -> None:
+    """The product .ssd zipped unchanged, from OMSimulator's command line: no error line,
+    and its fixed-step master (Jacobi) equals ours within the precision of its CSV."""
+    archive = packed(product_system, tmp_path / "system.ssp")
+    done = subprocess.run([omsimulator(), str(archive), "--mode=cs", "--stopTime=2",
+                           "--stepSize=0.001", "--resultFile=result.csv",
+                           f"--tempDir={tmp_path / 'oms'}"], capture_output=True, text=True,
+                          timeout=900, cwd=tmp_path)
+    output = done.stdout + done.stderr
+    assert done.returncode == 0, output[-3000:]
+    assert not [line for line in output.splitlines() if line.lstrip().startswith("error")]
+    with open(tmp_path / "result.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    header = [name.strip() for name in rows[0]]
+    columns = [next(i for i, name in enumerate(header) if name.endswith(f".{gap}"))
+               for gap in GAPS]
+    by_step = {round(float(row[0]) / 0.001): [float(row[c]) for c in columns]
+               for row in rows[1:]}  # the last row of a time (after any event iteration)
+    scenario = load_scenario(write_scenario(tmp_path, "plain", """
+description = "the system as it is"
+stop_time = 2.0
+step = 0.001
+"""))
+    ours = simulate(load_system(product_system), scenario, algorithm="jacobi", record=GAPS)
+    assert ours.completed, ours.message
+    steps = sorted(k for k in by_step if 0 <= k < len(ours.data))
+    assert steps[-1] == 2000
+    theirs = np.array([by_step[k] for k in steps])
+    np.testing.assert_allclose(theirs, ours.data[steps, 1:], rtol=1e-9, atol=1e-12)
+
+
+def test_fmpy_simulate_ssp_runs_the_system_and_converges_to_ours(product_system,
+                                                                 tmp_path) -> None:
+    """FMPy's simulate_ssp (fmpy 0.3.x) starts every connection at 0, not at the FMUs'
+    initial outputs: the controller's first samples see zero gaps and command the -10 V
+    limit. The vehicle rides that out and joins our Jacobi run."""
+    from cosim.other_masters import run_fmpy_ssp
+
+    scenario = load_scenario(write_scenario(tmp_path, "plain", """
+description = "the system as it is"
+stop_time = 1.0
+step = 0.001
+"""))
+    theirs = run_fmpy_ssp(product_system, scenario, scratch=tmp_path)["result"]
+    ours = simulate(load_system(product_system), scenario, algorithm="jacobi",
+                    record=["controller.u_lev[1]", "plant.d_meas[1]"])
+    assert len(theirs) == 1000 and theirs["plant.u_lev[1]"][0] == -10.0  # the zero start
+    assert ours.data[1, 1] > -1.0
+    # its row k holds the values after step k, our row k + 1
+    np.testing.assert_allclose(theirs["plant.u_lev[1]"][-100:], ours.data[-100:, 1], atol=1e-4)
+    np.testing.assert_allclose(theirs["controller.d_meas[1]"][-100:], ours.data[-100:, 2],
+                               atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["MaglevPlant", "MaglevController"])
+def test_fmpy_simulate_fmu_runs_each_fmu_alone(name: str) -> None:
+    """`fmpy simulate FMU` (and FMPy's GUI): each FMU alone, its DefaultExperiment, its
+    inputs at their start values; every output finite, the gaps physical."""
+    from fmpy import simulate_fmu
+
+    from tests.cosim.conftest import ROOT
+
+    result = simulate_fmu(str(ROOT / "fmus" / f"{name}.fmu"), stop_time=0.5)
+    assert len(result) >= 500 and result["time"][-1] == pytest.approx(0.5)
+    numeric = [n for n in result.dtype.names if result[n].dtype.kind == "f"]
+    assert numeric and all(np.isfinite(result[n]).all() for n in numeric)
+    if name == "MaglevPlant":  # no coil command: the magnets' equilibrium is unstable
+        gap = result["d[1]"]
+        assert ((0.0 <= gap) & (gap <= 6e-3)).all() and np.ptp(gap) > 1e-4
