@@ -45,6 +45,7 @@ from __future__ import annotations
 import ctypes
 import inspect
 import math
+import sys
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -71,6 +72,18 @@ def _variability(causality: str, type_: str) -> Fmi2Variability:
     return Fmi2Variability.continuous if type_ == "Real" else Fmi2Variability.discrete
 
 
+class _AnyValue:
+    """Compares as <= and >= to anything: the bounds of a variable without a range."""
+
+    def __le__(self, other: Any) -> bool:
+        return True
+
+    __ge__ = __le__
+
+
+_ANY_VALUE = _AnyValue()
+
+
 class Spec:
     """What the FMI layer checks of one variable: causality, type and declared range."""
 
@@ -81,18 +94,35 @@ class Spec:
         self.minimum = getattr(v, "minimum", None)
         self.maximum = getattr(v, "maximum", None)
         self.cast = self.CAST[v.type]
+        if v.type in ("Real", "Integer"):  # a value passes if low <= value <= high (not
+            # NaN, and a Real must be finite, so an open bound is the largest float)
+            self.low = -sys.float_info.max if self.minimum is None else self.minimum
+            self.high = sys.float_info.max if self.maximum is None else self.maximum
+        else:  # Booleans and Strings: no range (compare as equal to themselves)
+            self.low = self.high = _ANY_VALUE
 
     def problem(self, value: Any) -> str:
         """'' if ``value`` may be set, else why not (naming variable, value and range)."""
         if self.type == "Real" and not math.isfinite(value):
             return f"{self.name} = {value!r} is not finite"
         if self.type in ("Real", "Integer"):
-            low = -math.inf if self.minimum is None else self.minimum
-            high = math.inf if self.maximum is None else self.maximum
-            if not low <= value <= high:
+            if not self.low <= value <= self.high:
                 return (f"{self.name} = {value!r} is outside its range "
                         f"[{self.minimum}, {self.maximum}]")
         return ""
+
+
+class Access:
+    """What a get or set of one array of value references needs, worked out once:
+    per variable its getter (outputs) or value name, and its bounds and cast (setters)."""
+
+    def __init__(self, specs: list[Spec], getters: dict[str, Callable[[], Any]]) -> None:
+        self.specs = specs
+        self.outputs = any(v.causality == "output" for v in specs)
+        self.parameters = any(v.causality == "parameter" for v in specs)
+        self.reads = [(getters[v.name] if v.causality == "output" else None, v.name)
+                      for v in specs]
+        self.writes = [(v.low, v.high, v.name) for v in specs]
 
 
 class TableSlave(Fmi2Slave):
@@ -229,6 +259,7 @@ class Instance:
         self.start_time = 0.0
         self.time = 0.0  # end of the last step
         self.last_good_time = 0.0
+        self.plans: dict[tuple[str, bytes], Access] = {}
         self.variables: dict[tuple[str, int], Any] = {}
         for vr, var in self.slave.vars.items():
             self.variables[(type(var).__name__, vr)] = self.slave.table[var.name]
@@ -321,31 +352,37 @@ class Instance:
         return ", ".join(bad[:5])
 
     # ----- values -----
-    def _lookup(self, type_: str, vr_address: int, n: int) -> list:
-        refs = (ctypes.c_uint * n).from_address(vr_address)
-        out = []
-        for vr in refs:
-            var = self.variables.get((type_, vr))
-            if var is None:
-                raise FmiError(f"no {type_} variable has value reference {vr}")
-            out.append(var)
-        return out
+    def _plan(self, type_: str, vr_address: int, n: int) -> Access:
+        """The `Access` of these value references (built once per distinct array: a
+        master sends the same few arrays every step)."""
+        key = (type_, ctypes.string_at(vr_address, 4 * n) if n else b"")
+        plan = self.plans.get(key)
+        if plan is None:
+            specs = []
+            for vr in (ctypes.c_uint * n).from_address(vr_address):
+                var = self.variables.get((type_, vr))
+                if var is None:
+                    raise FmiError(f"no {type_} variable has value reference {vr}")
+                specs.append(var)
+            if len(self.plans) > 256:  # a host that never repeats an array
+                self.plans.clear()
+            plan = self.plans[key] = Access(specs, self.slave.getters)
+        return plan
 
     def _read(self, type_: str, vr_address: int, n: int) -> list:
-        table = self._lookup(type_, vr_address, n)
+        plan = self._plan(type_, vr_address, n)
         slave = self.slave
-        if slave.changed and self.phase in (INSTANTIATED, INITIALIZING) and any(
-                v.causality == "output" for v in table):
+        if plan.outputs and slave.changed and self.phase in (INSTANTIATED, INITIALIZING):
             problem = slave.build()  # outputs in initialization mode follow the values
             if problem:
                 raise FmiError(f"outputs are undefined: {problem}")
-        return [slave.getters[v.name]() if v.causality == "output" else slave.values[v.name]
-                for v in table]
+        values = slave.values
+        return [get() if get is not None else values[name] for get, name in plan.reads]
 
     @_fmi_call(ANY)
     def get_real(self, vr_address: int, n: int, value_address: int) -> None:
         values = [float(x) for x in self._read("Real", vr_address, n)]
-        if not all(math.isfinite(x) for x in values):
+        if not math.isfinite(math.fsum(values)) and not all(map(math.isfinite, values)):
             raise FmiError("an output is not finite; refusing to report it")
         (ctypes.c_double * n).from_address(value_address)[:] = values
 
@@ -365,21 +402,24 @@ class Instance:
         (ctypes.c_char_p * n).from_address(value_address)[:] = self.strings
 
     def _write(self, type_: str, vr_address: int, n: int, values: list) -> None:
-        table = self._lookup(type_, vr_address, n)
-        for var, value in zip(table, values):
-            if var.causality == "output":
-                raise FmiError(f"{var.name} is an output and cannot be set")
-            if var.causality == "parameter" and self.phase == STEPPING:
-                raise FmiError(f"{var.name} is a fixed parameter: set it before "
-                               f"exitInitializationMode (or reset the instance)")
-            problem = var.problem(value)
-            if problem:
+        plan = self._plan(type_, vr_address, n)
+        if plan.outputs or (plan.parameters and self.phase == STEPPING):
+            for var in plan.specs:
+                if var.causality == "output":
+                    raise FmiError(f"{var.name} is an output and cannot be set")
+                if var.causality == "parameter" and self.phase == STEPPING:
+                    raise FmiError(f"{var.name} is a fixed parameter: set it before "
+                                   f"exitInitializationMode (or reset the instance)")
+        for (low, high, _), value in zip(plan.writes, values):
+            if not low <= value <= high:  # also NaN: the Spec says exactly what is wrong
+                problem = next(var.problem(x) for var, x in zip(plan.specs, values)
+                               if var.problem(x))
                 raise FmiError(problem)
-        slave = self.slave
-        for var, value in zip(table, values):
-            slave.values[var.name] = var.cast(value)
+        target = self.slave.values
+        for (_, _, name), value in zip(plan.writes, values):
+            target[name] = value
         if self.phase != STEPPING:
-            slave.changed = True
+            self.slave.changed = True
 
     @_fmi_call((INSTANTIATED, INITIALIZING, STEPPING))
     def set_real(self, vr_address: int, n: int, value_address: int) -> None:
