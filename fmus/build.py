@@ -22,6 +22,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 
@@ -44,7 +45,8 @@ INITIAL_INPUTS = {"plant": ("payload_mass", "payload_x", "payload_y"), "controll
 
 #: the FMUs: script, bundled package, run-time requirements, interface tables
 COMPONENTS = {
-    "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2"], plant.interface),
+    "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2", "numba>=0.60,<0.70"],
+                    plant.interface),
     "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2",
                                         "control>=0.10,<0.11", "threadpoolctl>=3,<4"],
                          controller.interface),
@@ -190,6 +192,23 @@ def build(name: str, out_dir: Path) -> Path:
     return target
 
 
+WARM = """
+import sys
+from cosim.fmu import Component
+c = Component(sys.argv[1], "warm")
+c.instantiate(); c.setup(0.0); c.exit_initialization(); c.do_step(0.0, 1e-3)
+c.terminate_and_free()
+"""
+
+
+def warm(fmu: Path) -> float:
+    """Instantiate and step ``fmu`` once in a fresh process, so that numba compiles its
+    kernels into the persistent cache (maglev_boot.py); the seconds it took."""
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-c", WARM, str(fmu)], check=True)
+    return time.perf_counter() - started
+
+
 def variable_table(name: str) -> str:
     """Markdown list of an FMU's inputs and outputs (the README's interface section);
     the four corners of a quantity share a row."""
@@ -209,13 +228,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=FMUS, help="output folder")
     parser.add_argument("--doc", action="store_true", help="print the variable tables")
+    parser.add_argument("--no-warm", action="store_true",
+                        help="do not run the new FMUs once to compile their kernels")
     parser.add_argument("names", nargs="*", default=list(COMPONENTS), help="FMUs to build")
     args = parser.parse_args()
     for name in args.names:
         if args.doc:
             print(variable_table(name) + "\n")
         else:
-            print(f"built {build(name, args.out)}")
+            built = build(name, args.out)
+            if args.no_warm:
+                print(f"built {built}")
+            else:
+                print(f"built {built} (first instance, compiling into the cache: "
+                      f"{warm(built):.1f} s)")
 
 
 if __name__ == "__main__":

@@ -13,13 +13,23 @@ private name, `_maglev_fmu_<digest of the bundled files>.<name>`. The modules bi
 they import at import time (none imports its own code lazily), so they keep running
 their own build's code. Instances of one build share its modules (instantiation stays
 cheap); two builds, or a build and the host, share nothing but third-party packages.
+
+The modules are imported from a copy of the bundled code in a persistent folder per
+build, `$MAGLEV_CACHE_DIR` (default `$XDG_CACHE_HOME/maglev-cosim` or
+`~/.cache/maglev-cosim`) / `fmu-<digest>`, not from the host's unpack folder, which is
+new for every instance: numba caches the compiled kernels beside their source, so they
+are compiled once per build and machine (`make fmus` does it), not once per process.
+Where that folder cannot be written, the code runs from the unpack folder.
 """
 from __future__ import annotations
 
 import ctypes
 import hashlib
 import importlib
+import os
+import shutil
 import sys
+import tempfile
 import types
 from pathlib import Path
 from typing import Any
@@ -28,7 +38,8 @@ ERROR = 3  # fmi2Error
 
 
 def _digest(resources: Path) -> str:
-    files = sorted(p for p in resources.rglob("*") if p.is_file() and p.suffix != ".pyc")
+    files = sorted(p for p in resources.rglob("*")
+                   if p.is_file() and "__pycache__" not in p.parts)
     digest = hashlib.sha256()
     for path in files:
         digest.update(path.relative_to(resources).as_posix().encode() + b"\0")
@@ -42,28 +53,58 @@ def _bundled_names(resources: Path) -> set[str]:
             | {p.name for p in resources.iterdir() if (p / "__init__.py").is_file()})
 
 
+def cache_root() -> Path:
+    """Where the builds' code and compiled kernels are kept."""
+    if os.environ.get("MAGLEV_CACHE_DIR"):
+        return Path(os.environ["MAGLEV_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "maglev-cosim"
+
+
+def _code_home(resources: Path, digest: str) -> Path:
+    """The persistent copy of the bundled code (made once), or ``resources``."""
+    home = cache_root() / f"fmu-{digest}"
+    if (home / "complete").is_file():
+        return home
+    try:
+        home.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".fmu-{digest}-", dir=home.parent))
+        shutil.copytree(resources, staging, dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        (staging / "complete").write_text("")
+        try:
+            staging.rename(home)
+        except OSError:  # another process was first: use its copy
+            shutil.rmtree(staging, ignore_errors=True)
+    except OSError:
+        return resources
+    return home if (home / "complete").is_file() else resources
+
+
 def load(resources: Path) -> dict[str, types.ModuleType]:
     """maglev_fmi and the slave module of the build in ``resources`` (imported once)."""
-    private = f"_maglev_fmu_{_digest(resources)}"
+    digest = _digest(resources)
+    private = f"_maglev_fmu_{digest}"
     package = sys.modules.get(private)
     if package is None:
         slave_name = (resources / "slavemodule.txt").read_text().strip()
         names = _bundled_names(resources)
+        code = _code_home(resources, digest)
         ours = lambda key: key.partition(".")[0] in names  # noqa: E731
         hosts = {key: module for key, module in sys.modules.items() if ours(key)}
         for key in hosts:
             del sys.modules[key]
-        sys.path.insert(0, str(resources))
+        sys.path.insert(0, str(code))
         try:
             modules = {"maglev_fmi": importlib.import_module("maglev_fmi"),
                        "slave": importlib.import_module(slave_name)}
             imported = {key: module for key, module in sys.modules.items() if ours(key)}
         finally:
-            sys.path.remove(str(resources))
+            sys.path.remove(str(code))
             for key in [key for key in sys.modules if ours(key)]:
                 del sys.modules[key]
             sys.modules.update(hosts)
-        package = types.ModuleType(private, f"the bundled code of the FMU in {resources}")
+        package = types.ModuleType(private, f"the bundled code of the FMU, from {code}")
         package.modules = modules
         sys.modules[private] = package
         for key, module in imported.items():

@@ -16,12 +16,31 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import PlantParameters
 
 SECTOR = np.pi / 3.0  # 60 deg electrical
 REAR = np.array([0.0, 0.0, 1.0, 1.0])  # drives 3 and 4 are the rear drives
+#: cos and sin of the peak angle c * 60 deg of commutation state c = 0..5
+PEAK_COS, PEAK_SIN = np.cos(SECTOR * np.arange(6.0)), np.sin(SECTOR * np.arange(6.0))
 
 
+@kernel
+def drive_thrust(angle: np.ndarray, theta_prop: np.ndarray, cos_c: np.ndarray,
+                 sin_c: np.ndarray, k_peak: float, cogging_scales: np.ndarray, cog1: float,
+                 cog2: float) -> np.ndarray:
+    """Eq. 11 at electrical angles (rad; corners on the last axis), N per drive.
+
+    k_theta,prop = k_peak cos(angle - c 60 deg), with (cos_c, sin_c) of c 60 deg;
+    F_cog = -(A1 sin(angle) + A2 sin(2 angle)), restoring towards angle 0.
+    """
+    sin, cos = np.sin(angle), np.cos(angle)
+    shape = k_peak * (cos * cos_c + sin * sin_c)
+    cogging = -cogging_scales * sin * (cog1 + 2.0 * cog2 * cos)
+    return shape * theta_prop + cogging
+
+
+@kernel
 def sector(angle: np.ndarray) -> np.ndarray:
     """Light-barrier sector 0..5 of an electrical angle (sector k centred on k*60 deg)."""
     return np.floor(angle / SECTOR + 0.5).astype(np.int64) % 6
@@ -44,8 +63,8 @@ class DriveModel:
     @staticmethod
     def commutation(comm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """cos and sin of the peak angle c * 60 deg of commutation states ``comm``."""
-        peak = SECTOR * np.asarray(comm)
-        return np.cos(peak), np.sin(peak)
+        index = np.asarray(comm, dtype=np.int64)
+        return PEAK_COS[index], PEAK_SIN[index]
 
     def thrust(self, x_drive: np.ndarray, theta_prop: np.ndarray,
                commutation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -54,12 +73,7 @@ class DriveModel:
 
     def thrust_at(self, angle: np.ndarray, theta_prop: np.ndarray,
                   commutation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        """Thrust at electrical angles, N per drive.
-
-        k_theta,prop = k_peak cos(angle - c 60 deg) for the `commutation` of state c;
-        F_cog = -(A1 sin(angle) + A2 sin(2 angle)), restoring towards angle 0.
-        """
-        sin, cos = np.sin(angle), np.cos(angle)
-        shape = self.k_peak * (cos * commutation[0] + sin * commutation[1])
-        cogging = -self.cogging_scales * sin * (self.cog1 + 2.0 * self.cog2 * cos)
-        return shape * theta_prop + cogging
+        """Thrust at electrical angles for the `commutation` of state c, N per drive."""
+        return drive_thrust(np.asarray(angle, dtype=float), np.asarray(theta_prop, dtype=float),
+                            commutation[0], commutation[1], self.k_peak, self.cogging_scales,
+                            self.cog1, self.cog2)

@@ -18,8 +18,24 @@ from typing import Callable
 import numpy as np
 from scipy.linalg import expm, matrix_balance
 
+from .compiled import kernel
+
 GAUSS_NODES = 0.5 + np.array([-np.sqrt(15.0) / 10.0, 0.0, np.sqrt(15.0) / 10.0])
 GAUSS_WEIGHTS = np.array([5.0, 8.0, 5.0]) / 18.0  # on [0, 1]
+
+
+@kernel
+def node_states(predictor: np.ndarray, x: np.ndarray, u: np.ndarray, n0: np.ndarray
+                ) -> np.ndarray:
+    """The predicted states (3, n) at the Gauss nodes, from x, u and the force n0 at x."""
+    return (predictor @ np.concatenate((x, u, n0))).reshape(3, x.shape[0])
+
+
+@kernel
+def corrected(corrector: np.ndarray, x: np.ndarray, u: np.ndarray, node_forces: np.ndarray
+              ) -> np.ndarray:
+    """x after the step, from x, u and the forces (3, k) at the Gauss nodes."""
+    return corrector @ np.concatenate((x, u, node_forces.ravel()))
 
 
 def _expm_balanced(z: np.ndarray) -> np.ndarray:
@@ -80,6 +96,5 @@ class ExponentialQuadrature:
         """
         if n0 is None:
             n0 = force(x[None, :])[0]
-        nodes = (self.predictor @ np.concatenate((x, u, n0))).reshape(3, self.n)
-        forces = force(nodes)
-        return self.corrector @ np.concatenate((x, u, forces.ravel()))
+        forces = force(node_states(self.predictor, x, u, n0))
+        return corrected(self.corrector, x, u, np.ascontiguousarray(forces))

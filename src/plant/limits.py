@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import PlantParameters
 
 
@@ -16,17 +17,22 @@ def contact_damping(p: PlantParameters, corner_mass: float) -> float:
     return 2.0 * p.contact_damping_ratio * np.sqrt(p.contact_stiffness * corner_mass)
 
 
-def contact_force(p: PlantParameters, gap: np.ndarray, gap_rate: np.ndarray,
-                  damping: float) -> np.ndarray:
+@kernel
+def contact_forces(gap: np.ndarray, gap_rate: np.ndarray, stiffness: float, damping: float,
+                   skid_gap: float) -> np.ndarray:
     """Net contact force on each corner along the gap-opening direction, N.
 
     Positive: the rail pushes the corner away (gap < 0); negative: the skid
     pushes it back up (gap > skid_gap).
     """
-    rail = np.maximum(-p.contact_stiffness * gap - damping * gap_rate, 0.0)
-    rail = np.where(gap < 0.0, rail, 0.0)
-    over = gap - p.skid_gap
-    skid = np.maximum(p.contact_stiffness * over + damping * gap_rate, 0.0)
-    skid = np.where(over > 0.0, skid, 0.0)
+    rail = np.where(gap < 0.0, np.maximum(-stiffness * gap - damping * gap_rate, 0.0), 0.0)
+    over = gap - skid_gap
+    skid = np.where(over > 0.0, np.maximum(stiffness * over + damping * gap_rate, 0.0), 0.0)
     return rail - skid
 
+
+def contact_force(p: PlantParameters, gap: np.ndarray, gap_rate: np.ndarray,
+                  damping: float) -> np.ndarray:
+    """`contact_forces` with the contact stiffness and skid gap of ``p``, N."""
+    return contact_forces(np.asarray(gap, dtype=float), np.asarray(gap_rate, dtype=float),
+                          p.contact_stiffness, damping, p.skid_gap)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import PlantParameters
 
 LOSS_NAMES = ("P_cu_lev", "P_electronics", "P_fe_lev", "P_cu_prop", "P_fe_prop",
@@ -29,14 +30,32 @@ def iron_drag(p: PlantParameters, speed: float) -> float:
     return iron_drag_coefficient(reference, p.iron_loss_ref_speed) * speed
 
 
+@kernel
+def loss_powers(coil_current: np.ndarray, drive_current: np.ndarray, speed: float,
+                coil_resistance: float, electronics_power: float, iron_loss_magnets_ref: float,
+                drive_phase_resistance: float, iron_loss_drives_ref: float,
+                periphery_power: float, iron_loss_ref_speed: float) -> np.ndarray:
+    """Losses in the order of LOSS_NAMES, W (`power_breakdown` with the numbers)."""
+    v2 = speed * speed / iron_loss_ref_speed ** 2
+    return np.array([coil_resistance * np.dot(coil_current, coil_current), electronics_power,
+                     iron_loss_magnets_ref * v2,
+                     2.0 * drive_phase_resistance * np.dot(drive_current, drive_current),
+                     iron_loss_drives_ref * v2, periphery_power])
+
+
+def loss_constants(p: PlantParameters) -> tuple[float, ...]:
+    """The parameters `loss_powers` takes after the currents and the speed."""
+    return (p.coil_resistance, p.electronics_power, p.iron_loss_magnets_ref,
+            p.drive_phase_resistance, p.iron_loss_drives_ref, p.periphery_power,
+            p.iron_loss_ref_speed)
+
+
 def power_breakdown(p: PlantParameters, coil_current: np.ndarray, drive_current: np.ndarray,
                     speed: float) -> tuple[float, ...]:
     """Losses in the order of LOSS_NAMES, W.
 
     Drive copper counts two conducting phases per drive (six-step commutation).
     """
-    v2 = speed * speed / p.iron_loss_ref_speed ** 2
-    return (p.coil_resistance * float(coil_current @ coil_current), p.electronics_power,
-            p.iron_loss_magnets_ref * v2,
-            2.0 * p.drive_phase_resistance * float(drive_current @ drive_current),
-            p.iron_loss_drives_ref * v2, p.periphery_power)
+    return tuple(loss_powers(np.asarray(coil_current, dtype=float),
+                             np.asarray(drive_current, dtype=float), float(speed),
+                             *loss_constants(p)).tolist())

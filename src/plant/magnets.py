@@ -9,7 +9,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import PlantParameters
+
+
+@kernel
+def reluctance_force(theta: np.ndarray, gap: np.ndarray, k_rel: float, pm_mmf: float,
+                     d_pm: float) -> np.ndarray:
+    """F = k (Theta_pm + Theta)^2 / (d + d_pm)^2, N; a gap below zero (pad deflection in
+    rail contact) counts as zero: the magnet cannot come closer than touching."""
+    mmf = pm_mmf + theta
+    return k_rel * mmf * mmf / (np.maximum(gap, 0.0) + d_pm) ** 2
+
+
+@kernel
+def magnet_beyond_linear(theta: np.ndarray, deviation: np.ndarray, nonlinear: bool, f0: float,
+                         k_theta: float, k_d: float, d0: float, k_rel: float, pm_mmf: float,
+                         d_pm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F of the selected model - F of eq. 5, F of eq. 5) at gap d0 + deviation, N."""
+    linear = f0 + k_theta * theta + k_d * deviation
+    if nonlinear:
+        return reluctance_force(theta, d0 + deviation, k_rel, pm_mmf, d_pm) - linear, linear
+    return np.maximum(-linear, 0.0), linear
 
 
 class MagnetModel:
@@ -33,8 +54,8 @@ class MagnetModel:
         linearization there is eq. 5. A gap below zero (pad deflection in rail
         contact) counts as zero: the magnet cannot come closer than touching.
         """
-        mmf = self.pm_mmf + theta
-        return self.k_rel * mmf * mmf / (np.maximum(gap, 0.0) + self.d_pm) ** 2
+        return reluctance_force(np.asarray(theta, dtype=float), np.asarray(gap, dtype=float),
+                                self.k_rel, self.pm_mmf, self.d_pm)
 
     def force(self, theta: np.ndarray, gap: np.ndarray) -> np.ndarray:
         """Force of the selected model; a magnet only attracts, so F >= 0, N."""
@@ -49,10 +70,10 @@ class MagnetModel:
         The first is what the plant's nonlinear force adds to its linear part: the
         reluctance law's deviation, or in the linear model the clipping at zero force.
         """
-        linear = self.f0 + self.k_theta * theta + self.k_d * deviation
-        if self.nonlinear:
-            return self.reluctance(theta, self.d0 + deviation) - linear, linear
-        return np.maximum(-linear, 0.0), linear
+        return magnet_beyond_linear(np.asarray(theta, dtype=float),
+                                    np.asarray(deviation, dtype=float), self.nonlinear, self.f0,
+                                    self.k_theta, self.k_d, self.d0, self.k_rel, self.pm_mmf,
+                                    self.d_pm)
 
     def mmf_for_force(self, force: np.ndarray, gap: np.ndarray) -> np.ndarray:
         """Coil MMF at which the selected model gives ``force`` at ``gap``, A."""

@@ -18,13 +18,16 @@ import numpy as np
 from scipy.optimize import fsolve
 
 from . import limits, losses
-from .drives import DriveModel, sector
-from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature
+from .compiled import kernel
+from .drives import DriveModel, drive_thrust, sector
+from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature, corrected, node_states
 from .interface import INITIAL_CONDITIONS, REAL_OUTPUTS
-from .magnets import MagnetModel
+from .limits import contact_forces
+from .magnets import MagnetModel, magnet_beyond_linear
 from .mechanics import Kinematics, Payload, gravity_force, linear_matrices, mass_matrix
 from .parameters import PlantParameters
-from .sensors import GapSensors, incremental_position
+from .losses import loss_constants, loss_powers
+from .sensors import GapSensors, counted_position, joint_error_at
 from .transforms import LEVITATION_DOFS, N_DOF
 
 N_STATE = 22
@@ -52,6 +55,24 @@ class StepRefused(ValueError):
     """A step the model cannot take within its work budget; the plant is unchanged."""
 
 
+@kernel
+def commands_valid(u_lev: np.ndarray, u_prop: np.ndarray, comm: np.ndarray) -> bool:
+    """Four finite commands of each kind and four commutation states 0..5?"""
+    return (u_lev.shape[0] == 4 and u_prop.shape[0] == 4 and comm.shape[0] == 4
+            and np.isfinite(u_lev).all() and np.isfinite(u_prop).all()
+            and comm.min() >= 0 and comm.max() <= 5)
+
+
+@kernel
+def held_inputs(u_lev: np.ndarray, u_prop: np.ndarray, lev_limit: float, prop_limit: float
+                ) -> np.ndarray:
+    """(u_lev, u_prop, 1) as the converters apply them: each command saturates at its
+    converter's command limit."""
+    return np.concatenate((np.minimum(np.maximum(u_lev, -lev_limit), lev_limit),
+                           np.minimum(np.maximum(u_prop, -prop_limit), prop_limit),
+                           np.ones(1)))
+
+
 @dataclass
 class PlantInputs:
     """Inputs of one communication step (names as in the interface table)."""
@@ -65,6 +86,13 @@ class PlantInputs:
 
     def check(self) -> None:
         """Raise `InputError` naming the first bad input (fast when all is well)."""
+        u_lev, u_prop, comm = self.u_lev, self.u_prop, self.comm
+        if (type(u_lev) is np.ndarray and type(u_prop) is np.ndarray  # the fast path
+                and type(comm) is np.ndarray and u_lev.dtype == u_prop.dtype == np.float64
+                and comm.dtype == np.int64 and u_lev.ndim == u_prop.ndim == comm.ndim == 1
+                and commands_valid(u_lev, u_prop, comm)
+                and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
+            return
         comm = np.asarray(self.comm)
         if (len(self.u_lev) == 4 and len(self.u_prop) == 4 and np.isfinite(self.u_lev).all()
                 and np.isfinite(self.u_prop).all() and comm.shape == (4,)
@@ -113,6 +141,114 @@ class PlantOutputs:
         out.update({f"sector[{i}]": int(s) for i, s in enumerate(self.sector, start=1)})
         out["contact"] = bool(self.contact)
         return out
+
+
+#: the numbers the kernels need: one record (a structured array of one element, which
+#: compiled code takes without unpacking fields); fields: name, shape
+LAW_FIELDS = (
+    ("to_forces", (7, 8)),  # q -> drive x displacements, gap deviations
+    ("to_local", (7, 12)),  # ... and the magnets' x displacements (sensors)
+    ("gap_t", (7, 4)),  # q' -> gap rates
+    ("from_local", (8, 7)),  # local forces -> generalized forces
+    ("wavenumber", ()), ("drive_offsets", (4,)), ("k_peak", ()),  # drives, eq. 11
+    ("cogging_scales", (4,)), ("cog1", ()), ("cog2", ()),
+    ("nonlinear", ()), ("f0", ()), ("k_theta", ()), ("k_d", ()), ("d0", ()),  # magnets
+    ("k_rel", ()), ("pm_mmf", ()), ("d_pm", ()),
+    ("contact_stiffness", ()), ("skid_gap", ()),  # rail and skids (limits)
+    ("coil_turns", ()), ("drive_turns", ()),
+    ("track_offset", (4,)), ("joint_offset", ()), ("joint_pitch", ()),  # gap sensors
+    ("joint_amplitude", ()), ("joint_width", ()), ("resolution", ()),
+    ("drag_coefficient", ()),  # iron-loss drag per speed, N s/m
+    ("losses", (7,)),  # losses.loss_constants
+)
+LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
+
+
+@kernel
+def local_forces_of(states: np.ndarray, law: Any, cos_c: np.ndarray, sin_c: np.ndarray,
+                    contacts: bool, contact_damping: float) -> np.ndarray:
+    """Nonlinear local forces (r, 8) for states (r, 22), N.
+
+    Columns 0-3: thrust and cogging of the drives along x (eq. 11); columns 4-7:
+    the magnets' pull beyond the linear part's eq. 5 (the reluctance law's
+    deviation, or the clipping of eq. 5 at zero force), less the contact forces.
+    """
+    local = np.ascontiguousarray(states[:, :7]) @ law["to_forces"]
+    forces = np.empty_like(local)
+    angle = law["wavenumber"] * local[:, :4] + law["drive_offsets"]
+    forces[:, :4] = drive_thrust(angle, np.ascontiguousarray(states[:, 18:22]), cos_c, sin_c,
+                                 law["k_peak"], law["cogging_scales"], law["cog1"], law["cog2"])
+    deviation = np.ascontiguousarray(local[:, 4:])
+    beyond = magnet_beyond_linear(np.ascontiguousarray(states[:, 14:18]), deviation,
+                                  law["nonlinear"] != 0.0, law["f0"], law["k_theta"],
+                                  law["k_d"], law["d0"], law["k_rel"], law["pm_mmf"],
+                                  law["d_pm"])[0]
+    if contacts:
+        rate = np.ascontiguousarray(states[:, 7:14]) @ law["gap_t"]
+        beyond = beyond - contact_forces(law["d0"] + deviation, rate, law["contact_stiffness"],
+                                         contact_damping, law["skid_gap"])
+    forces[:, 4:] = beyond
+    return forces
+
+
+@kernel
+def integrate(state: np.ndarray, u: np.ndarray, start_force: np.ndarray, reuse: bool,
+              predictor: np.ndarray, corrector: np.ndarray, n_sub: int, laws: np.ndarray,
+              cos_c: np.ndarray, sin_c: np.ndarray, contacts: bool, contact_damping: float
+              ) -> tuple[np.ndarray, float]:
+    """``n_sub`` substeps of the exponential quadrature (`integrator`) with the
+    nonlinear forces of `local_forces_of`; the state after them and the thrust averaged
+    over them (Gauss quadrature of the node thrusts). ``start_force`` is the generalized
+    force at ``state``, used when ``reuse``."""
+    law = laws[0]
+    s = state
+    impulse = 0.0
+    for k in range(n_sub):
+        if k == 0 and reuse:
+            n0 = start_force
+        else:
+            n0 = (local_forces_of(s.reshape(1, s.shape[0]), law, cos_c, sin_c, contacts,
+                                  contact_damping) @ law["from_local"])[0]
+        local = local_forces_of(node_states(predictor, s, u, n0), law, cos_c, sin_c,
+                                contacts, contact_damping)
+        impulse += np.dot(GAUSS_WEIGHTS, local[:, :4].sum(axis=1))
+        s = corrected(corrector, s, u, local @ law["from_local"])
+    return s, impulse / n_sub
+
+
+@kernel
+def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c: np.ndarray,
+                  noise: np.ndarray, thrust_average: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Real outputs (in REAL_OUTPUT_NAMES order) at ``state``, the light-barrier
+    sectors, the generalized nonlinear force there without contacts (the next step's
+    predictor starts from it) and (lowest raw gap, highest raw gap, fastest gap rate)."""
+    law = laws[0]
+    q, v = state[:7], state[7:14]
+    local = q @ law["to_local"]
+    raw_gap = law["d0"] + local[4:8]
+    gap = np.minimum(np.maximum(raw_gap, 0.0), law["skid_gap"])
+    theta, theta_prop = state[14:18], state[18:22]
+    angle = law["wavenumber"] * local[:4] + law["drive_offsets"]
+    thrust = drive_thrust(angle, theta_prop, cos_c, sin_c, law["k_peak"], law["cogging_scales"],
+                          law["cog1"], law["cog2"])
+    beyond, linear = magnet_beyond_linear(theta, local[4:8], law["nonlinear"] != 0.0, law["f0"],
+                                          law["k_theta"], law["k_d"], law["d0"], law["k_rel"],
+                                          law["pm_mmf"], law["d_pm"])
+    end_force = np.concatenate((thrust, beyond)) @ law["from_local"]
+    coil_current = theta / law["coil_turns"]
+    c = law["losses"]
+    loss = loss_powers(coil_current, theta_prop / law["drive_turns"], v[0], c[0], c[1], c[2],
+                       c[3], c[4], c[5], c[6])
+    reading = gap + joint_error_at(law["track_offset"] + local[8:], law["joint_offset"],
+                                   law["joint_pitch"], law["joint_amplitude"], law["joint_width"])
+    real = np.concatenate((
+        np.maximum(reading + noise, 0.0), coil_current,
+        np.array([counted_position(local[0], law["resolution"])]), gap, q, v, linear + beyond,
+        np.array([thrust.sum(), thrust_average, law["drag_coefficient"] * v[0], loss[0],
+                  loss[1], loss[0] + loss[1], loss[2], loss[3], loss[4], loss[5], loss.sum()])))
+    extremes = np.array([raw_gap.min(), raw_gap.max(), np.abs(v @ law["gap_t"]).max()])
+    return real, sector(angle), end_force, extremes
 
 
 class LinearPart:
@@ -181,6 +317,21 @@ class Plant:
             np.vstack([self.kin.drive_x, self.kin.gap, self.kin.magnet_x]).T)
         self._to_forces = np.ascontiguousarray(self._to_local[:, :8])
         self._from_local = np.vstack([self.kin.drive_x, -self.kin.gap])
+        d, m = self.drives, self.magnets
+        self.laws = np.zeros(1, LAW_DTYPE)
+        for name, value in dict(
+                to_forces=self._to_forces, to_local=self._to_local, gap_t=self._gap_t,
+                from_local=self._from_local, wavenumber=d.wavenumber, drive_offsets=d.offsets,
+                k_peak=d.k_peak, cogging_scales=d.cogging_scales, cog1=d.cog1, cog2=d.cog2,
+                nonlinear=m.nonlinear, f0=m.f0, k_theta=m.k_theta, k_d=m.k_d, d0=m.d0,
+                k_rel=m.k_rel, pm_mmf=m.pm_mmf, d_pm=m.d_pm,
+                contact_stiffness=p.contact_stiffness, skid_gap=p.skid_gap,
+                coil_turns=p.coil_turns, drive_turns=p.drive_turns,
+                track_offset=self.sensors.track_offset, joint_offset=p.rail_joint_offset,
+                joint_pitch=p.rail_joint_pitch, joint_amplitude=p.joint_error_amplitude,
+                joint_width=p.joint_error_width, resolution=p.position_resolution,
+                drag_coefficient=losses.iron_drag(p, 1.0), losses=loss_constants(p)).items():
+            self.laws[0][name] = value
         self._linear: dict[Payload, LinearPart] = {}
         self.reset()
 
@@ -196,21 +347,9 @@ class Plant:
 
     def local_forces(self, states: np.ndarray, commutation: tuple[np.ndarray, np.ndarray],
                      contacts: bool, contact_damping: float) -> np.ndarray:
-        """Nonlinear local forces (r, 8) for states (r, 22), N.
-
-        Columns 0-3: thrust and cogging of the drives along x (eq. 11); columns 4-7:
-        the magnets' pull beyond the linear part's eq. 5 (the reluctance law's
-        deviation, or the clipping of eq. 5 at zero force), less the contact forces.
-        """
-        local = states[:, Q] @ self._to_forces  # drive x displacements, gap deviations
-        forces = np.empty_like(local)
-        forces[:, :4] = self.drives.thrust(local[:, :4], states[:, TH_PROP], commutation)
-        forces[:, 4:] = self.magnets.beyond_linear(states[:, TH_LEV], local[:, 4:])[0]
-        if contacts:
-            gap = self.params.nominal_gap + local[:, 4:]
-            rate = states[:, V] @ self._gap_t
-            forces[:, 4:] -= limits.contact_force(self.params, gap, rate, contact_damping)
-        return forces
+        """Nonlinear local forces (r, 8) for states (r, 22), N (`local_forces_of`)."""
+        return local_forces_of(np.asarray(states, dtype=float), self.laws[0], commutation[0],
+                               commutation[1], contacts, contact_damping)
 
     def nonlinear_force(self, states: np.ndarray, commutation: tuple[np.ndarray, np.ndarray],
                         contacts: bool, contact_damping: float) -> np.ndarray:
@@ -230,10 +369,9 @@ class Plant:
         """(u_lev, u_prop, 1) as the converters apply them: each command saturates at
         its converter's command limit (a +-10 V range gives the 10 A current limit)."""
         p = self.params
-        return np.concatenate((np.clip(inputs.u_lev, -p.converter_command_limit,
-                                       p.converter_command_limit),
-                               np.clip(inputs.u_prop, -p.drive_command_limit,
-                                       p.drive_command_limit), (1.0,))).astype(float)
+        return held_inputs(np.asarray(inputs.u_lev, dtype=float),
+                           np.asarray(inputs.u_prop, dtype=float), p.converter_command_limit,
+                           p.drive_command_limit)
 
     # ----- simulation -----
     def reset(self, initial: str = "levitating", x: float = 0.0, speed: float = 0.0,
@@ -302,33 +440,20 @@ class Plant:
         contacts = self._near_limits(dt, lin)
         n_sub = self._substeps(dt, abs(float(s[7])), lin.contact_omega if contacts else 0.0)
         stepper = lin.stepper(dt / n_sub)
-        u = self._input_vector(inputs)
-        damping = lin.contact_damping
-
-        node_thrust = np.zeros(3)
-
-        def force(states: np.ndarray) -> np.ndarray:
-            local = self.local_forces(states, commutation, contacts, damping)
-            if len(states) == 3:  # the Gauss nodes: keep the thrust for its step average
-                node_thrust[:] = local[:, :4].sum(axis=1)
-            return local @ self._from_local
-
         # the outputs of the last step hold the force at this state for the same comm
-        reuse = (not contacts and self._end_state is s and np.array_equal(comm, self.comm))
-        n0 = self._end_force if reuse else None
-        impulse = 0.0
-        for _ in range(n_sub):
-            s = stepper.step(s, u, force, n0)
-            impulse += float(GAUSS_WEIGHTS @ node_thrust)
-            n0 = None
+        reuse = (not contacts and self._end_state is s and bool((comm == self.comm).all()))
+        s, thrust_average = integrate(s, self._input_vector(inputs), self._end_force, reuse,
+                                      stepper.predictor, stepper.corrector, n_sub, self.laws,
+                                      commutation[0], commutation[1], contacts,
+                                      lin.contact_damping)
         if not math.isfinite(s.sum()):  # a NaN or inf anywhere
             raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
-        self._thrust_average = impulse / n_sub
+        self._thrust_average = float(thrust_average)
         self.payload = payload
         self.state = s
         self.comm = comm
         self.time += dt
-        self.outputs = self._outputs(lin)
+        self.outputs = self._outputs(lin, commutation)
         return self.outputs
 
     @staticmethod
@@ -378,28 +503,12 @@ class Plant:
         reach = rate * dt + 0.5 * lin.corner_acceleration * dt * dt + CONTACT_MARGIN
         return low - reach < 0.0 or high + reach > self.params.skid_gap
 
-    def _outputs(self, lin: LinearPart) -> PlantOutputs:
-        p = self.params
-        s = self.state
-        q, v = s[Q], s[V]
-        local = q @ self._to_local
-        raw_gap = p.nominal_gap + local[4:8]
-        gap = np.minimum(np.maximum(raw_gap, 0.0), p.skid_gap)
-        theta = s[TH_LEV]
-        angle = self.drives.electrical_angle(local[:4])
-        thrust = self.drives.thrust_at(angle, s[TH_PROP], self.drives.commutation(self.comm))
-        beyond, linear = self.magnets.beyond_linear(theta, local[4:8])
-        # the force at this state, for the predictor of the next step (no contacts)
-        self._end_force = np.concatenate((thrust, beyond)) @ self._from_local
-        self._end_state = s
-        coil_current = theta / p.coil_turns
-        loss = losses.power_breakdown(p, coil_current, s[TH_PROP] / p.drive_turns, v[0])
-        real = np.concatenate((
-            self.sensors.read(gap, local[8:]), coil_current,
-            (incremental_position(p, local[0]),), gap, q, v, linear + beyond,
-            (thrust.sum(), self._thrust_average, losses.iron_drag(p, v[0]), *loss[:2],
-             loss[0] + loss[1], *loss[2:], sum(loss))))
-        low, high = float(raw_gap.min()), float(raw_gap.max())
-        self._gap_range = (low, high, float(np.abs(v @ self._gap_t).max()))
-        contact = low <= 0.0 or high >= p.skid_gap
-        return PlantOutputs(real, sector(angle), contact)
+    def _outputs(self, lin: LinearPart, commutation: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> PlantOutputs:
+        cos_c, sin_c = commutation or self.drives.commutation(self.comm)
+        real, sectors, self._end_force, extremes = output_vector(
+            self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average)
+        self._end_state = self.state
+        low, high, rate = extremes.tolist()
+        self._gap_range = (low, high, rate)
+        return PlantOutputs(real, sectors, low <= 0.0 or high >= self.params.skid_gap)

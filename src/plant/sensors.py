@@ -13,8 +13,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import PlantParameters
 from .transforms import corner_positions
+
+
+@kernel
+def joint_error_at(track_position: np.ndarray, offset: float, pitch: float, amplitude: float,
+                   width: float) -> np.ndarray:
+    """Reading error at rail-track positions (m) from the nearest rail joint, m."""
+    phase = np.mod(track_position - offset, pitch)
+    distance = np.minimum(phase, pitch - phase)
+    return amplitude * np.exp(-(distance / width) ** 2)
+
+
+@kernel
+def counted_position(x_drive1: float, resolution: float) -> float:
+    """Optical incremental position from drive 1's x displacement (`resolution` steps), m."""
+    return resolution * np.floor(x_drive1 / resolution + 0.5)
 
 
 class GapSensors:
@@ -49,19 +65,21 @@ class GapSensors:
     def joint_error(self, track_position: np.ndarray) -> np.ndarray:
         """Reading error at rail-track positions (m) from the nearest rail joint, m."""
         p = self.p
-        phase = np.mod(track_position - p.rail_joint_offset, p.rail_joint_pitch)
-        distance = np.minimum(phase, p.rail_joint_pitch - phase)
-        return p.joint_error_amplitude * np.exp(-(distance / p.joint_error_width) ** 2)
+        return joint_error_at(np.asarray(track_position, dtype=float), p.rail_joint_offset,
+                              p.rail_joint_pitch, p.joint_error_amplitude, p.joint_error_width)
+
+    def noise(self) -> np.ndarray:
+        """One noise sample per sensor, m (zeros without noise)."""
+        if self.p.gap_noise_std > 0.0:
+            return self.p.gap_noise_std * self.rng.standard_normal(4)
+        return np.zeros(4)
 
     def read(self, gap: np.ndarray, x_displacement: np.ndarray) -> np.ndarray:
         """Readings (m, never negative) for true gaps and the magnets' x displacements."""
         reading = gap + self.joint_error(self.track_offset + x_displacement)
-        if self.p.gap_noise_std > 0.0:
-            reading = reading + self.p.gap_noise_std * self.rng.standard_normal(4)
-        return np.maximum(reading, 0.0)
+        return np.maximum(reading + self.noise(), 0.0)
 
 
 def incremental_position(p: PlantParameters, x_drive1: float) -> float:
     """Optical incremental position from drive 1's x displacement, 1 cm steps, m."""
-    resolution = p.position_resolution
-    return resolution * float(np.floor(x_drive1 / resolution + 0.5))
+    return float(counted_position(float(x_drive1), p.position_resolution))

@@ -3,6 +3,7 @@ modules are named like the FMU's (`plant`, `controller`, `maglev_fmi`)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -50,7 +51,8 @@ def build_changed_plant(folder: Path) -> Path:
     assert old in text
     parameters.write_text(text.replace(old, 'periphery_power: float = param(140.0, "W"'))
     subprocess.run([sys.executable, str(copy / "fmus" / "build.py"), "MaglevPlant", "--out",
-                    str(folder / "out")], check=True, capture_output=True, timeout=600)
+                    str(folder / "out"), "--no-warm"], check=True, capture_output=True,
+                   timeout=600)
     return folder / "out" / "MaglevPlant.fmu"
 
 
@@ -62,8 +64,10 @@ def test_two_builds_and_host_modules_of_the_same_names_stay_apart(plant_fmu, con
         (host / name).mkdir(parents=True)
         (host / name / "__init__.py").write_text(f"MARK = 'host {name}'\n")
     (host / "maglev_fmi.py").write_text("MARK = 'host maglev_fmi'\n")
+    # plain Python kernels: a new build would otherwise compile them first (about 35 s)
     done = subprocess.run([sys.executable, "-c", HOST, str(host), str(plant_fmu), str(changed),
-                           str(controller_fmu)], capture_output=True, text=True, timeout=600)
+                           str(controller_fmu)], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "NUMBA_DISABLE_JIT": "1"})
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.splitlines()[-1])
     assert result["product"] == [130.0, 130.0] and result["again"] == [130.0, 130.0]
