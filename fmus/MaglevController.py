@@ -51,6 +51,7 @@ class MaglevController(TableSlave):
             if bundled not in store.FILES:
                 store.FILES.append(bundled)
         self.out = _no_outputs()
+        self.finite = True  # are the Real outputs of self.out finite?
         self.steps_per_sample = 0
         self.steps = 0
         super().__init__(**kwargs)
@@ -62,6 +63,15 @@ class MaglevController(TableSlave):
         if name in ESTIMATES:
             return lambda i=ESTIMATES.index(name): self.out.estimates[i]
         return lambda: getattr(self.out, name)
+
+    def outputs_finite(self) -> bool:
+        return self.finite
+
+    @staticmethod
+    def _finite(out: ControllerOutputs) -> bool:
+        commands = np.concatenate((out.u_lev, out.u_prop, out.estimates))
+        return bool(np.isfinite(commands).all()
+                    and math.isfinite(out.x_est + out.v_x_est + out.x_target))
 
     def _inputs(self) -> ControllerInputs:
         v = self.values
@@ -81,6 +91,7 @@ class MaglevController(TableSlave):
             controller = Controller(params)
         self.steps = self.steps_per_sample = 0
         self.out = controller.step(self._inputs())  # the first sample, at the start time
+        self.finite = self._finite(self.out)
         return controller
 
     def advance(self, current_time: float, step_size: float) -> None:
@@ -101,8 +112,7 @@ class MaglevController(TableSlave):
         if (self.steps + 1) % n == 0:
             before, message = self.model.snapshot(), self.out.fault_message
             out = self.model.step(self._inputs())
-            commands = np.concatenate((out.u_lev, out.u_prop, out.estimates))
-            if not (np.isfinite(commands).all() and math.isfinite(out.x_est + out.v_x_est)):
+            if not self._finite(out):
                 self.model.restore(before)
                 raise ValueError("the control law gave non-finite commands (check the tuning "
                                  "parameters)")
@@ -130,4 +140,5 @@ class MaglevController(TableSlave):
                                      items["out.x_est"], items["out.v_x_est"],
                                      items["out.x_target"], items["out.fault"],
                                      items["out.fault_message"])
+        self.finite = self._finite(self.out)
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]

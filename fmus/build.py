@@ -47,7 +47,7 @@ INITIAL_INPUTS = {"plant": ("payload_mass", "payload_x", "payload_y"), "controll
 COMPONENTS = {
     "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2", "numba>=0.60,<0.70"],
                     plant.interface),
-    "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2",
+    "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2", "numba>=0.60,<0.70",
                                         "control>=0.10,<0.11", "threadpoolctl>=3,<4"],
                          controller.interface),
 }

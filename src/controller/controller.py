@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import store
+from .compiled import kernel
 from .levitation import LevitationControl
 from .parameters import ControllerParameters
 from .propulsion import PropulsionControl
@@ -70,6 +71,16 @@ class ControllerOutputs:
         out.update(x_est=self.x_est, v_x_est=self.v_x_est, x_target=self.x_target,
                    fault=self.fault, fault_message=self.fault_message)
         return out
+
+
+@kernel
+def measurements_plausible(d: np.ndarray, i: np.ndarray, low: float, high: float,
+                           current_limit: float, x: float, position_limit: float,
+                           sectors: np.ndarray) -> bool:
+    """Every gap within [low, high], every current and the position within their limits
+    (NaN fails), every sector 0..5?"""
+    return (((low <= d) & (d <= high)).all() and (np.abs(i) <= current_limit).all()
+            and abs(x) <= position_limit and sectors.min() >= 0 and sectors.max() <= 5)
 
 
 def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:
@@ -150,8 +161,15 @@ class Controller:
     def step(self, inputs: ControllerInputs) -> ControllerOutputs:
         """One sample: check inputs, estimate, control."""
         problems = []
-        lev_problem = _levitation_problem(inputs.d_meas, inputs.i_meas)
-        prop_problem = _propulsion_problem(float(inputs.x_meas), inputs.sector)
+        d, i, sectors = inputs.d_meas, inputs.i_meas, inputs.sector
+        if (type(d) is np.ndarray and type(i) is np.ndarray and type(sectors) is np.ndarray
+                and d.dtype == i.dtype == np.float64 and sectors.dtype == np.int64
+                and measurements_plausible(d, i, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
+                                           float(inputs.x_meas), POSITION_LIMIT, sectors)):
+            lev_problem = prop_problem = ""  # the fast path: all plausible
+        else:
+            lev_problem = _levitation_problem(d, i)
+            prop_problem = _propulsion_problem(float(inputs.x_meas), sectors)
         refs = np.array([inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref],
                         dtype=float)
         for name, value in zip(REFERENCE_LIMITS, refs.tolist()):

@@ -20,8 +20,58 @@ from __future__ import annotations
 
 import numpy as np
 
+from .compiled import kernel
 from .design import MEASURED, J_lev_AB, J_lev_BA, LevitationDesign, geometry_factors
 from .parameters import ControllerParameters
+
+MEASURED_T = np.ascontiguousarray(MEASURED.T)
+
+
+@kernel
+def measured_dofs(jab: np.ndarray, gaps: np.ndarray, currents: np.ndarray, nominal_gap: float,
+                  coil_turns: float) -> np.ndarray:
+    """(q~, Theta~) per DOF, 4x2, from the gaps (m) and coil currents (A) (eq. 17)."""
+    y = np.empty((4, 2))
+    y[:, 0] = jab @ (gaps - nominal_gap)
+    y[:, 1] = jab @ (currents * coil_turns)
+    return y
+
+
+@kernel
+def predicted(ad: np.ndarray, bd: np.ndarray, x_hat: np.ndarray, u_applied: np.ndarray
+              ) -> np.ndarray:
+    """Kalman prediction per DOF j: x_j <- A_j x_j + b_j u_j (4x4)."""
+    out = np.empty_like(x_hat)
+    for j in range(4):
+        out[j] = ad[j] @ x_hat[j] + bd[j] * u_applied[j]
+    return out
+
+
+@kernel
+def corrected(m: np.ndarray, x_hat: np.ndarray, y: np.ndarray, measured_t: np.ndarray
+              ) -> np.ndarray:
+    """Kalman correction per DOF j with the measured (q, Theta): x_j + M_j (y_j - C x_j)."""
+    innovation = y - x_hat @ measured_t
+    out = np.empty_like(x_hat)
+    for j in range(4):
+        out[j] = x_hat[j] + m[j] @ innovation[j]
+    return out
+
+
+@kernel
+def pi_state_command(kx: np.ndarray, ki: np.ndarray, ku: np.ndarray, x_hat: np.ndarray,
+                     xi: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    """u_j = -K_x x_hat_j - K_i xi_j - K_u u_prev_j, per DOF (V)."""
+    return -(kx * x_hat[:, :3]).sum(axis=1) - ki * xi - ku * u_prev
+
+
+@kernel
+def magnet_commands(jba: np.ndarray, u_dof: np.ndarray, limit: float
+                    ) -> tuple[np.ndarray, bool]:
+    """The magnets' commands of eq. 23, saturated at the converters' limit (V), and
+    whether any magnet saturates."""
+    u_local = jba @ u_dof
+    return np.minimum(np.maximum(u_local, -limit), limit), np.abs(u_local).max() > limit
 
 
 class _Gains:
@@ -29,8 +79,8 @@ class _Gains:
 
     def __init__(self, designs: tuple) -> None:
         k = np.array([d.gain_sampled[0] for d in designs])
-        self.kx, self.ki = k[:, :3], k[:, 3]
-        self.ku = k[:, 4] if k.shape[1] > 4 else np.zeros(4)
+        self.kx, self.ki = np.ascontiguousarray(k[:, :3]), np.ascontiguousarray(k[:, 3])
+        self.ku = np.ascontiguousarray(k[:, 4]) if k.shape[1] > 4 else np.zeros(4)
 
 
 class LevitationControl:
@@ -64,20 +114,19 @@ class LevitationControl:
 
     def measure(self, gaps: np.ndarray, currents: np.ndarray) -> np.ndarray:
         """(q~, Theta~) per DOF, 4x2 (eq. 17)."""
-        q = self.jab @ (gaps - self.p.nominal_gap)
-        theta = self.jab @ (currents * self.p.coil_turns)
-        return np.stack([q, theta], axis=1)
+        return measured_dofs(self.jab, np.asarray(gaps, dtype=float),
+                             np.asarray(currents, dtype=float), self.p.nominal_gap,
+                             self.p.coil_turns)
 
     def estimate(self, y: np.ndarray | None) -> None:
         """Kalman prediction with the held command; correction when y is valid."""
         if self.started:
-            self.x_hat = np.einsum("jab,jb->ja", self.ad, self.x_hat) + self.bd * self.u_applied[:, None]
+            self.x_hat = predicted(self.ad, self.bd, self.x_hat, self.u_applied)
         if y is not None:
             if not self.started:  # first sample: at rest where measured, loads balanced
                 disturbance = np.einsum("jk,jk->j", self._balance, y)
                 self.x_hat = np.stack([y[:, 0], np.zeros(4), y[:, 1], disturbance], axis=1)
-            innovation = y - self.x_hat @ MEASURED.T
-            self.x_hat = self.x_hat + np.einsum("jab,jb->ja", self.m, innovation)
+            self.x_hat = corrected(self.m, self.x_hat, y, MEASURED_T)
         self.started = True
 
     def _bumpless(self, u_dof: np.ndarray) -> None:
@@ -109,11 +158,8 @@ class LevitationControl:
         else:
             self.reference = references.copy()
         g = self.gains[self.mode]
-        u_dof = -np.einsum("ja,ja->j", g.kx, self.x_hat[:, :3]) - g.ki * self.xi - g.ku * self.u_prev
-        u_local = self.jba @ u_dof  # eq. 23
-        limit = p.voltage_limit
-        saturated = np.abs(u_local).max() > limit
-        u_local = np.clip(u_local, -limit, limit)
+        u_dof = pi_state_command(g.kx, g.ki, g.ku, self.x_hat, self.xi, self.u_prev)
+        u_local, saturated = magnet_commands(self.jba, u_dof, p.voltage_limit)  # eq. 23
         if not saturated:
             error = (self.reference - self.x_hat[:, 0] if self.mode == "gap"
                      else -self.x_hat[:, 2])

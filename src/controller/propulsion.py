@@ -19,7 +19,38 @@ import math
 
 import numpy as np
 
+from .compiled import kernel
 from .parameters import ControllerParameters
+
+
+@kernel
+def feed_commands(position: float, speed: float, integral: float, target: float,
+                  sectors: np.ndarray, prop_on: bool, lead_time: float, resolution: float,
+                  hold_speed: float, speed_limit: float, position_gain: float,
+                  speed_gain: float, speed_integral_time: float, thrust_feedforward: float,
+                  thrust_limit: float, ts: float, volts_per_newton: float
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Drive commands (V), commutation states and the speed integral after this sample.
+
+    Commutation: the sector advanced by the sectors travelled during the lead time
+    (rounded half to even, as Python's round). Position loop P with the speed limit,
+    speed loop PI with the thrust limit and conditional-integration anti-windup; within
+    half a count of the target and below `hold_speed` the drives are off.
+    """
+    lead = np.int64(np.rint(speed * lead_time / resolution))
+    comm = (sectors + lead) % 6
+    error = target - position
+    if not prop_on or (abs(error) < resolution / 2 and abs(speed) < hold_speed):
+        return np.zeros(4), comm, 0.0
+    speed_ref = max(-speed_limit, min(speed_limit, position_gain * error))
+    speed_error = speed_ref - speed
+    thrust = speed_gain * (speed_error + integral / speed_integral_time)
+    thrust += thrust_feedforward * speed_ref
+    if abs(thrust) > thrust_limit:
+        thrust = thrust_limit if thrust > 0.0 else -thrust_limit
+    else:
+        integral += ts * speed_error
+    return np.full(4, thrust * volts_per_newton), comm, integral
 
 
 def feed_estimator_gain(p: ControllerParameters) -> np.ndarray:
@@ -74,22 +105,13 @@ class PropulsionControl:
 
     def step(self, x_ref: float, sectors: np.ndarray, prop_on: bool
              ) -> tuple[np.ndarray, np.ndarray]:
-        """Drive commands (V) and commutation states for this sample."""
+        """Drive commands (V) and commutation states for this sample (`feed_commands`)."""
         p = self.p
-        position, speed = self.x_hat
         self.target = self.quantize(x_ref)
-        lead = round(speed * self.lead_time / self.resolution)
-        comm = (np.asarray(sectors, dtype=np.int64) + lead) % 6
-        error = self.target - position
-        if not prop_on or (abs(error) < self.resolution / 2 and abs(speed) < p.hold_speed):
-            self.integral = 0.0
-            return np.zeros(4), comm
-        speed_ref = max(-p.speed_limit, min(p.speed_limit, p.position_gain * error))
-        speed_error = speed_ref - speed
-        thrust = p.speed_gain * (speed_error + self.integral / p.speed_integral_time)
-        thrust += p.thrust_feedforward * speed_ref
-        if abs(thrust) > p.thrust_limit:
-            thrust = math.copysign(p.thrust_limit, thrust)
-        else:
-            self.integral += p.Ts * speed_error
-        return np.full(4, thrust * self.volts_per_newton), comm
+        u, comm, self.integral = feed_commands(
+            float(self.x_hat[0]), float(self.x_hat[1]), float(self.integral), self.target,
+            np.asarray(sectors, dtype=np.int64), bool(prop_on), self.lead_time,
+            self.resolution, p.hold_speed, p.speed_limit, p.position_gain, p.speed_gain,
+            p.speed_integral_time, p.thrust_feedforward, p.thrust_limit, p.Ts,
+            self.volts_per_newton)
+        return u, comm

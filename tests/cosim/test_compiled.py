@@ -1,4 +1,5 @@
-"""The plant's kernels compiled by numba and run as plain Python give the same results."""
+"""The kernels of plant and controller compiled by numba and run as plain Python give the
+same closed loop."""
 from __future__ import annotations
 
 import json
@@ -8,14 +9,16 @@ import sys
 
 import numpy as np
 
-from plant import compiled
+import controller.compiled
+import plant.compiled
 
 RUN = """
 import json, sys
 import numpy as np
 from cosim.twin import run
-from plant import PlantParameters, compiled
-out = {"compiled": compiled.COMPILED}
+import controller.compiled, plant.compiled
+from plant import PlantParameters
+out = {"compiled": [plant.compiled.COMPILED, controller.compiled.COMPILED]}
 for model in ("linear", "nonlinear"):  # a feed move (drives, joints), then a lift-off
     r = run(0.6, lambda t: {"x_ref": 0.5}, plant_params=PlantParameters(magnet_model=model))
     out[model] = {k: np.asarray(v, dtype=float).tolist() for k, v in r.items()}
@@ -34,9 +37,10 @@ def closed_loop(disable_jit: bool) -> dict:
 
 
 def test_compiled_and_plain_python_kernels_agree() -> None:
-    assert compiled.numba is not None  # the project installs numba: compiled is the default
+    # the project installs numba: compiled is the default
+    assert plant.compiled.numba is not None and controller.compiled.numba is not None
     fast, plain = closed_loop(False), closed_loop(True)
-    assert fast.pop("compiled") is True and plain.pop("compiled") is False
+    assert fast.pop("compiled") == [True, True] and plain.pop("compiled") == [False, False]
     for case, series in fast.items():
         for name, values in series.items():
             a, b = np.array(values), np.array(plain[case][name])

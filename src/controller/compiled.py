@@ -1,0 +1,30 @@
+"""Compiled per-step kernels: numba's ``njit`` where numba is installed, plain Python
+where it is not (or with NUMBA_DISABLE_JIT=1, where numba returns the function itself).
+
+The kernels are the implementation either way: functions of float64 arrays and plain
+numbers, written in the part of numpy that numba compiles, called by the model classes.
+Each part of a sample (measurement transform, Kalman filter, PI-state law, output
+transform) is one call into compiled code instead of several numpy calls on 4-element
+arrays. (The plant has the same module: each FMU bundles only its own package.)
+
+Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
+source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+try:
+    import numba
+except ImportError:  # the same code runs as plain Python
+    numba = None
+
+#: are the kernels compiled (numba installed and not disabled)?
+COMPILED = numba is not None and not numba.config.DISABLE_JIT
+
+
+def kernel(function: Callable[..., Any]) -> Callable[..., Any]:
+    """``numba.njit(cache=True)`` of ``function``, or ``function`` without numba."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True)(function)
