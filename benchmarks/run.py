@@ -15,6 +15,7 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -60,6 +61,33 @@ def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel")
                                 repeat)
     return {"simulated_s": stop, "wall_s": median, "runs": times,
             "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
+
+
+def whole_process(repeat: int) -> dict:
+    """What a user waits for: `maglev run` and the other masters as whole processes (start,
+    imports, FMU load, initialization, the run, writing), median wall seconds."""
+    commands = {
+        "maglev run feed-2m": ["-m", "cosim.cli", "run", SCENARIO, "--quiet"],
+        "maglev run feed-2m --no-plot": ["-m", "cosim.cli", "run", SCENARIO, "--quiet",
+                                         "--no-plot"],
+        "maglev run feed-2m --stop 0.001 --no-plot (fixed cost)": [
+            "-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot", "--stop", "0.001"],
+        "libcosim (python -m cosim.other_masters libcosim feed-2m)": [
+            "-m", "cosim.other_masters", "libcosim", SCENARIO],
+    }
+    out = {}
+    for label, command in commands.items():
+        times = []
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as folder:
+                target = (["--out", str(Path(folder) / "run.npz")] if "other_masters" in command
+                          else ["--out", folder])
+                start = time.perf_counter()
+                subprocess.run([sys.executable, *command, *target], check=True, cwd=ROOT,
+                               capture_output=True, timeout=3600)
+                times.append(time.perf_counter() - start)
+        out[label] = {"wall_s": statistics.median(times), "runs": times}
+    return out
 
 
 def libcosim(repeat: int) -> dict:
@@ -237,7 +265,8 @@ def main() -> None:
     r = args.repeat
     results: dict[str, Any] = {"machine": platform.platform(), "python": platform.python_version(),
                                "repeat": r, "scenario": SCENARIO}
-    steps = [("ours, h = 1 ms", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r)),
+    steps = [("whole process", lambda: whole_process(r)),
+             ("ours, h = 1 ms", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r)),
              ("ours, h = 1 ms, Jacobi", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r,
                                                      "jacobi")),
              ("ours, h = 0.1 ms", lambda: ours(1e-4, FINE_STOP, r)),
@@ -263,6 +292,17 @@ def main() -> None:
 def table(results: dict) -> str:
     """The results as a Markdown table (the README's performance section)."""
     rows = ["| measurement | value | target |", "|---|---|---|"]
+    simulated = results["ours, h = 1 ms"]["simulated_s"]
+    whole = results["whole process"]
+    for label, r in whole.items():
+        rtf = "" if "fixed cost" in label else f" (real-time factor {simulated / r['wall_s']:.1f})"
+        target = ("<= 0.5 s" if "fixed cost" in label else
+                  "<= 0.9 s" if label == "maglev run feed-2m" else "")
+        rows.append(f"| whole process: {label} | {r['wall_s']:.2f} s{rtf} | {target} |")
+    ours_process = whole["maglev run feed-2m --no-plot"]["wall_s"]
+    libcosim_process = whole["libcosim (python -m cosim.other_masters libcosim feed-2m)"]["wall_s"]
+    rows.append(f"| whole process: libcosim / ours (--no-plot) | "
+                f"{libcosim_process / ours_process:.2f} | >= 5 |")
 
     def run_row(name: str, target: str = "") -> None:
         r = results[name]

@@ -80,7 +80,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
-    result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario)
+    result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario,
+                          plot=not args.no_plot)
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
                     (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
     at = result.metadata.get("reached_time")
@@ -107,7 +108,9 @@ def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
         with held_interrupts() as interrupt:
             result = simulate(system, scenario, overrides=overrides, step=args.step,
                               stop_time=args.stop, algorithm=args.algorithm,
-                              plot=list(scenario.plot), progress=_progress(args.quiet))
+                              plot=[] if args.no_plot else list(scenario.plot),
+                              output_interval=args.output_interval,
+                              progress=_progress(args.quiet))
     except KeyboardInterrupt:  # pending as the holding ended
         if result is None:
             raise
@@ -130,13 +133,15 @@ def _plotter(result: RunResult, scenario: Scenario) -> Callable[[Path], Any] | N
     return plot
 
 
-def _save(result: RunResult, out: Path, scenario: Scenario) -> tuple[RunResult, dict[str, Path]]:
+def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True
+          ) -> tuple[RunResult, dict[str, Path]]:
     """Write the result (and its plot); Ctrl-C meanwhile writes it as interrupted."""
     from .results import write_result
 
     try:
         try:
-            return result, write_result(result, out, scenario.name, _plotter(result, scenario))
+            plotter = _plotter(result, scenario) if plot else None
+            return result, write_result(result, out, scenario.name, plotter)
         except KeyboardInterrupt:
             result = result.interrupted("interrupted by the user while the result was written")
         try:
@@ -232,6 +237,9 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--algorithm", choices=ALGORITHMS)
     run.add_argument("--system", help="system folder, .ssd or .ssp (default: the product's)")
     run.add_argument("--out", help="output folder (default results/SCENARIO)")
+    run.add_argument("--output-interval", type=float, metavar="DT",
+                     help="record every DT seconds (a multiple of the step), not every step")
+    run.add_argument("--no-plot", action="store_true", help="write no PNG")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
     sub.add_parser("list", help="list the scenarios").set_defaults(func=cmd_list)

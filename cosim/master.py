@@ -256,27 +256,42 @@ def _check_plot(plot: Any, plan: _Plan, components: dict[str, Component]) -> Non
             raise ConfigurationError(f"plot variable {name} is not in the record list")
 
 
+def _steps_per_output(interval: float | None, h: float) -> int:
+    """Communication steps per recorded point for an output interval (s)."""
+    if interval is None:
+        return 1
+    ratio = interval / h if math.isfinite(interval) and interval > 0 else math.nan
+    n = round(ratio) if math.isfinite(ratio) else 0
+    if n < 1 or abs(ratio - n) > 1e-9 * ratio:
+        raise ConfigurationError(f"output interval {interval!r} s must be a positive integer "
+                                 f"multiple of the communication step {h!r} s")
+    return n
+
+
 def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any] | None = None,
              step: float | None = None, stop_time: float | None = None,
              algorithm: str | None = None, record: list[str] | None = None,
-             plot: list | None = None,
+             plot: list | None = None, output_interval: float | None = None,
              progress: Callable[[int], Iterator] | None = None) -> RunResult:
     """Run the scenario on the system; never raises for FMU failures (see `status`).
 
     Raises `ConfigurationError` (and `SystemFileError`) before anything runs when the
     setup is wrong, including a name in ``plot`` that is not recorded. ``progress(n)``
-    may wrap the step loop (e.g. a tqdm bar). Ctrl-C stops the run with status
-    "interrupted" (see the module docstring).
+    may wrap the step loop (e.g. a tqdm bar). ``output_interval`` (s, an integer
+    multiple of the step) records every n-th communication point (t0, its multiples and
+    the last point), not every one. Ctrl-C stops the run with status "interrupted" (see
+    the module docstring).
     """
     with held_interrupts() as interrupt:
         return _simulate(system, scenario, interrupt, overrides=overrides, step=step,
                          stop_time=stop_time, algorithm=algorithm, record=record, plot=plot,
-                         progress=progress)
+                         output_interval=output_interval, progress=progress)
 
 
 def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
               overrides: dict[str, Any] | None, step: float | None, stop_time: float | None,
               algorithm: str | None, record: list[str] | None, plot: list | None,
+              output_interval: float | None,
               progress: Callable[[int], Iterator] | None) -> RunResult:
     algorithm = algorithm or scenario.algorithm
     if algorithm not in ALGORITHMS:
@@ -286,6 +301,7 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
     stop = scenario.stop_time if stop_time is None else stop_time
     n_steps = _step_count(t0, stop, h)
     h = (stop - t0) / n_steps  # the same step, rounded so that t_n is the stop time
+    every = _steps_per_output(output_interval, h)
     components: dict[str, Component] = {}
     try:
         for spec in system.components:
@@ -324,14 +340,14 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
             c.terminate_and_free()
         raise
 
-    data = np.full((n_steps + 1, len(plan.names)), np.nan)
+    data = np.full((n_steps // every + 2, len(plan.names)), np.nan)
     var_names = {c: {(v.type, v.valueReference): v.name for v in components[c].variables.values()}
                  for c in order}
     values = {c: {t: [] for t in NUMERIC} for c in order}
     metadata: dict[str, Any] = {
         "scenario": scenario.name, "scenario_file": str(scenario.path),
         "system": str(system.path), "algorithm": algorithm, "step": h, "start_time": t0,
-        "stop_time": stop, "overrides": {k: str(v) for k, v in (overrides or {}).items()},
+        "stop_time": stop, "output_interval": every * h, "overrides": {k: str(v) for k, v in (overrides or {}).items()},
         "fmus": {name: {"file": str(c.path), "guid": c.description.guid,
                         "model": c.description.modelName,
                         "generation_tool": c.description.generationTool,
@@ -415,8 +431,9 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
                     steppers[comp](t, h)
                 for comp in order:
                     read(comp)
-            store(k + 1, stop if k + 1 == n_steps else t0 + (k + 1) * h)
-            rows = k + 2
+            if (k + 1) % every == 0 or k + 1 == n_steps:
+                store(rows, stop if k + 1 == n_steps else t0 + (k + 1) * h)
+                rows += 1
     except FmuError as error:
         if interrupt.requested:  # a second Ctrl-C inside the FMU's code: not its failure
             status, message = "interrupted", "interrupted by the user"

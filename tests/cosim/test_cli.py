@@ -53,6 +53,23 @@ def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
     assert info["fmus"]["plant"]["guid"] and info["step"] == 0.001 and info["wall_seconds"] > 0
 
 
+def test_output_interval_keeps_every_nth_point_and_no_plot_writes_no_png(product_system,
+                                                                        tmp_path) -> None:
+    scenario = write_scenario(tmp_path, "short", SHORT)
+    every = maglev("run", scenario, "--out", tmp_path / "all", "--no-plot")
+    sparse = maglev("run", scenario, "--out", tmp_path / "sparse", "--output-interval", "0.01",
+                    "--no-plot")
+    assert every.returncode == sparse.returncode == 0, every.stderr + sparse.stderr
+    assert "plot" not in sparse.stdout and not list((tmp_path / "sparse").glob("*.png"))
+    full, thin = (load_result(tmp_path / d / "short.csv") for d in ("all", "sparse"))
+    assert len(full["time"]) == 101 and len(thin["time"]) == 11
+    np.testing.assert_allclose(thin["time"], np.arange(11) * 0.01, rtol=0, atol=1e-12)
+    for name in ("plant.z", "plant.d[1]", "controller.u_lev[1]"):
+        np.testing.assert_array_equal(thin[name], full[name][::10])
+    info = json.loads((tmp_path / "sparse" / "short.json").read_text())
+    assert info["output_interval"] == pytest.approx(0.01) and info["rows"] == 11
+
+
 @pytest.mark.parametrize("args, message", [
     (["run", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
     (["run", "{short}", "--param", "plant.body_mas=3"], "plant has no variable 'body_mas'"),
@@ -61,6 +78,8 @@ def test_run_writes_result_metadata_and_plot(product_system, tmp_path) -> None:
      "(0 = linear, 1 = nonlinear)"),  # the error lists the choices
     (["run", "{short}", "--param", "nonsense"], "expected component.name=value"),
     (["run", "{short}", "--step", "0.0003"], "does not divide the run"),
+    (["run", "{short}", "--output-interval", "0.0015"],
+     "must be a positive integer multiple of the communication step"),
     (["run", "{broken}"], "not valid TOML"),
     (["run", "{short}", "--system", "{nowhere}"], "is not a system folder"),
     (["plot", "{nowhere}.csv"], "no result at"),
