@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any, Callable
 
@@ -50,8 +49,7 @@ class MaglevController(TableSlave):
             bundled = Path(kwargs["resources"]) / "designs.json"
             if bundled not in store.FILES:
                 store.FILES.append(bundled)
-        self.out = _no_outputs()
-        self.finite = True  # are the Real outputs of self.out finite?
+        self._take(_no_outputs())
         self.steps_per_sample = 0
         self.steps = 0
         super().__init__(**kwargs)
@@ -64,14 +62,17 @@ class MaglevController(TableSlave):
             return lambda i=ESTIMATES.index(name): self.out.estimates[i]
         return lambda: getattr(self.out, name)
 
-    def outputs_finite(self) -> bool:
-        return self.finite
+    def _take(self, out: ControllerOutputs) -> None:
+        """Hold ``out`` as the outputs, with its Real outputs as one vector."""
+        self.out = out
+        self.real_outputs = np.concatenate((out.u_lev, out.u_prop, out.estimates,
+                                            (out.x_est, out.v_x_est, out.x_target)))
 
-    @staticmethod
-    def _finite(out: ControllerOutputs) -> bool:
-        commands = np.concatenate((out.u_lev, out.u_prop, out.estimates))
-        return bool(np.isfinite(commands).all()
-                    and math.isfinite(out.x_est + out.v_x_est + out.x_target))
+    def real_output_vector(self) -> np.ndarray:
+        return self.real_outputs
+
+    def outputs_finite(self) -> bool:
+        return bool(np.isfinite(self.real_outputs).all())
 
     def _inputs(self) -> ControllerInputs:
         v = self.values
@@ -90,8 +91,7 @@ class MaglevController(TableSlave):
         else:
             controller = Controller(params)
         self.steps = self.steps_per_sample = 0
-        self.out = controller.step(self._inputs())  # the first sample, at the start time
-        self.finite = self._finite(self.out)
+        self._take(controller.step(self._inputs()))  # the first sample, at the start time
         return controller
 
     def advance(self, current_time: float, step_size: float) -> None:
@@ -110,13 +110,14 @@ class MaglevController(TableSlave):
                              f"Ts = {ts} s: Ts must equal the step or be an integer multiple of "
                              f"it (and the step must stay the same)")
         if (self.steps + 1) % n == 0:
-            before, message = self.model.snapshot(), self.out.fault_message
+            before, message, held = self.model.snapshot(), self.out.fault_message, self.out
             out = self.model.step(self._inputs())
-            if not self._finite(out):
+            self._take(out)
+            if not self.outputs_finite():
                 self.model.restore(before)
+                self._take(held)
                 raise ValueError("the control law gave non-finite commands (check the tuning "
                                  "parameters)")
-            self.out = out
             if out.fault and out.fault_message != message:
                 self.report(f"{self.instance_name} at t={current_time + step_size} s: "
                             f"{out.fault_message}", WARNING)
@@ -135,10 +136,9 @@ class MaglevController(TableSlave):
 
     def load_state(self, items: dict[str, Any]) -> None:
         self.model.restore(items)
-        self.out = ControllerOutputs(*(np.array(items[f"out.{k}"]) for k in
+        self._take(ControllerOutputs(*(np.array(items[f"out.{k}"]) for k in
                                        ("u_lev", "u_prop", "comm", "estimates")),
                                      items["out.x_est"], items["out.v_x_est"],
                                      items["out.x_target"], items["out.fault"],
-                                     items["out.fault_message"])
-        self.finite = self._finite(self.out)
+                                     items["out.fault_message"]))
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]

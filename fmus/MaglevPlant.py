@@ -42,6 +42,9 @@ class MaglevPlant(TableSlave):
             return lambda: self.out.contact
         return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
 
+    def real_output_vector(self) -> np.ndarray:
+        return self.out.real
+
     def outputs_finite(self) -> bool:
         return bool(np.isfinite(self.out.real).all())
 

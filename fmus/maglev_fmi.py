@@ -50,6 +50,7 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
 import fmu_state
@@ -116,13 +117,17 @@ class Access:
     """What a get or set of one array of value references needs, worked out once:
     per variable its getter (outputs) or value name, and its bounds and cast (setters)."""
 
-    def __init__(self, specs: list[Spec], getters: dict[str, Callable[[], Any]]) -> None:
+    def __init__(self, specs: list[Spec], slave: "TableSlave") -> None:
         self.specs = specs
         self.outputs = any(v.causality == "output" for v in specs)
         self.parameters = any(v.causality == "parameter" for v in specs)
-        self.reads = [(getters[v.name] if v.causality == "output" else None, v.name)
+        self.reads = [(slave.getters[v.name] if v.causality == "output" else None, v.name)
                       for v in specs]
         self.writes = [(v.low, v.high, v.name) for v in specs]
+        positions = slave.real_output_positions
+        #: Real outputs only: their positions in the slave's `real_output_vector`
+        self.vector_index = (np.array([positions[v.name] for v in specs], dtype=np.intp)
+                             if specs and all(v.name in positions for v in specs) else None)
 
 
 class TableSlave(Fmi2Slave):
@@ -142,6 +147,9 @@ class TableSlave(Fmi2Slave):
         self.changed = True  # values changed since the model was built
         self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
         self.getters: dict[str, Callable[[], Any]] = {}
+        real_outputs = [v.name for v in self.outputs if v.type == "Real"]
+        self.real_output_positions = (dict(zip(real_outputs, range(len(real_outputs))))
+                                      if self.real_output_vector() is not None else {})
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
@@ -181,6 +189,11 @@ class TableSlave(Fmi2Slave):
     def output_getter(self, name: str) -> Callable[[], Any]:
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
+
+    def real_output_vector(self) -> Any:
+        """The Real outputs in table order as one float array, or None (then each is read
+        through its getter). Override where the model holds them in an array."""
+        return None
 
     def outputs_finite(self) -> bool:
         """Are all Real outputs finite? Called after every step: override with one
@@ -366,7 +379,7 @@ class Instance:
                 specs.append(var)
             if len(self.plans) > 256:  # a host that never repeats an array
                 self.plans.clear()
-            plan = self.plans[key] = Access(specs, self.slave.getters)
+            plan = self.plans[key] = Access(specs, self.slave)
         return plan
 
     def _read(self, type_: str, vr_address: int, n: int) -> list:
@@ -376,6 +389,8 @@ class Instance:
             problem = slave.build()  # outputs in initialization mode follow the values
             if problem:
                 raise FmiError(f"outputs are undefined: {problem}")
+        if plan.vector_index is not None:
+            return slave.real_output_vector()[plan.vector_index].tolist()
         values = slave.values
         return [get() if get is not None else values[name] for get, name in plan.reads]
 
