@@ -194,8 +194,10 @@ NOTES = """
 - **Thrust at speed.** At 10 m/s one 1 ms step spans the whole 1 cm ripple of the six-step
   thrust, so the sampled thrust aliases; the thrust to hold speed is the step-averaged thrust
   `F_prop_avg`.
-- **Reaching a set point.** The z loop overshoots by design (dominant pair, zeta = 0.5), so it
-  reaches 1 mm when it first crosses it. The torsion loop is overdamped (one slow real pole on
+- **Reaching a set point.** The z loop overshoots by design (dominant pair, zeta = 0.5:
+  16.3 % for a pure pair), so it reaches 1 mm when it first crosses it. The paper puts its
+  15 % overshoot down to the unbalanced mass distribution; in the model the overshoot is
+  16.19 % with the centre-of-gravity offsets and 16.19 % without them. The torsion loop is overdamped (one slow real pole on
   top of the frame's stiffness), so it reaches 1 mrad when it enters the +-2 % band.
 - **Nonlinear magnets.** The reluctance law couples the DOFs once the gaps differ and its k_d
   grows with the force a magnet carries; the design model is linear (eq. 20-22). The bands hold

@@ -6,7 +6,9 @@ back-transform of eq. 23, the DOFs decouple (eq. 19) into eq. 20-22:
     m_j q''  = -c_j k_d q - (k_s,j) q - d_j q' - c_j k_theta Theta_j
     Theta_j' = (N K / T) u_j - Theta_j / T                                   (eq. 10)
 
-with c_j the squared column norm of J~_BA (4, a^2, l^2, a^2/4), m_j the DOF's mass or
+with c_j the squared column norm of J~_BA (4, a^2, l^2, a^2/4; the paper's eq. 20 prints
+a^2 for delta, but with delta from the gaps by eq. 13 and the forces by eq. 15 the delta
+column of J~_BA is (a/4)(-1, 1, -1, 1), whose squared norm is a^2/4), m_j the DOF's mass or
 inertia, k_s the frame's torsion stiffness (delta only; the paper's eq. 20 leaves it
 out, our frame is stiffer than the magnets' negative torsion stiffness) and d_j the
 eddy-current (and torsion) damping. The sign convention is the plant's: q is positive

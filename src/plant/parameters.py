@@ -64,8 +64,9 @@ class PlantParameters:
         0.3, "m", "estimate: centre of gravity of each half midway between axle and centre",
         minimum=0.0, exclusive=False)
     cog_offset_x: float = param(
-        0.02, "m", "estimate: unbalanced mass distribution the paper blames for the "
-        "z overshoot (VI.A); 2 cm forward", minimum=None)
+        0.02, "m", "estimate: unbalanced mass distribution (VI.A); 2 cm forward (the "
+        "paper blames it for the z overshoot; here the overshoot is the same without it)",
+        minimum=None)
     cog_offset_y: float = param(
         0.015, "m", "estimate: unbalanced mass distribution (VI.A); 1.5 cm to the right",
         minimum=None)

@@ -70,3 +70,24 @@ def test_readme_shows_the_current_table(report: dict) -> None:
     table = page[page.index("| quantity |"):page.index("## Figures")].strip()
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     assert table in readme, "run `maglev report` and copy its table into README.md"
+
+
+def test_z_overshoot_comes_from_the_design_not_the_unbalanced_mass() -> None:
+    """The report's note: the z step overshoots as the dominant pair (zeta = 0.5) does,
+    with or without the centre-of-gravity offsets the paper blames for it."""
+    import math
+
+    from cosim.metrics import overshoot
+    from cosim.twin import run
+    from plant import PlantParameters
+
+    def z_overshoot(params: PlantParameters) -> float:
+        r = run(0.6, lambda t: {"z_ref": 1e-3} if t >= 0.2 else {}, plant_params=params)
+        return 100 * overshoot(r["time"], r["z"], 0.2, 0.0, 1e-3)
+
+    unbalanced = z_overshoot(PlantParameters())
+    assert PlantParameters().cog_offset_x != 0.0 and PlantParameters().cog_offset_y != 0.0
+    balanced = z_overshoot(PlantParameters(cog_offset_x=0.0, cog_offset_y=0.0))
+    pure_pair = 100 * math.exp(-math.pi * 0.5 / math.sqrt(1 - 0.25))  # 16.3 %
+    assert abs(unbalanced - balanced) < 0.05
+    assert abs(balanced - pure_pair) < 1.0
