@@ -197,8 +197,9 @@ NOTES = """
 - **Reaching a set point.** The z loop overshoots by design (dominant pair, zeta = 0.5:
   16.3 % for a pure pair), so it reaches 1 mm when it first crosses it. The paper puts its
   15 % overshoot down to the unbalanced mass distribution; in the model the overshoot is
-  16.19 % with the centre-of-gravity offsets and 16.19 % without them. The torsion loop is overdamped (one slow real pole on
-  top of the frame's stiffness), so it reaches 1 mrad when it enters the +-2 % band.
+  16.19 % with the centre-of-gravity offsets and 16.19 % without them. The torsion loop is
+  overdamped (one slow real pole on top of the frame's stiffness), so it reaches 1 mrad when
+  it enters the +-2 % band.
 - **Nonlinear magnets.** The reluctance law couples the DOFs once the gaps differ and its k_d
   grows with the force a magnet carries; the design model is linear (eq. 20-22). The bands hold
   for both models; the values differ by a few per cent.
