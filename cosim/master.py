@@ -197,9 +197,27 @@ class _Plan:
     def __init__(self, order: list[str], components: dict[str, Component],
                  system: SystemSpec, scenario: Scenario, record: list[str]) -> None:
         self.order = order
-        self.outputs = {c: {t: [v for v in components[c].variables.values()
-                                if v.causality == "output" and v.type == t] for t in NUMERIC}
-                        for c in order}
+        # the outputs read: first those connections feed on, then those only recorded (read
+        # only at the points that are recorded)
+        fed = [(c.start_component, components[c.start_component].variables[c.start_variable])
+               for c in system.connections]
+        recorded = []
+        for name in record:
+            comp, var = _split(name, components, f"recorded variable {name}")
+            if var.causality != "output" or var.type not in NUMERIC:
+                raise ConfigurationError(f"recorded variable {name} must be a numeric output")
+            recorded.append((comp, var))
+        self.outputs: dict[str, dict[str, list]] = {c: {t: [] for t in NUMERIC} for c in order}
+
+        def add(outputs: list[tuple[str, Any]]) -> None:
+            for comp, var in outputs:
+                if var not in self.outputs[comp][var.type]:
+                    self.outputs[comp][var.type].append(var)
+        add(fed)
+        #: per component and type: the first this many outputs read feed connections
+        self.linked = {c: {t: len(vs) for t, vs in types.items()}
+                       for c, types in self.outputs.items()}
+        add(recorded)
         self.out_refs = {c: {t: [v.valueReference for v in vs] for t, vs in types.items()}
                          for c, types in self.outputs.items()}
         position = {(c, v.name): (t, i) for c in order for t, vs in self.outputs[c].items()
@@ -229,8 +247,6 @@ class _Plan:
         picks: dict[tuple[str, str], tuple[list, list]] = {}
         for name in record:
             comp, var = _split(name, components, f"recorded variable {name}")
-            if var.causality != "output" or var.type not in NUMERIC:
-                raise ConfigurationError(f"recorded variable {name} must be a numeric output")
             type_, index = position[(comp, var.name)]
             cols, idx = picks.setdefault((comp, type_), ([], []))
             cols.append(len(self.names))
@@ -361,13 +377,17 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
 
     readers = {c: [(t, components[c].reader(t, refs)) for t, refs in plan.out_refs[c].items()
                    if refs] for c in order}
+    # between recorded points: only what the connections need (a prefix of the full list)
+    link_readers = {c: [(t, components[c].reader(t, refs[:plan.linked[c][t]]))
+                        for t, refs in plan.out_refs[c].items() if plan.linked[c][t]]
+                    for c in order}
     writers = {c: {t: components[c].writer(t, [ref for ref, _, _ in plan.inputs[c][t]]
                                            + [ref for ref, _ in plan.tables[c][t]])
                    for t in NUMERIC} for c in order}
     steppers = {c: components[c].stepper() for c in order}
 
-    def read(comp: str) -> None:
-        for type_, reader in readers[comp]:
+    def read(comp: str, everything: bool = True) -> None:
+        for type_, reader in (readers if everything else link_readers)[comp]:
             values[comp][type_] = reader()
 
     def feed(comp: str, t: float, ready: list[str] | None = None) -> None:
@@ -419,19 +439,20 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
             if interrupt.requested:
                 raise KeyboardInterrupt
             t = t0 + k * h
+            recorded = (k + 1) % every == 0 or k + 1 == n_steps
             if algorithm == "gauss-seidel":
                 for comp in order:
                     feed(comp, t)
                     steppers[comp](t, h)
-                    read(comp)
+                    read(comp, recorded)
             else:
                 for comp in order:
                     feed(comp, t)
                 for comp in order:
                     steppers[comp](t, h)
                 for comp in order:
-                    read(comp)
-            if (k + 1) % every == 0 or k + 1 == n_steps:
+                    read(comp, recorded)
+            if recorded:
                 store(rows, stop if k + 1 == n_steps else t0 + (k + 1) * h)
                 rows += 1
     except FmuError as error:
