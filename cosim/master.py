@@ -245,8 +245,7 @@ class _Plan:
         self.columns: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
         self.names, self.units = ["time"], ["s"]
         picks: dict[tuple[str, str], tuple[list, list]] = {}
-        for name in record:
-            comp, var = _split(name, components, f"recorded variable {name}")
+        for name, (comp, var) in zip(record, recorded):
             type_, index = position[(comp, var.name)]
             cols, idx = picks.setdefault((comp, type_), ([], []))
             cols.append(len(self.names))
@@ -276,8 +275,8 @@ def _steps_per_output(interval: float | None, h: float) -> int:
     """Communication steps per recorded point for an output interval (s)."""
     if interval is None:
         return 1
-    ratio = interval / h if math.isfinite(interval) and interval > 0 else math.nan
-    n = round(ratio) if math.isfinite(ratio) else 0
+    ratio = interval / h if math.isfinite(interval) and interval > 0 else 0.0
+    n = round(ratio)
     if n < 1 or abs(ratio - n) > 1e-9 * ratio:
         raise ConfigurationError(f"output interval {interval!r} s must be a positive integer "
                                  f"multiple of the communication step {h!r} s")
@@ -363,7 +362,8 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
     metadata: dict[str, Any] = {
         "scenario": scenario.name, "scenario_file": str(scenario.path),
         "system": str(system.path), "algorithm": algorithm, "step": h, "start_time": t0,
-        "stop_time": stop, "output_interval": every * h, "overrides": {k: str(v) for k, v in (overrides or {}).items()},
+        "stop_time": stop, "output_interval": every * h,
+        "overrides": {k: str(v) for k, v in (overrides or {}).items()},
         "fmus": {name: {"file": str(c.path), "guid": c.description.guid,
                         "model": c.description.modelName,
                         "generation_tool": c.description.generationTool,

@@ -93,6 +93,9 @@ def run_ecos(system_path: Path, scenario: Scenario, record: list[str],
     if tbb.is_file():
         ctypes.CDLL(str(tbb), mode=ctypes.RTLD_GLOBAL)
     from ecospy import EcosLib, EcosSimulation
+    from fmpy import read_model_description
+
+    from .master import parse_value
 
     EcosLib.set_log_level("warn")
     stop = scenario.stop_time if stop_time is None else stop_time
@@ -101,20 +104,15 @@ def run_ecos(system_path: Path, scenario: Scenario, record: list[str],
     started = clock.perf_counter()
     simulation = EcosSimulation(step_size=scenario.step,
                                 ssp_path=str(packed(system_path, folder / "system.ssp")))
-    variables = {f"{c.name}.{v.name}": v.type for spec in [load_system(system_path)]
-                 for c in spec.components for v in _model_variables(c.source)}
+    variables = {f"{c.name}.{v.name}": v for c in load_system(system_path).components
+                 for v in read_model_description(str(c.source)).modelVariables}
+    setters = {"Real": simulation.set_real, "Integer": simulation.set_integer,
+               "Enumeration": simulation.set_integer, "Boolean": simulation.set_bool,
+               "String": simulation.set_string}
 
     def assign(name: str, value: Any) -> None:
-        identifier = name.replace(".", "::", 1)
-        kind = variables[name]
-        if kind == "Real":
-            simulation.set_real(identifier, float(value))
-        elif kind == "Boolean":
-            simulation.set_bool(identifier, bool(value))
-        elif kind in ("Integer", "Enumeration"):
-            simulation.set_integer(identifier, int(value))
-        else:
-            simulation.set_string(identifier, str(value))
+        var = variables[name]
+        setters[var.type](name.replace(".", "::", 1), parse_value(var, value, name))
 
     try:
         for name, value in scenario.parameters.items():
@@ -134,12 +132,6 @@ def run_ecos(system_path: Path, scenario: Scenario, record: list[str],
         simulation.terminate()
     return {"rows": np.array(rows), "names": record, "wall_seconds":
             clock.perf_counter() - started, "steps": len(rows) - 1}
-
-
-def _model_variables(fmu: Path) -> list[Any]:
-    from fmpy import read_model_description
-
-    return read_model_description(str(fmu)).modelVariables
 
 
 def packed(system_path: Path, archive: Path) -> Path:

@@ -5,9 +5,9 @@ modelDescription.
 
 Each FMU bundles in resources/ its `src/` package, `maglev_boot.py` (which loads that
 code as the FMU's own, apart from whatever the host imported), `maglev_fmi.py` and
-`fmu_state.py`, with a requirements.txt of the third-party packages it needs at run time, and
-python.txt: the libpython, home and site-packages of the building interpreter, which
-the binary uses in a host that has no Python of its own. pythonfmu's builder writes
+`fmu_state.py`, with a requirements.txt of the third-party packages it needs at run
+time, and python.txt: the libpython, home and site-packages of the building
+interpreter, which the binary uses in a host that has no Python of its own. pythonfmu's builder writes
 the modelDescription from the slave class; its binary is replaced by ours,
 fmus/native/fmi2_python.c compiled with `cc` (why: fmus/README.md). The build then
 writes units (with SI base units) and declared ranges on the variables, output

@@ -73,18 +73,6 @@ def _variability(causality: str, type_: str) -> Fmi2Variability:
     return Fmi2Variability.continuous if type_ == "Real" else Fmi2Variability.discrete
 
 
-class _AnyValue:
-    """Compares as <= and >= to anything: the bounds of a variable without a range."""
-
-    def __le__(self, other: Any) -> bool:
-        return True
-
-    __ge__ = __le__
-
-
-_ANY_VALUE = _AnyValue()
-
-
 class Spec:
     """What the FMI layer checks of one variable: causality, type and declared range."""
 
@@ -99,8 +87,8 @@ class Spec:
             # NaN, and a Real must be finite, so an open bound is the largest float)
             self.low = -sys.float_info.max if self.minimum is None else self.minimum
             self.high = sys.float_info.max if self.maximum is None else self.maximum
-        else:  # Booleans and Strings: no range (compare as equal to themselves)
-            self.low = self.high = _ANY_VALUE
+        else:  # Booleans and Strings: no range
+            self.low = self.high = None
 
     def problem(self, value: Any) -> str:
         """'' if ``value`` may be set, else why not (naming variable, value and range)."""
@@ -396,7 +384,7 @@ class Instance:
 
     @_fmi_call(ANY)
     def get_real(self, vr_address: int, n: int, value_address: int) -> None:
-        values = [float(x) for x in self._read("Real", vr_address, n)]
+        values = self._read("Real", vr_address, n)
         if not math.isfinite(math.fsum(values)) and not all(map(math.isfinite, values)):
             raise FmiError("an output is not finite; refusing to report it")
         (ctypes.c_double * n).from_address(value_address)[:] = values
@@ -425,11 +413,9 @@ class Instance:
                 if var.causality == "parameter" and self.phase == STEPPING:
                     raise FmiError(f"{var.name} is a fixed parameter: set it before "
                                    f"exitInitializationMode (or reset the instance)")
-        for (low, high, _), value in zip(plan.writes, values):
-            if not low <= value <= high:  # also NaN: the Spec says exactly what is wrong
-                problem = next(var.problem(x) for var, x in zip(plan.specs, values)
-                               if var.problem(x))
-                raise FmiError(problem)
+        for (low, high, _), value, var in zip(plan.writes, values, plan.specs):
+            if low is not None and not low <= value <= high:  # also NaN
+                raise FmiError(var.problem(value))
         target = self.slave.values
         for (_, _, name), value in zip(plan.writes, values):
             target[name] = value

@@ -360,25 +360,16 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefi
          (int)stopTimeDefined, stopTime);
 }
 
-EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    INSTANCE(c);
-    CALL(self, "enter_initialization_mode", "()", NULL);
-}
-
-EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    INSTANCE(c);
-    CALL(self, "exit_initialization_mode", "()", NULL);
-}
-
-EXPORT fmi2Status fmi2Terminate(fmi2Component c) {
-    INSTANCE(c);
-    CALL(self, "terminate", "()", NULL);
-}
-
-EXPORT fmi2Status fmi2Reset(fmi2Component c) {
-    INSTANCE(c);
-    CALL(self, "reset", "()", NULL);
-}
+/* the calls without arguments: one method each */
+#define NO_ARGUMENTS(function, method)                                                    \
+    EXPORT fmi2Status function(fmi2Component c) {                                          \
+        INSTANCE(c);                                                                       \
+        CALL(self, method, "()", NULL);                                                    \
+    }
+NO_ARGUMENTS(fmi2EnterInitializationMode, "enter_initialization_mode")
+NO_ARGUMENTS(fmi2ExitInitializationMode, "exit_initialization_mode")
+NO_ARGUMENTS(fmi2Terminate, "terminate")
+NO_ARGUMENTS(fmi2Reset, "reset")
 
 /* ---- values: the Python side reads and writes the host's arrays by address ---- */
 #define ADDRESS(p) ((unsigned long long)(uintptr_t)(p))

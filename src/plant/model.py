@@ -93,16 +93,11 @@ class PlantInputs:
                 and commands_valid(u_lev, u_prop, comm)
                 and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
             return
-        comm = np.asarray(self.comm)
-        if (len(self.u_lev) == 4 and len(self.u_prop) == 4 and np.isfinite(self.u_lev).all()
-                and np.isfinite(self.u_prop).all() and comm.shape == (4,)
-                and comm.dtype.kind in "iu" and comm.min() >= 0 and comm.max() <= 5
-                and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
-            return
-        self._explain()
+        self._check_each()
 
-    def _explain(self) -> None:
-        """Find the bad input and name it (whole-valued float commutation states pass)."""
+    def _check_each(self) -> None:
+        """Check input by input, naming the first bad one (any sequences of numbers;
+        whole-valued float commutation states pass)."""
         for name in ("u_lev", "u_prop"):
             values = np.asarray(getattr(self, name), dtype=float)
             if values.shape != (4,):
@@ -420,7 +415,7 @@ class Plant:
         self.comm = np.zeros(4, dtype=np.int64)
         self._thrust_average = float(self.local_forces(
             s[None, :], self.drives.commutation(self.comm), False, 0.0)[0, :4].sum())
-        self.outputs = self._outputs(lin)
+        self.outputs = self._outputs()
         return self.outputs
 
     def step(self, inputs: PlantInputs, dt: float) -> PlantOutputs:
@@ -453,7 +448,7 @@ class Plant:
         self.state = s
         self.comm = comm
         self.time += dt
-        self.outputs = self._outputs(lin, commutation)
+        self.outputs = self._outputs(commutation)
         return self.outputs
 
     @staticmethod
@@ -503,8 +498,7 @@ class Plant:
         reach = rate * dt + 0.5 * lin.corner_acceleration * dt * dt + CONTACT_MARGIN
         return low - reach < 0.0 or high + reach > self.params.skid_gap
 
-    def _outputs(self, lin: LinearPart, commutation: tuple[np.ndarray, np.ndarray] | None = None
-                 ) -> PlantOutputs:
+    def _outputs(self, commutation: tuple[np.ndarray, np.ndarray] | None = None) -> PlantOutputs:
         cos_c, sin_c = commutation or self.drives.commutation(self.comm)
         real, sectors, self._end_force, extremes = output_vector(
             self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average)
