@@ -9,7 +9,8 @@ module of its own named `plant`, would silently run code other than the FMU's.
 So the bundled modules of one build are imported once, in a window in which those
 names are taken out of `sys.modules` and the FMU's resources are first on `sys.path`;
 afterwards the host's entries are put back and the build's modules are kept under a
-private name, `_maglev_fmu_<digest of the bundled files>.<name>`. The modules bind what
+private name, `_maglev_fmu_<digest of the bundled files>.<name>` (which is also their
+`__name__` and that of their compiled kernels, see `_rename`). The modules bind what
 they import at import time (none imports its own code lazily), so they keep running
 their own build's code. Instances of one build share its modules (instantiation stays
 cheap); two builds, or a build and the host, share nothing but third-party packages.
@@ -108,8 +109,27 @@ def load(resources: Path) -> dict[str, types.ModuleType]:
         package.modules = modules
         sys.modules[private] = package
         for key, module in imported.items():
+            _rename(module, f"{private}.{key}", key)
             sys.modules[f"{private}.{key}"] = module
     return package.modules
+
+
+def _rename(module: types.ModuleType, name: str, old: str) -> None:
+    """Give a bundled module, its classes and functions and the numba kernels defined in
+    it the private name.
+
+    numba compiles a kernel on its first call, finds the kernel's module by the name in
+    ``__module__`` and stores that name with the compiled code it caches; loading the
+    cache imports the module by that name again. Under the plain name that is the host's
+    module of that name, or, where the host has none (a C host), a dummy module whose
+    cached code no later process can load ("No module named '<dynamic>'").
+    """
+    module.__name__ = name
+    for value in vars(module).values():
+        for defined in (value, getattr(value, "py_func", None)):  # py_func: a numba kernel
+            if (isinstance(defined, (type, types.FunctionType))
+                    and getattr(defined, "__module__", None) == old):
+                defined.__module__ = name
 
 
 def missing_package(error: ImportError, resources: Path) -> str:

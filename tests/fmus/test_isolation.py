@@ -74,3 +74,41 @@ def test_two_builds_and_host_modules_of_the_same_names_stay_apart(plant_fmu, con
     assert result["changed"] == [140.0, 140.0]
     assert abs(result["u_lev"]) < 10.0  # the controller ran its own package
     assert result["host_modules"] == ["host plant", "host controller", "host maglev_fmi"]
+
+
+KERNELS = """
+import importlib, json, sys
+sys.path.insert(0, sys.argv[1])
+import plant  # the host's own module of this name
+from cosim.fmu import Component
+
+for path, name in ((sys.argv[2], "plant"), (sys.argv[3], "controller")):
+    c = Component(path, name)
+    c.instantiate(); c.setup(0.0); c.exit_initialization(); c.do_step(0.0, 0.001)
+    c.terminate_and_free()
+found = {}
+for key, module in list(sys.modules.items()):
+    if not key.startswith("_maglev_fmu_"):
+        continue
+    for value in vars(module).values():
+        function = getattr(value, "py_func", None)
+        if function is not None and getattr(value, "signatures", None):
+            found[f"{key}.{function.__name__}"] = (
+                importlib.import_module(function.__module__) is module)
+print(json.dumps(found))
+"""
+
+
+def test_compiled_kernels_name_the_module_that_holds_them(plant_fmu, controller_fmu,
+                                                         tmp_path) -> None:
+    """numba stores a kernel's module name with the compiled code it caches and imports
+    that module again when a later process loads the cache: the name must lead to the
+    FMU's own module in any host (a host's own `plant`, or none at all)."""
+    (tmp_path / "plant").mkdir()
+    (tmp_path / "plant" / "__init__.py").write_text("MARK = 'host plant'\n")
+    done = subprocess.run([sys.executable, "-c", KERNELS, str(tmp_path), str(plant_fmu),
+                           str(controller_fmu)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    found = json.loads(done.stdout.splitlines()[-1])
+    assert any(".plant.model." in k for k in found) and any(".controller." in k for k in found)
+    assert all(found.values()), [k for k, ok in found.items() if not ok]
