@@ -1,7 +1,31 @@
-"""Step-response and run metrics used by tests and the report."""
+"""Metrics of a run: one library for the report, the sweeps (`maglev sweep`) and the tests.
+
+Two layers:
+
+- array functions (`first_reach`, `overshoot`, `window`, `first_within`, `settling`) on
+  time and value arrays;
+- run metrics on a result (anything with ``column(name)``: a `RunResult` or a
+  `LoadedResult`), each a small function with keyword options that returns one float
+  in SI units (the report converts to mm or %). They are listed in `METRICS` by the name
+  a study file uses, with the direction that is worse (for the summary's worst cases).
+
+A window ``start``/``stop`` always means start <= t <= stop (s).
+"""
 from __future__ import annotations
 
+import inspect
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol
+
 import numpy as np
+
+GAPS = tuple(f"plant.d[{i}]" for i in range(1, 5))
+COIL_CURRENTS = tuple(f"plant.i_meas[{i}]" for i in range(1, 5))
+
+
+class Columns(Protocol):
+    def column(self, name: str) -> np.ndarray: ...
 
 
 def first_reach(time: np.ndarray, value: np.ndarray, start: float, target: float) -> float:
@@ -37,3 +61,178 @@ def first_within(time: np.ndarray, value: np.ndarray, start: float, target: floa
     if not inside.any():
         return float("inf")
     return float(time[after][np.argmax(inside)] - start)
+
+
+def settling(time: np.ndarray, value: np.ndarray, start: float, target: float,
+             tolerance: float) -> float:
+    """Time after ``start`` from which ``value`` stays within ``tolerance`` of ``target``
+    to the end (inf if the last value is outside), s."""
+    after = time >= start
+    outside = np.flatnonzero(np.abs(value[after] - target) > tolerance)
+    if not len(outside):
+        return 0.0
+    if outside[-1] == after.sum() - 1:
+        return math.inf
+    return float(time[after][outside[-1] + 1] - start)
+
+
+# ----- run metrics -----
+class MetricError(ValueError):
+    """A metric is unknown, has bad options, or needs a variable the run did not record."""
+
+
+def _column(result: Columns, name: str) -> np.ndarray:
+    try:
+        return result.column(name)
+    except (KeyError, ValueError):
+        raise MetricError(f"the run did not record {name}") from None
+
+
+def _in(result: Columns, name: str, start: float, stop: float) -> np.ndarray:
+    values = window(_column(result, "time"), _column(result, name), start, stop)
+    if not len(values):
+        raise MetricError(f"no samples of {name} in {start} s <= t <= {stop} s")
+    return values
+
+
+def step_overshoot(result: Columns, *, variable: str, start: float, target: float,
+                   initial: float = 0.0) -> float:
+    """Overshoot of a step from ``initial`` to ``target`` at ``start``, as a fraction of the
+    step (0.16 = 16 %)."""
+    return overshoot(_column(result, "time"), _column(result, variable), start, initial, target)
+
+
+def time_to_reach(result: Columns, *, variable: str, start: float, target: float) -> float:
+    """Time after ``start`` until ``variable`` first reaches ``target``, s (inf: never)."""
+    return first_reach(_column(result, "time"), _column(result, variable), start, target)
+
+
+def time_to_within(result: Columns, *, variable: str, start: float, target: float,
+                   tolerance: float) -> float:
+    """Time after ``start`` until ``variable`` first comes within ``tolerance`` of
+    ``target``, s (inf: never)."""
+    return first_within(_column(result, "time"), _column(result, variable), start, target,
+                        tolerance)
+
+
+def settling_time(result: Columns, *, variable: str, start: float, target: float,
+                  tolerance: float) -> float:
+    """Time after ``start`` from which ``variable`` stays within ``tolerance`` of
+    ``target``, s (inf: not settled at the end)."""
+    return settling(_column(result, "time"), _column(result, variable), start, target,
+                    tolerance)
+
+
+def peak_deviation(result: Columns, *, variable: str, reference: float = 0.0,
+                   start: float = 0.0, stop: float = math.inf) -> float:
+    """Largest |variable - reference| in the window, in the variable's unit (the DOFs
+    z, alpha, beta, delta: m or rad)."""
+    return float(np.abs(_in(result, variable, start, stop) - reference).max())
+
+
+def min_gap(result: Columns, *, start: float = 0.0, stop: float = math.inf) -> float:
+    """Smallest of the four true air gaps in the window, m."""
+    return float(min(_in(result, gap, start, stop).min() for gap in GAPS))
+
+
+def contact_samples(result: Columns, *, start: float = 0.0, stop: float = math.inf) -> float:
+    """Recorded points with rail or skid contact in the window."""
+    return float(_in(result, "plant.contact", start, stop).sum())
+
+
+def mean(result: Columns, *, variable: str, start: float = 0.0,
+         stop: float = math.inf) -> float:
+    """Mean of ``variable`` over the recorded points of the window, its unit."""
+    return float(_in(result, variable, start, stop).mean())
+
+
+def peak(result: Columns, *, variable: str, start: float = 0.0,
+         stop: float = math.inf) -> float:
+    """Largest value of ``variable`` in the window, its unit."""
+    return float(_in(result, variable, start, stop).max())
+
+
+def levitation_power_mean(result: Columns, *, start: float = 0.0,
+                          stop: float = math.inf) -> float:
+    """Mean levitation input power (electronics + coils, `plant.P_lev`), W."""
+    return mean(result, variable="plant.P_lev", start=start, stop=stop)
+
+
+def levitation_power_peak(result: Columns, *, start: float = 0.0,
+                          stop: float = math.inf) -> float:
+    """Peak levitation input power (`plant.P_lev`), W."""
+    return peak(result, variable="plant.P_lev", start=start, stop=stop)
+
+
+def drive_copper_loss(result: Columns, *, start: float = 0.0, stop: float = math.inf) -> float:
+    """Mean copper loss of the four drives (`plant.P_cu_prop`), W."""
+    return mean(result, variable="plant.P_cu_prop", start=start, stop=stop)
+
+
+def final_position_error(result: Columns) -> float:
+    """Feed position at the end minus the rest position the controller aims at (the
+    reference rounded to the 6 cm grid, `controller.x_target`), m."""
+    return float(_column(result, "plant.x")[-1] - _column(result, "controller.x_target")[-1])
+
+
+def peak_coil_current(result: Columns, *, start: float = 0.0,
+                      stop: float = math.inf) -> float:
+    """Largest |coil current| of the four magnets in the window, A."""
+    return float(max(np.abs(_in(result, c, start, stop)).max() for c in COIL_CURRENTS))
+
+
+def coil_current_mean(result: Columns, *, start: float = 0.0, stop: float = math.inf) -> float:
+    """Largest |mean coil current| of the four magnets in the window, A (in zero-power
+    mode the currents the load leaves; otherwise the currents that carry it)."""
+    return float(max(abs(_in(result, c, start, stop).mean()) for c in COIL_CURRENTS))
+
+
+@dataclass(frozen=True)
+class RunMetric:
+    """A run metric by name: its function, its unit, which direction is worse, and the
+    outputs it reads (besides its ``variable`` option, if it has one)."""
+
+    function: Callable[..., float]
+    unit: str
+    worse: str  # "higher" or "lower"
+    reads: tuple[str, ...] = ()
+
+    def __call__(self, result: Columns, **options: Any) -> float:
+        return self.function(result, **options)
+
+    def variables(self, options: dict[str, Any]) -> tuple[str, ...]:
+        """The recorded outputs this metric needs with these options."""
+        return self.reads + ((str(options["variable"]),) if "variable" in options else ())
+
+
+METRICS: dict[str, RunMetric] = {
+    "overshoot": RunMetric(step_overshoot, "1", "higher"),
+    "time_to_reach": RunMetric(time_to_reach, "s", "higher"),
+    "time_to_within": RunMetric(time_to_within, "s", "higher"),
+    "settling_time": RunMetric(settling_time, "s", "higher"),
+    "peak_deviation": RunMetric(peak_deviation, "", "higher"),
+    "min_gap": RunMetric(min_gap, "m", "lower", GAPS),
+    "contact_samples": RunMetric(contact_samples, "1", "higher", ("plant.contact",)),
+    "mean": RunMetric(mean, "", "higher"),
+    "peak": RunMetric(peak, "", "higher"),
+    "levitation_power_mean": RunMetric(levitation_power_mean, "W", "higher", ("plant.P_lev",)),
+    "levitation_power_peak": RunMetric(levitation_power_peak, "W", "higher", ("plant.P_lev",)),
+    "drive_copper_loss": RunMetric(drive_copper_loss, "W", "higher", ("plant.P_cu_prop",)),
+    "final_position_error": RunMetric(final_position_error, "m", "higher",
+                                      ("plant.x", "controller.x_target")),
+    "peak_coil_current": RunMetric(peak_coil_current, "A", "higher", COIL_CURRENTS),
+    "coil_current_mean": RunMetric(coil_current_mean, "A", "higher", COIL_CURRENTS),
+}
+
+
+def check_options(metric: str, options: dict[str, Any]) -> RunMetric:
+    """The named metric, after checking that ``options`` fit its keywords (MetricError
+    naming the metric and what is wrong)."""
+    if metric not in METRICS:
+        raise MetricError(f"unknown metric {metric!r}; known: {', '.join(METRICS)}")
+    found = METRICS[metric]
+    try:
+        inspect.signature(found.function).bind(None, **options)
+    except TypeError as error:
+        raise MetricError(f"metric {metric}: {error}") from None
+    return found

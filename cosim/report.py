@@ -18,14 +18,13 @@ from typing import Callable
 import numpy as np
 
 from .master import RunResult, simulate
-from .metrics import first_reach, first_within, overshoot
+from . import metrics as metric
 from .scenario import load_scenario
 from .system import PRODUCT_SYSTEM, load_system
 
 EXPERIMENTS = ("liftoff", "z-step", "delta-step", "suitcase", "feed-2m", "cruise-10")
 MODELS = ("linear", "nonlinear")
-GAPS = [f"plant.d[{i}]" for i in range(1, 5)]
-CURRENTS = [f"plant.i_meas[{i}]" for i in range(1, 5)]
+GAPS, CURRENTS = list(metric.GAPS), list(metric.COIL_CURRENTS)
 RECORD = {
     "liftoff": GAPS + CURRENTS + ["plant.z", "plant.contact"],
     "z-step": GAPS + CURRENTS + ["plant.z", "controller.z_est"],
@@ -74,11 +73,6 @@ def run_experiment(name: str, model: str) -> RunResult:
     return simulate(load_system(PRODUCT_SYSTEM), scenario, record=RECORD[name])
 
 
-def _window(r: RunResult, name: str, start: float, stop: float = math.inf) -> np.ndarray:
-    t = r.column("time")
-    return r.column(name)[(t >= start) & (t <= stop)]
-
-
 def _gaps(r: RunResult) -> np.ndarray:
     return np.stack([r.column(g) for g in GAPS], axis=1)
 
@@ -101,15 +95,15 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
         out.append(Metric(name, unit, paper, band, float(value), model))
 
     r = results["z-step"]
-    t, z = r.column("time"), r.column("plant.z")
     add("z step: first reaches 1 mm after", "s", "about 0.1 s", (0.05, 0.15),
-        first_reach(t, z, 0.2, 1e-3))
-    add("z step: overshoot", "%", "~15 %", (5.0, 25.0), 100 * overshoot(t, z, 0.2, 0.0, 1e-3))
+        metric.time_to_reach(r, variable="plant.z", start=0.2, target=1e-3))
+    add("z step: overshoot", "%", "~15 %", (5.0, 25.0),
+        100 * metric.step_overshoot(r, variable="plant.z", start=0.2, target=1e-3))
 
     r = results["delta-step"]
-    t = r.column("time")
     add("delta step: within 2 % of 1 mrad after", "s", "about 0.5 s", (0.3, 0.8),
-        first_within(t, r.column("plant.delta"), 0.2, 1e-3, 0.02e-3))
+        metric.time_to_within(r, variable="plant.delta", start=0.2, target=1e-3,
+                              tolerance=0.02e-3))
     change = np.abs(_gaps(r)[-1] - _gaps(r)[0]).mean()
     add("delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42), 1e3 * change)
 
@@ -121,59 +115,61 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("lift-off: at 3 mm (+-0.05 mm) after lev_on", "s", "stable levitation reached",
         (0.0, 1.0), settle_time)
     add("lift-off: smallest gap after lev_on", "mm", "no rail contact", (1.0, math.inf),
-        1e3 * g[t > 0.1].min())
+        1e3 * metric.min_gap(r, start=0.1))
 
     r = results["feed-2m"]
-    t, x = r.column("time"), r.column("plant.x")
+    x = r.column("plant.x")
     target = r.column("controller.x_target")[-1]
     add("2 m move: final position - nearest 6 cm rest position", "cm", "x follows as desired",
-        (-1.0, 1.0), 100 * (x[-1] - target))
+        (-1.0, 1.0), 100 * metric.final_position_error(r))
     add("2 m move: target (nearest rest position to 2 m)", "m", "6 cm quantization",
         (1.98 - 1e-9, 1.98 + 1e-9), target)
-    z = np.abs(r.column("plant.z"))
     add("2 m move: peak deviation of z from z_ref", "mm", "deviations well inside the 3 mm gap",
-        (0.0, 0.5), 1e3 * z.max())
+        (0.0, 0.5), 1e3 * metric.peak_deviation(r, variable="plant.z"))
+    z = np.abs(r.column("plant.z"))
     moving = np.abs(r.column("plant.v_x")) > 0.05
     near = _near_joint(x)
     ratio = z[moving & near].max() / max(z[moving & ~near].max(), 1e-12)
     add("2 m move: peak z deviation near rail joints / elsewhere", "1", "z deviations at rail joints",
         (2.0, math.inf), ratio)
     add("2 m move: samples in rail or skid contact", "1", "operation not affected", (0, 0),
-        r.column("plant.contact").sum())
+        metric.contact_samples(r))
     p = r.column("plant.P_lev")
-    add("levitation power at standstill", "W", "~30 W", (27.0, 33.0), _window(
-        r, "plant.P_lev", 0.0, 0.2).mean())
+    add("levitation power at standstill", "W", "~30 W", (27.0, 33.0),
+        metric.levitation_power_mean(r, stop=0.2))
     average = p[moving].mean()
     add("levitation power: average during the move", "W", "43 W", (35.0, 55.0), average)
     add("levitation power: peak during the move", "W", "> 100 W, above the average",
         (average, math.inf), p[moving].max())
 
     r = results["cruise-10"]
-    v = _window(r, "plant.v_x", *HOLD)
-    add("10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s", (9.8, 10.2), v.mean())
+    hold = dict(zip(("start", "stop"), HOLD))
+    add("10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s", (9.8, 10.2),
+        metric.mean(r, variable="plant.v_x", **hold))
     add("10 m/s cruise: thrust to hold the speed", "N", "50 N (eq. 24)", (45.0, 55.0),
-        _window(r, "plant.F_prop_avg", *HOLD).mean())
-    iron = _window(r, "plant.P_fe_lev", *HOLD).mean() + _window(r, "plant.P_fe_prop", *HOLD).mean()
+        metric.mean(r, variable="plant.F_prop_avg", **hold))
+    iron = (metric.mean(r, variable="plant.P_fe_lev", **hold)
+            + metric.mean(r, variable="plant.P_fe_prop", **hold))
     add("10 m/s cruise: iron losses", "W", "200 + 300 W", (475.0, 525.0), iron)
     add("10 m/s cruise: drive copper losses", "W", "~20 W", (10.0, 30.0),
-        _window(r, "plant.P_cu_prop", *HOLD).mean())
+        metric.drive_copper_loss(r, **hold))
     add("10 m/s cruise: total power", "W", "approx. 800 W", (700.0, 900.0),
-        _window(r, "plant.P_total", *HOLD).mean())
+        metric.mean(r, variable="plant.P_total", **hold))
 
     r = results["suitcase"]
     add("suitcase: samples in rail or skid contact", "1", "stable under load", (0, 0),
-        r.column("plant.contact").sum())
-    residual = max(np.abs(_window(r, f"plant.{dof}", 2.5, 3.0)).max() * scale
-                   for dof, scale in (("z", 1.0), ("alpha", 0.8), ("beta", 0.6),
-                                      ("delta", 0.4)))
+        metric.contact_samples(r))
+    residual = max(metric.peak_deviation(r, variable=f"plant.{dof}", start=2.5, stop=3.0)
+                   * scale for dof, scale in (("z", 1.0), ("alpha", 0.8), ("beta", 0.6),
+                                              ("delta", 0.4)))
     add("suitcase: largest corner offset of z, alpha, beta, delta 2 s after loading", "mm",
         "DOFs back to their references", (0.0, 0.02), 1e3 * residual)
     add("suitcase: coil current while holding the gap (largest mean)", "A",
         "the coils carry the load", (0.5, math.inf),
-        max(abs(_window(r, c, 2.5, 3.0).mean()) for c in CURRENTS))
+        metric.coil_current_mean(r, start=2.5, stop=3.0))
     add("suitcase, zero-power mode: largest mean coil current", "A",
         "coil current kept near zero at any load", (0.0, 0.05),
-        max(abs(_window(r, c, 5.0).mean()) for c in CURRENTS))
+        metric.coil_current_mean(r, start=5.0))
     return out
 
 
@@ -262,7 +258,8 @@ def figure_losses(r: RunResult, path: Path) -> None:
     """Loss breakdown at 10 m/s next to the paper's figures."""
     import matplotlib.pyplot as plt
 
-    values = [_window(r, f"plant.{n}", *HOLD).mean() for n in LOSS_PARTS]
+    values = [metric.mean(r, variable=f"plant.{n}", start=HOLD[0], stop=HOLD[1])
+              for n in LOSS_PARTS]
     paper = [130.0, 200.0, 300.0, 20.0, 30.0, 13.0]
     labels = ["periphery", "iron, magnets", "iron, drives", "copper, drives",
               "lev. electronics", "copper, coils"]

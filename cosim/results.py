@@ -40,6 +40,10 @@ class LoadedResult:
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
 
+    def column(self, name: str) -> np.ndarray:
+        """A column by name (as `RunResult.column`)."""
+        return self.columns[name]
+
 
 def check_folder(folder: Path) -> None:
     """Raise `ResultFolderError` (naming the folder and why) unless files can be created
