@@ -145,7 +145,30 @@ class Component:
         self.time = time + step
 
     def reset(self) -> None:
+        """fmi2Reset: back to the state after instantiation; the logs start afresh."""
         self._call("reset")
+        self.log.clear()
+        self.warnings.clear()
+        self.time = None
+
+    @property
+    def instantiated(self) -> bool:
+        return self._instantiated
+
+    def terminate_and_reset(self) -> bool:
+        """End a run and make the instance ready for the next one (fmi2Terminate, then
+        fmi2Reset); False, with the instance freed, where it cannot be reused."""
+        if not self._instantiated or self.dead:
+            self.terminate_and_free()
+            return False
+        try:
+            if self.time is not None:  # set up (else it is as instantiated)
+                self._call("terminate")
+            self.reset()
+        except FmuError:
+            self.terminate_and_free()
+            return False
+        return True
 
     def terminate_and_free(self) -> None:
         """terminate and freeInstance where the standard still allows them; remove files."""
@@ -260,3 +283,35 @@ class Component:
 
     def deserialize_state(self, data: bytes) -> Any:
         return self._call("deSerializeFMUstate", bytes(data))
+
+
+class KeptInstances:
+    """FMU instances kept from run to run in one process (a sweep's worker).
+
+    `simulate` takes its components from here instead of loading them: a kept instance
+    starts its next run from fmi2Reset, which skips unpacking the FMU, loading its
+    binary, instantiating and (for Python FMUs) importing its code. An instance that
+    failed, or that cannot be reset, is freed and replaced by a new one.
+    """
+
+    def __init__(self) -> None:
+        self._kept: dict[tuple[str, Path], Component] = {}
+        self.loaded = 0  # Components created, for the benchmarks
+
+    def take(self, path: str | Path, name: str) -> Component:
+        """A kept instance of the FMU at ``path`` named ``name``, or a new Component."""
+        kept = self._kept.pop((name, Path(path)), None)
+        if kept is not None:
+            return kept
+        self.loaded += 1
+        return Component(path, name)
+
+    def give_back(self, component: Component) -> None:
+        """Keep the component for the next run if it can be reset, else free it."""
+        if component.terminate_and_reset():
+            self._kept[(component.name, component.path)] = component
+
+    def close(self) -> None:
+        for component in self._kept.values():
+            component.terminate_and_free()
+        self._kept.clear()

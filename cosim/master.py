@@ -41,7 +41,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from .fmu import Component, FmuError
+from .fmu import Component, FmuError, KeptInstances
 from .scenario import ALGORITHMS, Scenario
 from .system import SystemSpec, check_connections
 
@@ -287,7 +287,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
              step: float | None = None, stop_time: float | None = None,
              algorithm: str | None = None, record: list[str] | None = None,
              plot: list | None = None, output_interval: float | None = None,
-             progress: Callable[[int], Iterator] | None = None) -> RunResult:
+             progress: Callable[[int], Iterator] | None = None,
+             instances: KeptInstances | None = None) -> RunResult:
     """Run the scenario on the system; never raises for FMU failures (see `status`).
 
     Raises `ConfigurationError` (and `SystemFileError`) before anything runs when the
@@ -295,19 +296,22 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     may wrap the step loop (e.g. a tqdm bar). ``output_interval`` (s, an integer
     multiple of the step) records every n-th communication point (t0, its multiples and
     the last point), not every one. Ctrl-C stops the run with status "interrupted" (see
-    the module docstring).
+    the module docstring). With ``instances`` the FMU instances come from there and go
+    back there (reset) after the run instead of being loaded and freed.
     """
     with held_interrupts() as interrupt:
         return _simulate(system, scenario, interrupt, overrides=overrides, step=step,
                          stop_time=stop_time, algorithm=algorithm, record=record, plot=plot,
-                         output_interval=output_interval, progress=progress)
+                         output_interval=output_interval, progress=progress,
+                         instances=instances)
 
 
 def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
               overrides: dict[str, Any] | None, step: float | None, stop_time: float | None,
               algorithm: str | None, record: list[str] | None, plot: list | None,
               output_interval: float | None,
-              progress: Callable[[int], Iterator] | None) -> RunResult:
+              progress: Callable[[int], Iterator] | None,
+              instances: KeptInstances | None) -> RunResult:
     algorithm = algorithm or scenario.algorithm
     if algorithm not in ALGORITHMS:
         raise ConfigurationError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
@@ -318,12 +322,19 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
     h = (stop - t0) / n_steps  # the same step, rounded so that t_n is the stop time
     every = _steps_per_output(output_interval, h)
     components: dict[str, Component] = {}
+
+    def release() -> None:
+        for c in components.values():
+            if instances is None:
+                c.terminate_and_free()
+            else:
+                instances.give_back(c)
     try:
         for spec in system.components:
-            components[spec.name] = Component(spec.source, spec.name)
+            components[spec.name] = (Component(spec.source, spec.name) if instances is None
+                                     else instances.take(spec.source, spec.name))
     except BaseException as error:
-        for c in components.values():
-            c.terminate_and_free()
+        release()
         if isinstance(error, FmuError):
             raise ConfigurationError(str(error)) from None
         raise
@@ -351,8 +362,7 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
         plan = _Plan(order, components, system, scenario, record)
         _check_plot(plot or [], plan, components)
     except BaseException:
-        for c in components.values():
-            c.terminate_and_free()
+        release()
         raise
 
     data = np.full((n_steps // every + 2, len(plan.names)), np.nan)
@@ -417,7 +427,8 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
     try:
         for comp in order:
             check()
-            components[comp].instantiate()
+            if not components[comp].instantiated:
+                components[comp].instantiate()
         for comp in order:
             check()
             c = components[comp]
@@ -465,9 +476,8 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
         status, message = "interrupted", "interrupted by the user"
     finally:
         interrupt.escalate = False
-        for c in components.values():
-            c.terminate_and_free()
-    warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
+        warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
+        release()
     for w in warnings[:20]:
         log.warning("%s", w)
     metadata.update(status=status, message=message, rows=rows,
