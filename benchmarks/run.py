@@ -10,6 +10,7 @@ run it. The README's performance section quotes the numbers.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import statistics
@@ -257,6 +258,74 @@ def instantiation() -> dict:
     return out
 
 
+def cpu_times() -> list[int]:
+    """The machine's CPU time counters (/proc/stat: user ... steal), jiffies."""
+    return [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:9]]
+
+
+def steal_share(before: list[int], after: list[int]) -> float:
+    """The share of CPU time the hypervisor gave to others between two readings."""
+    delta = [b - a for a, b in zip(before, after)]
+    return delta[7] / max(sum(delta), 1)
+
+
+def sweeps(repeat: int) -> dict:
+    """An 8-run study of the 2 m move as a whole `maglev sweep` process, serial vs 2 local
+    workers (cluster start included); and, in this process, one short run with kept
+    instances (fmi2Reset) vs new instances per run."""
+    from cosim.fmu import KeptInstances
+    from cosim.study import load_study
+    from cosim.sweep import execute
+
+    study = ROOT / "benchmarks" / "sweep-8.toml"
+    out: dict[str, Any] = {}
+    for label, option in (("serial", ["--serial"]), ("2 workers", ["--workers", "2"])):
+        times, steal = [], []
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as folder:
+                before, start = cpu_times(), time.perf_counter()
+                subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(study), "--out",
+                                folder, "--quiet", *option], check=True, cwd=ROOT,
+                               capture_output=True, timeout=3600)
+                times.append(time.perf_counter() - start)
+                steal.append(steal_share(before, cpu_times()))
+        out[f"maglev sweep, 8 x feed-2m, {label}"] = {
+            "wall_s": statistics.median(times), "runs": times, "steal": statistics.median(steal)}
+    out["speed-up of 2 workers"] = (out["maglev sweep, 8 x feed-2m, serial"]["wall_s"]
+                                    / out["maglev sweep, 8 x feed-2m, 2 workers"]["wall_s"])
+    # what the machine gives to two busy processes: two `maglev run` at once vs one
+    command = [sys.executable, "-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot"]
+    one, two = [], []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as folder:
+            start = time.perf_counter()
+            subprocess.run([*command, "--out", folder], check=True, cwd=ROOT, capture_output=True)
+            one.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            pair = [subprocess.Popen([*command, "--out", f"{folder}/{k}"], cwd=ROOT,
+                                     stdout=subprocess.DEVNULL) for k in (1, 2)]
+            for p in pair:
+                p.wait()
+            two.append(time.perf_counter() - start)
+    out["two maglev runs at once vs one (the machine's parallel capacity)"] = (
+        2 * statistics.median(one) / statistics.median(two))
+    short = load_study(study)
+    short = dataclasses.replace(short, scenario=load_scenario("z-step"), stop_time=0.2,
+                                metrics=())
+    system = load_system(PRODUCT_SYSTEM)
+    runs = short.runs("bench")
+    kept = KeptInstances()
+    try:
+        execute(system, short, runs[0], kept)  # imports, caches
+        reuse, _ = median_time(lambda: [execute(system, short, r, kept) for r in runs], repeat)
+    finally:
+        kept.close()
+    fresh, _ = median_time(lambda: [execute(system, short, r) for r in runs], repeat)
+    out["per run of 0.2 s simulated: kept instances (fmi2Reset)"] = {"ms": 1e3 * reuse / len(runs)}
+    out["per run of 0.2 s simulated: new instances"] = {"ms": 1e3 * fresh / len(runs)}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
@@ -277,7 +346,8 @@ def main() -> None:
              ("plant step cost (us)", lambda: plant_step_cost(r)),
              ("plant accuracy vs solve_ivp", accuracy),
              ("memory", memory),
-             ("instantiation", instantiation)]
+             ("instantiation", instantiation),
+             ("sweeps", lambda: sweeps(r))]
     for name, fn in steps:
         print(f"... {name}", file=sys.stderr, flush=True)
         results[name] = fn()
@@ -339,6 +409,17 @@ def table(results: dict) -> str:
         target = "< 200 ms / < 50 ms" if name == "MaglevController" else ""
         rows.append(f"| {name}: instantiate + initialize, first / next instances in a process | "
                     f"{t['first_ms']:.0f} ms / {t['next_ms']:.0f} ms | {target} |")
+    w = results["sweeps"]
+    for label, value in w.items():
+        if label.startswith("maglev sweep"):
+            rows.append(f"| whole process: {label} | {value['wall_s']:.1f} s (CPU steal "
+                        f"{100 * value['steal']:.0f} %) | |")
+        elif label.startswith("per run"):
+            rows.append(f"| sweep, {label} | {value['ms']:.0f} ms | |")
+    rows.append(f"| sweep: speed-up of 2 workers over serial (2 cores) | "
+                f"{w['speed-up of 2 workers']:.2f} | >= 1.7 |")
+    capacity = "two maglev runs at once vs one (the machine's parallel capacity)"
+    rows.append(f"| {capacity} | {w[capacity]:.2f} | 2 on two free cores |")
     return "\n".join(rows)
 
 

@@ -1,4 +1,4 @@
-"""`maglev`: run scenarios, list them, validate FMUs and system, plot results.
+"""`maglev`: run scenarios, sweep studies, list them, validate FMUs and system, plot results.
 
 Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged);
 2 bad input (unknown scenario, bad file, bad option, unknown variable to plot or record,
@@ -154,7 +154,14 @@ def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from .study import list_studies
+
     for name, description in list_scenarios():
+        print(f"{name:24s} {description}")
+    studies = list_studies()
+    if studies:
+        print("\nstudies (maglev sweep):")
+    for name, description in studies:
         print(f"{name:24s} {description}")
     return EXIT_OK
 
@@ -214,6 +221,35 @@ def cmd_report(args: argparse.Namespace) -> int:
     return make_report(Path(args.out), quiet=args.quiet, runner=runner)
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .results import ResultFolderError, check_folder
+    from .study import load_study
+    from .sweep import summary_lines, sweep
+
+    study = load_study(args.study)
+    if args.workers is not None and args.workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {args.workers}")
+    if args.scheduler and (args.workers or args.serial):
+        raise BadInput("--scheduler uses the cluster's workers; drop --workers/--serial")
+    out = Path(args.out) if args.out else RESULTS / "sweeps" / study.name
+    try:
+        check_folder(out)
+    except ResultFolderError as error:
+        raise BadInput(f"--out {error}") from None
+    summary = sweep(study, out, workers=args.workers, scheduler=args.scheduler,
+                    serial=args.serial, resume=args.resume, keep_series=args.keep_series,
+                    system_path=args.system, progress=not args.quiet)
+    print("\n".join(summary_lines(study, summary)))
+    print(f"table   {out / 'runs.csv'}\nmeta    {out / 'study.json'}")
+    if summary.interrupted:
+        print(f"maglev: sweep interrupted; {summary.ran} runs finished now are in the table; "
+              f"`maglev sweep {args.study} --out {out} --resume` runs the rest",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(f"plot    {out / 'summary.png'}")
+    return EXIT_OK
+
+
 def cmd_fmu_env(args: argparse.Namespace) -> int:
     from .fmu_env import exports
 
@@ -255,6 +291,21 @@ def parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default="report")
     report.add_argument("--quiet", action="store_true")
     report.set_defaults(func=cmd_report)
+    sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask")
+    sw.add_argument("study", help="study name (see `maglev list`) or .toml path")
+    sw.add_argument("--workers", type=int, help="local worker processes (default: one per "
+                    "core)")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
+    sw.add_argument("--serial", action="store_true", help="run in this process, no Dask")
+    sw.add_argument("--out", help="output folder (default results/sweeps/STUDY)")
+    sw.add_argument("--resume", action="store_true",
+                    help="keep the table in --out and run only the runs it lacks")
+    sw.add_argument("--keep-series", action="store_true",
+                    help="also write each run's time series (series/RUN_ID.csv)")
+    sw.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
     env = sub.add_parser("fmu-env", help="print the environment (export lines) a host "
                          "without Python needs to run the FMUs with this Python")
     env.set_defaults(func=cmd_fmu_env)
@@ -276,11 +327,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _dispatch(args: argparse.Namespace) -> int:
     from .master import ConfigurationError
+    from .study import StudyError
     from .system import SystemFileError
 
     try:
         return args.func(args)
-    except (BadInput, ScenarioError, SystemFileError, ConfigurationError) as error:
+    except (BadInput, ScenarioError, StudyError, SystemFileError, ConfigurationError) as error:
         print(f"maglev: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

@@ -1,8 +1,11 @@
-"""A PNG of chosen result variables: one axis per unit, labelled with it."""
+"""PNGs: chosen variables of a result (one axis per unit, labelled with it) and the metrics
+of a sweep."""
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 import matplotlib
 
@@ -57,3 +60,68 @@ def _draw(result: LoadedResult, groups: dict[str, list[str]], axes: Any, title: 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+
+
+def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
+    """The metrics of a sweep's completed runs, one panel per metric: over the factor (one
+    factor in a grid), a heat map (two), else a histogram with median and 99th percentile."""
+    from .metrics import METRICS
+
+    ok = [r for r in rows if r["status"] == "completed"]
+    factors = [f.variable for f in study.factors]
+    kind = ("line" if study.design == "grid" and len(factors) == 1 else
+            "map" if study.design == "grid" and len(factors) == 2 else "histogram")
+    n = len(study.metrics)
+    columns = min(n, 3)
+    fig, axes = plt.subplots((n + columns - 1) // columns, columns, squeeze=False,
+                             figsize=(4.6 * columns, 3.6 * ((n + columns - 1) // columns)))
+    tmp = path.with_name(path.stem + ".part.png")
+    try:
+        for ax, m in zip(axes.flat, study.metrics):
+            unit = METRICS[m.metric].unit
+            label = f"{m.column} [{unit}]" if unit else m.column
+            values = [(r, r[m.column]) for r in ok if isinstance(r.get(m.column), (int, float))]
+            if kind == "line":
+                pairs = sorted((r[factors[0]], v) for r, v in values)
+                ax.plot([p[0] for p in pairs], [p[1] for p in pairs], "o-")
+                ax.set_xlabel(factors[0])
+                ax.set_ylabel(label)
+            elif kind == "map":
+                xs = list(dict.fromkeys(f for f in study.factors[0].values))
+                ys = list(dict.fromkeys(f for f in study.factors[1].values))
+                grid = np.full((len(ys), len(xs)), np.nan)
+                for r, v in values:
+                    grid[ys.index(r[factors[1]]), xs.index(r[factors[0]])] = v
+                image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+                ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
+                ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
+                ax.set_xlabel(factors[0])
+                ax.set_ylabel(factors[1])
+                fig.colorbar(image, ax=ax, label=label)
+            else:
+                x = np.array([v for _, v in values], dtype=float)
+                x = x[np.isfinite(x)]
+                if len(x):
+                    ax.hist(x, bins=min(30, max(5, len(x) // 3)))
+                    for q, style in ((50, "--"), (99, ":")):
+                        ax.axvline(np.percentile(x, q), color="k", linestyle=style,
+                                   label=f"p{q} = {np.percentile(x, q):.4g}")
+                    ax.legend(fontsize="small")
+                ax.set_xlabel(label)
+                ax.set_ylabel("runs")
+            ax.set_title(m.column, fontsize="medium")
+            if kind != "map":
+                ax.grid(True, alpha=0.3)
+        for ax in list(axes.flat)[n:]:
+            ax.set_visible(False)
+        fig.suptitle(f"{study.name}: {len(ok)} of {len(rows)} runs completed"
+                     + (f" ({study.description})" if study.description else ""),
+                     fontsize="medium")
+        fig.tight_layout()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(tmp, dpi=100)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
+    return path

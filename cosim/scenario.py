@@ -33,7 +33,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -88,15 +88,22 @@ class Scenario:
     extra: dict[str, Any] = field(default_factory=dict)  # other tables (e.g. [report])
 
 
-def list_scenarios(folder: Path = SCENARIOS) -> list[tuple[str, str]]:
-    """(name, description) of the scenarios in the folder."""
+def described(folder: Path, load: Callable[[Path], Any], error: type[Exception]
+              ) -> list[tuple[str, str]]:
+    """(name, description) of the TOML files in the folder, loaded by ``load``; a file
+    that raises ``error`` is described as broken."""
     out = []
     for path in sorted(folder.glob("*.toml")):
         try:
-            out.append((path.stem, load_scenario(path).description))
-        except ScenarioError as error:
-            out.append((path.stem, f"(broken: {error})"))
+            out.append((path.stem, load(path).description))
+        except error as problem:
+            out.append((path.stem, f"(broken: {problem})"))
     return out
+
+
+def list_scenarios(folder: Path = SCENARIOS) -> list[tuple[str, str]]:
+    """(name, description) of the scenarios in the folder."""
+    return described(folder, load_scenario, ScenarioError)
 
 
 def _number(name: str, value: Any, positive: bool = False) -> float:
@@ -107,27 +114,31 @@ def _number(name: str, value: Any, positive: bool = False) -> float:
     return float(value)
 
 
-def _read(path: Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-        raise ScenarioError(f"{path} is not valid TOML: {error}") from None
-
-
-def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenario:
-    """A scenario by name (a file in `folder`) or by path."""
+def read_toml(name_or_path: str | Path, folder: Path, kind: str, error: type[Exception]
+              ) -> tuple[Path, dict[str, Any]]:
+    """The path and contents of a TOML file named (a file in ``folder``) or given by path;
+    ``error`` naming the problem (for a name: the known ones)."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
         path = folder / f"{name_or_path}.toml"
         if not path.is_file():
-            known = ", ".join(name for name, _ in list_scenarios(folder)) if folder.is_dir() else ""
-            raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; known: {known}")
+            known = (", ".join(sorted(p.stem for p in folder.glob("*.toml")))
+                     if folder.is_dir() else "")
+            raise error(f"unknown {kind} {str(name_or_path)!r}; known: {known}")
     if not path.is_file():
-        raise ScenarioError(f"no scenario file at {path}")
-    data = _read(path)
+        raise error(f"no {kind} file at {path}")
+    try:
+        return path, tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as problem:
+        raise error(f"{path} is not valid TOML: {problem}") from None
+
+
+def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenario:
+    """A scenario by name (a file in `folder`) or by path."""
+    path, data = read_toml(name_or_path, folder, "scenario", ScenarioError)
     if "base" in data:  # inherit: this file's keys replace the base's, parameters merge
         base = load_scenario(data.pop("base"), folder)
-        inherited = _read(base.path)
+        _, inherited = read_toml(base.path, folder, "scenario", ScenarioError)
         inherited.pop("base", None)
         parameters = {**inherited.get("parameters", {}), **data.get("parameters", {})}
         data = {**inherited, **data, "parameters": parameters}

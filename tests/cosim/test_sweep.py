@@ -1,0 +1,224 @@
+"""`maglev sweep` on Dask: the same metrics as serial runs, bitwise; a real scheduler and
+workers; a worker killed mid-sweep; Ctrl-C and --resume; refused values recorded as failed."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from cosim import metrics
+from cosim.fmu import KeptInstances
+from cosim.master import simulate
+from cosim.scenario import load_scenario
+from cosim.results import load_result
+from cosim.study import Study, load_study
+from cosim.sweep import read_table, sweep
+from cosim.system import load_system
+
+ROOT = Path(__file__).resolve().parents[2]
+METRICS = """
+[metrics]
+overshoot = { metric = "overshoot", variable = "plant.z", start = 0.2, target = 0.001 }
+min_gap = { metric = "min_gap" }
+peak_current = { metric = "peak_coil_current" }
+"""
+
+
+def write_study(folder: Path, name: str, payloads: str, stop: float, models: str = "[0, 1]"
+                ) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'scenario = "z-step"\nstop_time = {stop}\n[factors]\n'
+                    f'"plant.payload_mass" = {payloads}\n"plant.magnet_model" = {models}\n'
+                    + METRICS)
+    return path
+
+
+def serial_metrics(study: Study, factors: dict) -> dict[str, float]:
+    """What one `maglev run` of these values gives: new instances, the same metrics."""
+    result = simulate(load_system(), study.scenario, overrides={**study.parameters, **factors},
+                      stop_time=study.stop_time)
+    assert result.completed, result.message
+    return {m.column: metrics.METRICS[m.metric](result, **m.options) for m in study.metrics}
+
+
+def maglev(*args: object, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "cosim.cli", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def test_kept_instances_give_the_results_of_new_ones(product_system) -> None:
+    system, scenario = load_system(), load_scenario("z-step")
+    fresh = simulate(system, scenario, stop_time=0.3)
+    kept = KeptInstances()
+    try:
+        other = simulate(system, scenario, stop_time=0.3, overrides={"plant.k_theta": 0.17},
+                         instances=kept)
+        refused = simulate(system, scenario, stop_time=0.3,
+                           overrides={"plant.payload_mass": -5.0}, instances=kept)
+        again = simulate(system, scenario, stop_time=0.3, instances=kept)
+    finally:
+        kept.close()
+    assert other.completed and not np.array_equal(other.data, fresh.data)
+    assert refused.status == "error" and "payload_mass" in refused.message
+    assert kept.loaded == 3  # the plant that refused was freed and loaded anew
+    assert again.metadata["warnings"] == fresh.metadata["warnings"]
+    np.testing.assert_array_equal(again.data, fresh.data)
+
+
+def test_local_cluster_equals_serial_runs_and_records_refused_values(product_system,
+                                                                      tmp_path) -> None:
+    study = load_study(write_study(tmp_path, "quick", "[0.0, 20.0, -5.0]", 0.4))
+    out = tmp_path / "out"
+    summary = sweep(study, out, workers=2, keep_series=True)
+    assert not summary.interrupted and summary.ran == 6
+    header, rows = read_table(out / "runs.csv")
+    assert header[:4] == ["run_id", "index", "plant.payload_mass", "plant.magnet_model"]
+    assert [r["index"] for r in rows] == list(range(6))
+    done = [r for r in rows if r["status"] == "completed"]
+    assert len(done) == 4
+    for row in done:
+        factors = {f.variable: row[f.variable] for f in study.factors}
+        expected = serial_metrics(study, factors)
+        assert {m: row[m] for m in expected} == expected  # bitwise, through the CSV
+        series = load_result(out / "series" / f"{row['run_id']}.csv")
+        assert series.metadata["overrides"]["plant.payload_mass"] == str(row["plant.payload_mass"])
+    refused = [r for r in rows if r["status"] != "completed"]
+    assert [r["plant.payload_mass"] for r in refused] == [-5.0, -5.0]
+    for row in refused:
+        assert row["status"] == "error" and row["overshoot"] is None
+        assert "payload_mass = -5.0 is outside its range" in row["message"]
+    meta = json.loads((out / "study.json").read_text())
+    assert meta["state"] == "finished" and meta["counts"] == {"completed": 4, "error": 2}
+    assert meta["fmus"] == {c.name: read_model_description(str(c.source)).guid
+                            for c in load_system().components}
+    assert {"dask", "distributed", "fmpy", "numpy"} <= set(meta["versions"])
+    assert (out / "summary.png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> str:
+    """A real `dask scheduler` and `dask worker` (2 processes, 1 thread each) on 127.0.0.1."""
+    folder = tmp_path_factory.mktemp("dask")
+    dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
+    file = folder / "scheduler.json"
+    log = open(folder / "cluster.log", "w")
+    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                   "--no-dashboard", "--scheduler-file", str(file)],
+                                  stdout=log, stderr=log)]
+    try:
+        deadline = time.monotonic() + 60
+        while not file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        processes.append(subprocess.Popen(
+            [dask, "worker", "--scheduler-file", str(file), "--nworkers", "2", "--nthreads", "1",
+             "--no-dashboard", "--host", "127.0.0.1"], stdout=log, stderr=log))
+        from distributed import Client
+        with Client(scheduler_file=str(file), timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+            address = client.scheduler.address
+        yield address
+    finally:
+        for p in reversed(processes):
+            p.terminate()
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+
+
+def test_sweep_through_a_running_scheduler(product_system, cluster, tmp_path) -> None:
+    path = write_study(tmp_path, "two", "[0.0, 20.0]", 0.3, models="[1]")
+    run = maglev("sweep", path, "--scheduler", cluster, "--out", tmp_path / "out", "--quiet")
+    stdout, stderr = run.communicate(timeout=300)
+    assert run.returncode == 0, stderr
+    assert "2 of 2 runs in the table: 2 completed" in stdout
+    _, rows = read_table(tmp_path / "out" / "runs.csv")
+    assert [r["status"] for r in rows] == ["completed", "completed"]
+    assert json.loads((tmp_path / "out" / "study.json").read_text())["where"] == cluster
+    study = load_study(path)
+    assert {m.column: rows[1][m.column] for m in study.metrics} == serial_metrics(
+        study, {"plant.payload_mass": 20.0, "plant.magnet_model": 1})
+
+
+def test_a_killed_worker_does_not_lose_runs(product_system, cluster, tmp_path) -> None:
+    from distributed import Client
+
+    study = load_study(write_study(tmp_path, "six", "[0.0, 10.0, 20.0]", 1.0))
+    killed: dict = {}
+
+    def kill_a_busy_worker(row: dict) -> None:
+        if killed:
+            return
+        with Client(cluster, timeout=30) as client:
+            busy = {w: keys for w, keys in client.processing().items() if keys}
+            worker, keys = next(iter(busy.items()))
+            pid = client.run(os.getpid, workers=[worker])[worker]
+        os.kill(pid, signal.SIGKILL)
+        killed.update(pid=pid, run=str(keys[0]).removeprefix("maglev-run-"))
+
+    summary = sweep(study, tmp_path / "out", scheduler=cluster, on_row=kill_a_busy_worker)
+    _, rows = read_table(tmp_path / "out" / "runs.csv")
+    assert killed and len(rows) == 6 and summary.ran == 6
+    assert all(r["status"] == "completed" for r in rows), [r["message"] for r in rows]
+    assert killed["run"] in {r["run_id"] for r in rows}
+    with pytest.raises(ProcessLookupError):
+        os.kill(killed["pid"], 0)
+
+
+def test_interrupted_sweep_resumes_with_only_the_missing_runs(product_system, tmp_path) -> None:
+    path = write_study(tmp_path, "eight", "[0.0, 10.0, 20.0, 30.0]", 1.0)
+    out = tmp_path / "out"
+    run = maglev("sweep", path, "--workers", "2", "--out", out, "--quiet")
+    table = out / "runs.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        if table.exists() and len(table.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.02)
+    run.send_signal(signal.SIGINT)
+    stdout, stderr = run.communicate(timeout=120)
+    assert run.returncode == 130, stderr
+    assert "--resume` runs the rest" in stderr and "Traceback" not in stderr
+    _, before = read_table(table)
+    assert 1 <= len(before) < 8
+    assert json.loads((out / "study.json").read_text())["state"] == "interrupted"
+    again = maglev("sweep", path, "--workers", "2", "--out", out, "--quiet", "--resume")
+    stdout, stderr = again.communicate(timeout=300)
+    assert again.returncode == 0, stderr
+    k = len(before)
+    assert f"({8 - k} run now, {k} finished before)" in stdout
+    _, after = read_table(table)
+    assert [r["index"] for r in after] == list(range(8))
+    assert all(r["status"] == "completed" for r in after)
+    kept = {r["run_id"]: r for r in after}
+    for row in before:  # the finished runs were not run again
+        assert kept[row["run_id"]] == row
+    rerun = maglev("sweep", path, "--serial", "--out", out, "--quiet")
+    _, stderr = rerun.communicate(timeout=120)
+    assert rerun.returncode == 2 and "--resume finishes it, or choose another --out" in stderr
+
+
+def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('scenario = "z-step"\n[factors]\n"plant.k_theta" = [0.16]\n[metrics]\n'
+                    'x = { metric = "mean", variable = "plant.nothing" }\n')
+    for args, message in (
+            ((path, "--serial"), "metric x reads plant.nothing, which is not a numeric output"),
+            (("nope",), "unknown study 'nope'; known: payload"),
+            (("payload", "--workers", "0"), "--workers must be >= 1"),
+            (("payload", "--scheduler", "tcp://127.0.0.1:1", "--serial"), "drop --workers")):
+        done = maglev("sweep", *args, "--out", tmp_path / "out")
+        stdout, stderr = done.communicate(timeout=120)
+        assert done.returncode == 2 and message in stderr, stderr
+        assert len(stderr.strip().splitlines()) == 1 and stdout == ""
+    assert not (tmp_path / "out" / "runs.csv").exists()
