@@ -242,8 +242,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print("\n".join(summary_lines(study, summary)))
     print(f"table   {out / 'runs.csv'}\nmeta    {out / 'study.json'}")
     if summary.interrupted:
-        print(f"maglev: sweep interrupted; {summary.ran} runs finished now are in the table; "
-              f"`maglev sweep {args.study} --out {out} --resume` runs the rest",
+        print(f"maglev: sweep interrupted; the table keeps the {summary.ran} run(s) finished "
+              f"now; `maglev sweep {args.study} --out {out} --resume` runs the rest",
               file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"plot    {out / 'summary.png'}")

@@ -44,6 +44,7 @@ import math
 import os
 import platform
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -135,6 +136,10 @@ class SystemOnWorker(WorkerPlugin):
         self.name = f"maglev-system-{system.digest[:16]}"
 
     def setup(self, worker: Any = None) -> None:
+        if threading.current_thread() is threading.main_thread():
+            # Ctrl-C at a terminal reaches the whole process group: the client stops the
+            # sweep and the cluster, the workers need not (and would print tracebacks)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         self.folder = tempfile.mkdtemp(prefix="maglev-sweep-")
         archive = Path(self.folder) / "system.ssp"
         archive.write_bytes(self.bundle.archive)
@@ -434,9 +439,18 @@ def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_se
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        # worker processes start with SIGINT blocked (they inherit the mask): a Ctrl-C
+        # during the start is delivered here once it is unblocked
+        blocked = threading.current_thread() is threading.main_thread()
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+        finally:
+            if blocked:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     client = Client(cluster if cluster is not None else scheduler, timeout=30)
     try:
         plugin = SystemOnWorker(packed)

@@ -1,5 +1,6 @@
 """`maglev sweep` on Dask: the same metrics as serial runs, bitwise; a real scheduler and
-workers; a worker killed mid-sweep; Ctrl-C and --resume; refused values recorded as failed."""
+workers; a worker killed mid-sweep; Ctrl-C (to the whole process group, as a terminal
+sends it) and --resume; refused values recorded as failed."""
 from __future__ import annotations
 
 import json
@@ -178,14 +179,15 @@ def test_a_killed_worker_does_not_lose_runs(product_system, cluster, tmp_path) -
 def test_interrupted_sweep_resumes_with_only_the_missing_runs(product_system, tmp_path) -> None:
     path = write_study(tmp_path, "eight", "[0.0, 10.0, 20.0, 30.0]", 1.0)
     out = tmp_path / "out"
-    run = maglev("sweep", path, "--workers", "2", "--out", out, "--quiet")
+    run = maglev("sweep", path, "--workers", "2", "--out", out, "--quiet",
+                 start_new_session=True)
     table = out / "runs.csv"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
         if table.exists() and len(table.read_text().splitlines()) >= 2:
             break
         time.sleep(0.02)
-    run.send_signal(signal.SIGINT)
+    os.killpg(run.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the workers get it too
     stdout, stderr = run.communicate(timeout=120)
     assert run.returncode == 130, stderr
     assert "--resume` runs the rest" in stderr and "Traceback" not in stderr
