@@ -3,7 +3,7 @@
 Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged);
 2 bad input (unknown scenario, bad file, bad option, unknown variable to plot or record,
 an `--out` folder that cannot be written), with one line on stderr and nothing written;
-130 Ctrl-C.
+130 Ctrl-C; 141 the reader of the output went away (`maglev list | head -1`).
 
 `run` checks everything it can (options, files, the `--out` folder, the variables to set,
 plot and record) before any FMU is instantiated. A completed run writes
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
     from .master import RunResult
 
 EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a closed pipe
 RESULTS = Path("results")
 
 
@@ -323,6 +325,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("maglev: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader went away (`maglev list | head -1`): no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 def _dispatch(args: argparse.Namespace) -> int:

@@ -139,3 +139,17 @@ def test_list_validate_and_plot(product_system, tmp_path) -> None:
     assert plotted.returncode == 0 and png.stat().st_size > 10_000
     bad = maglev("plot", tmp_path / "out" / "short.csv", "--variables", "plant.nothing")
     assert bad.returncode == 2 and "not in the result: plant.nothing" in bad.stderr
+
+
+def test_a_reader_that_goes_away_gets_no_traceback() -> None:
+    """`maglev list | head -1` with head already gone: a pipe whose reader is closed."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run([sys.executable, "-m", "cosim.cli", "list"], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert done.returncode == 141 and done.stderr == "", done.stderr
