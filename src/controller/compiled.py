@@ -9,6 +9,10 @@ arrays. (The plant has the same module: each FMU bundles only its own package.)
 
 Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
 source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
+numba checks only the caller's own file: a kernel that calls a changed kernel of another
+module keeps running the old one from the cache. The FMUs are safe (their cache folder is
+per build, named by a digest of all bundled files); after editing a kernel in the source
+tree, delete ``src/*/__pycache__/*.nb[ic]`` before running the in-tree tests.
 """
 from __future__ import annotations
 
