@@ -243,17 +243,17 @@ class Table:
         self.path, self.columns = path, columns
         self.rows: dict[str, dict[str, Any]] = {}
         if path.exists():
-            if not resume:
+            header, rows = read_table(path)
+            if rows and not resume:
                 raise StudyError(f"{path} holds a sweep's table already; --resume finishes "
                                  f"it, or choose another --out")
-            header, rows = read_table(path)
             if header != columns:
                 raise StudyError(f"{path} has other columns than this study "
                                  f"({', '.join(header)}); choose another --out")
             self.rows = {row["run_id"]: row for row in rows}
-        self.file = open(path, "a", newline="")
+        self.file = open(path, "a" if self.rows else "w", newline="")
         self.writer = csv.writer(self.file)
-        if not self.rows and path.stat().st_size == 0:
+        if not self.rows:
             self.writer.writerow(columns)
             self.file.flush()
 
@@ -451,7 +451,13 @@ def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_se
         finally:
             if blocked:
                 signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    client = Client(cluster if cluster is not None else scheduler, timeout=30)
+    try:
+        client = Client(cluster if cluster is not None else scheduler, timeout=20)
+    except (OSError, TimeoutError) as error:
+        if cluster is not None:
+            cluster.close()
+        where = scheduler or "the local cluster"
+        raise StudyError(f"cannot reach the Dask scheduler at {where}: {error}") from None
     try:
         plugin = SystemOnWorker(packed)
         client.register_plugin(plugin, name=plugin.name)

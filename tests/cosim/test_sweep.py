@@ -214,13 +214,17 @@ def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) 
     path = tmp_path / "bad.toml"
     path.write_text('scenario = "z-step"\n[factors]\n"plant.k_theta" = [0.16]\n[metrics]\n'
                     'x = { metric = "mean", variable = "plant.nothing" }\n')
+    write_study(tmp_path, "two", "[0.0]", 0.1)
     for args, message in (
             ((path, "--serial"), "metric x reads plant.nothing, which is not a numeric output"),
             (("nope",), "unknown study 'nope'; known: payload"),
             (("payload", "--workers", "0"), "--workers must be >= 1"),
-            (("payload", "--scheduler", "tcp://127.0.0.1:1", "--serial"), "drop --workers")):
+            (("payload", "--scheduler", "tcp://127.0.0.1:1", "--serial"), "drop --workers"),
+            ((path.with_name("two.toml"), "--scheduler", "tcp://127.0.0.1:9"),
+             "cannot reach the Dask scheduler at tcp://127.0.0.1:9")):
         done = maglev("sweep", *args, "--out", tmp_path / "out")
         stdout, stderr = done.communicate(timeout=120)
         assert done.returncode == 2 and message in stderr, stderr
         assert len(stderr.strip().splitlines()) == 1 and stdout == ""
-    assert not (tmp_path / "out" / "runs.csv").exists()
+    table = tmp_path / "out" / "runs.csv"
+    assert not table.exists() or read_table(table)[1] == []  # a header at most, no run
