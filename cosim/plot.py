@@ -87,8 +87,8 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
                 ax.set_xlabel(factors[0])
                 ax.set_ylabel(label)
             elif kind == "map":
-                xs = list(dict.fromkeys(f for f in study.factors[0].values))
-                ys = list(dict.fromkeys(f for f in study.factors[1].values))
+                xs = list(dict.fromkeys(study.factors[0].values))
+                ys = list(dict.fromkeys(study.factors[1].values))
                 grid = np.full((len(ys), len(xs)), np.nan)
                 for r, v in values:
                     grid[ys.index(r[factors[1]]), xs.index(r[factors[0]])] = v

@@ -192,13 +192,8 @@ def scenario_digest(scenario: Scenario, stop_time: float | None = None,
 def run_id(system_digest: str, scenario: str, settings: dict[str, Any]) -> str:
     """16 hex digits of a hash of system, scenario and the values set."""
     text = json.dumps([system_digest, scenario,
-                       sorted((k, repr(_plain(v))) for k, v in settings.items())])
+                       sorted((k, repr(v)) for k, v in settings.items())])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _plain(value: Any) -> Any:
-    """numpy scalars as Python values, so that the same value has one repr."""
-    return value.item() if isinstance(value, np.generic) else value
 
 
 def list_studies(folder: Path = STUDIES) -> list[tuple[str, str]]:

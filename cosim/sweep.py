@@ -76,10 +76,10 @@ RETRIED = ("lost",)
 class SystemBundle:
     """The system as an .ssp archive in memory, with a digest of its contents."""
 
-    name: str
     digest: str
     archive: bytes
     guids: dict[str, str]
+    outputs: frozenset[str]  # "component.variable" of the numeric outputs
 
 
 def bundle(system: SystemSpec) -> SystemBundle:
@@ -92,7 +92,7 @@ def bundle(system: SystemSpec) -> SystemBundle:
     ssd = (path if path.suffix == ".ssd" else root / "SystemStructure.ssd").read_bytes()
     digest = hashlib.sha256(ssd)
     buffer = io.BytesIO()
-    guids = {}
+    guids, outputs = {}, set()
     with zipfile.ZipFile(buffer, "w") as z:
         z.writestr("SystemStructure.ssd", ssd)
         for spec in system.components:
@@ -108,23 +108,21 @@ def bundle(system: SystemSpec) -> SystemBundle:
                                       f"the product's)") from None
             digest.update(data)
             z.writestr(str(relative), data)
-            guids[spec.name] = read_model_description(str(spec.source), validate=False).guid
-    return SystemBundle(system.name, digest.hexdigest(), buffer.getvalue(), guids)
+            description = read_model_description(str(spec.source), validate=False)
+            guids[spec.name] = description.guid
+            outputs |= {f"{spec.name}.{v.name}" for v in description.modelVariables
+                        if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")}
+    return SystemBundle(digest.hexdigest(), buffer.getvalue(), guids, frozenset(outputs))
 
 
-def check_recorded(system: SystemSpec, study: Study) -> None:
+def check_recorded(system: SystemBundle, study: Study) -> None:
     """Every output a metric reads is a numeric output of the system (else StudyError
     before any run)."""
-    from fmpy import read_model_description
-
-    outputs = {f"{spec.name}.{v.name}" for spec in system.components
-               for v in read_model_description(str(spec.source), validate=False).modelVariables
-               if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")}
     for m in study.metrics:
         for name in METRICS[m.metric].variables(m.options):
-            if name not in outputs:
+            if name not in system.outputs:
                 raise StudyError(f"metric {m.column} reads {name}, which is not a numeric "
-                                 f"output of the system {system.path}")
+                                 f"output of the system")
 
 
 class SystemOnWorker(WorkerPlugin):
@@ -291,7 +289,6 @@ def _row(run: Run, outcome: Outcome) -> dict[str, Any]:
 class SweepSummary:
     """How a sweep went."""
 
-    out: Path
     total: int
     skipped: int = 0
     ran: int = 0
@@ -345,14 +342,14 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
     path = Path(system_path or study.scenario.system or PRODUCT_SYSTEM)
     system = load_system(path)
     packed = bundle(system)
-    check_recorded(system, study)
+    check_recorded(packed, study)
     runs = study.runs(packed.digest)
     order = [r.run_id for r in runs]
     out.mkdir(parents=True, exist_ok=True)
     table = Table(out / TABLE, columns_of(study), resume)
     done = table.finished()
     pending = [r for r in runs if r.run_id not in done]
-    summary = SweepSummary(out, len(runs), skipped=len(runs) - len(pending))
+    summary = SweepSummary(len(runs), skipped=len(runs) - len(pending))
     where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
 
     def write_metadata(state: str) -> None:
@@ -435,7 +432,7 @@ def _serial(study: Study, system: SystemSpec, pending: list[Run], keep_series: b
 def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_series: bool,
                  finish: Callable[[Run, Outcome], None], bar: Any, workers: int | None,
                  scheduler: str | None) -> None:
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, KilledWorker, LocalCluster, as_completed
 
     cluster = None
     if scheduler is None:
@@ -473,7 +470,6 @@ def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_se
                 try:
                     outcome = future.result()
                 except Exception as error:  # the worker died too often, or the task broke
-                    from distributed import KilledWorker
                     status = "lost" if isinstance(error, KilledWorker) else "failed"
                     outcome = Outcome(status, f"{type(error).__name__}: {error}")
                 finish(run, outcome)
