@@ -169,10 +169,26 @@ def drive_copper_loss(result: Columns, *, start: float = 0.0, stop: float = math
     return mean(result, variable="plant.P_cu_prop", start=start, stop=stop)
 
 
-def final_position_error(result: Columns) -> float:
-    """Feed position at the end minus the rest position the controller aims at (the
-    reference rounded to the 6 cm grid, `controller.x_target`), m."""
-    return float(_column(result, "plant.x")[-1] - _column(result, "controller.x_target")[-1])
+def final_position_error(result: Columns, *, last: float = 1.0) -> float:
+    """Feed position, mean over the last ``last`` seconds, minus the rest position the
+    controller aims at at the end (the reference rounded to the 6 cm grid,
+    `controller.x_target`), m. A mean, so that a residual swing in the cogging well does
+    not make the value depend on where the run stops."""
+    time = _column(result, "time")
+    x = window(time, _column(result, "plant.x"), time[-1] - last)
+    return float(x.mean() - _column(result, "controller.x_target")[-1])
+
+
+def holding_thrust(result: Columns, *, start: float, stop: float, mass: float) -> float:
+    """Thrust that holds the speed in the window, N, by the momentum balance: the mean
+    step-averaged thrust less the mass times the mean acceleration,
+    F_hold = mean(F_prop_avg) - m (v(stop) - v(start)) / (stop - start); at zero net
+    acceleration it is the mean thrust, and it equals the drag."""
+    time = _column(result, "time")
+    speed = window(time, _column(result, "plant.v_x"), start, stop)
+    span = window(time, time, start, stop)
+    acceleration = (speed[-1] - speed[0]) / (span[-1] - span[0])
+    return mean(result, variable="plant.F_prop_avg", start=start, stop=stop) - mass * acceleration
 
 
 def peak_coil_current(result: Columns, *, start: float = 0.0,
@@ -220,6 +236,8 @@ METRICS: dict[str, RunMetric] = {
     "drive_copper_loss": RunMetric(drive_copper_loss, "W", "higher", ("plant.P_cu_prop",)),
     "final_position_error": RunMetric(final_position_error, "m", "higher",
                                       ("plant.x", "controller.x_target")),
+    "holding_thrust": RunMetric(holding_thrust, "N", "higher",
+                                ("plant.F_prop_avg", "plant.v_x")),
     "peak_coil_current": RunMetric(peak_coil_current, "A", "higher", COIL_CURRENTS),
     "coil_current_mean": RunMetric(coil_current_mean, "A", "higher", COIL_CURRENTS),
 }

@@ -17,6 +17,8 @@ from typing import Callable
 
 import numpy as np
 
+from plant import PlantParameters
+
 from .master import RunResult, simulate
 from . import metrics as metric
 from .scenario import load_scenario
@@ -120,8 +122,8 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     r = results["feed-2m"]
     x = r.column("plant.x")
     target = r.column("controller.x_target")[-1]
-    add("2 m move: final position - nearest 6 cm rest position", "cm", "x follows as desired",
-        (-1.0, 1.0), 100 * metric.final_position_error(r))
+    add("2 m move: final position (mean of the last second) - nearest 6 cm rest position", "cm",
+        "x follows as desired", (-1.0, 1.0), 100 * metric.final_position_error(r))
     add("2 m move: target (nearest rest position to 2 m)", "m", "6 cm quantization",
         (1.98 - 1e-9, 1.98 + 1e-9), target)
     add("2 m move: peak deviation of z from z_ref", "mm", "deviations well inside the 3 mm gap",
@@ -147,7 +149,7 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s", (9.8, 10.2),
         metric.mean(r, variable="plant.v_x", **hold))
     add("10 m/s cruise: thrust to hold the speed", "N", "50 N (eq. 24)", (45.0, 55.0),
-        metric.mean(r, variable="plant.F_prop_avg", **hold))
+        metric.holding_thrust(r, mass=PlantParameters().vehicle_mass, **hold))
     iron = (metric.mean(r, variable="plant.P_fe_lev", **hold)
             + metric.mean(r, variable="plant.P_fe_prop", **hold))
     add("10 m/s cruise: iron losses", "W", "200 + 300 W", (475.0, 525.0), iron)
@@ -187,9 +189,17 @@ NOTES = """
   690 W as well; its "approx. 800 W" contains some 100 W it does not break down (drive
   converters, levitation compensation at speed). The iron losses are the mechanical drag power
   F v: the thrust's mechanical work is dissipated there, not counted twice.
-- **Thrust at speed.** At 10 m/s one 1 ms step spans the whole 1 cm ripple of the six-step
-  thrust, so the sampled thrust aliases; the thrust to hold speed is the step-averaged thrust
-  `F_prop_avg`.
+- **Thrust and copper loss at speed.** At 10 m/s one 1 ms step spans the whole 1 cm ripple of
+  the six-step thrust, so the sampled thrust aliases; the thrust uses the step-averaged thrust
+  `F_prop_avg`. "Thrust to hold the speed" is the momentum balance over the 13-16 s window,
+  mean(F_prop_avg) - m (v(16 s) - v(13 s)) / 3 s; the speed is steady there (sigma_v below
+  1e-4 m/s), so it is the drag, 50 N. The drive copper loss is then that of ideal six-step:
+  I = 50 N / (3/pi k_peak N (2 + 2 x 0.5)) = 2.9 A in every drive, 4 x 2 R I^2 = 20.3 W, the
+  same at Ts = 0.5, 1 and 2 ms (the drive electronics commutate on the light barriers).
+- **The 2 m move at rest.** The drives hand over to the cogging well of the rest position when
+  the swing it would be left with is below 0.5 mm (the controller knows where it is within the
+  last 1 cm count from the count edges' times); the well is about 1 % damped, so that swing is
+  what remains. The final position is the mean over the last second.
 - **Reaching a set point.** The z loop overshoots by design (dominant pair, zeta = 0.5:
   16.3 % for a pure pair), so it reaches 1 mm when it first crosses it. The paper puts its
   15 % overshoot down to the unbalanced mass distribution; in the model the overshoot is

@@ -32,7 +32,8 @@ def controller_inputs(out: PlantOutputs, external: dict) -> ControllerInputs:
     r, idx = out.real, REAL_OUTPUT_INDEX
     inputs = ControllerInputs(d_meas=r[idx["d_meas[1]"]:idx["d_meas[1]"] + 4].copy(),
                               i_meas=r[idx["i_meas[1]"]:idx["i_meas[1]"] + 4].copy(),
-                              x_meas=float(r[idx["x_meas"]]), sector=out.sector.copy())
+                              x_meas=float(r[idx["x_meas"]]),
+                              x_edge_age=float(r[idx["x_edge_age"]]))
     for name in CONTROL_FIELDS:
         if name in external:
             setattr(inputs, name, external[name])

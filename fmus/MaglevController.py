@@ -13,11 +13,10 @@ from controller import store
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
-D_MEAS, I_MEAS, SECTOR = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d_meas", "i_meas",
-                                                                               "sector"))
+D_MEAS, I_MEAS = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d_meas", "i_meas"))
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
-SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "lev_on",
-           "prop_on", "zero_power")
+SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "x_edge_age",
+           "lev_on", "prop_on", "zero_power")
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
 #: final 1e-13 s remainder), not a step: the controller holds its outputs
 REMAINDER = 1e-6
@@ -28,8 +27,10 @@ EMPTY_SNAPSHOT = {
     "levitation.u_prev": np.zeros(4), "levitation.u_applied": np.zeros(4),
     "levitation.reference": np.zeros(4), "levitation.ramping": False, "levitation.mode": "gap",
     "levitation.active": False, "levitation.started": False,
-    "propulsion.x_hat": np.zeros(2), "propulsion.started": False, "propulsion.integral": 0.0,
-    "propulsion.target": 0.0}
+    "propulsion.x_hat": np.zeros(3), "propulsion.cov": np.zeros((3, 3)),
+    "propulsion.count": 0.0, "propulsion.thrust": 0.0, "propulsion.started": False,
+    "propulsion.integral": 0.0, "propulsion.target": 0.0, "propulsion.holding": False,
+    "propulsion.mass": 0.0}
 
 
 def _no_outputs() -> ControllerOutputs:
@@ -79,7 +80,6 @@ class MaglevController(TableSlave):
         return ControllerInputs(
             d_meas=np.array([v[n] for n in D_MEAS], dtype=float),
             i_meas=np.array([v[n] for n in I_MEAS], dtype=float),
-            sector=np.array([v[n] for n in SECTOR]),
             **{name: v[name] for name in SCALARS})
 
     def create(self) -> Controller:

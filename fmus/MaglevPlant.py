@@ -19,7 +19,8 @@ U_LEV, U_PROP, COMM = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("u_le
 #: the layout of Plant.snapshot, for an instance that has no model yet
 EMPTY_SNAPSHOT = {"state": np.zeros(N_STATE), "time": 0.0, "comm": np.zeros(4, dtype=np.int64),
                   "payload": np.zeros(3), "noise": np.zeros(10, dtype=np.int64),
-                  "thrust_average": 0.0, "outputs": np.zeros(len(REAL_OUTPUT_INDEX)),
+                  "thrust_average": 0.0, "edge_age": 0.0,
+                  "outputs": np.zeros(len(REAL_OUTPUT_INDEX)),
                   "sectors": np.zeros(4, dtype=np.int64), "contact": False,
                   "end_force": np.zeros(7), "end_current": False, "gap_range": np.zeros(3)}
 

@@ -54,7 +54,8 @@ COMPONENTS = {
 
 #: SI base-unit exponents (kg, m, s, A, rad) of the units the tables use
 BASE_UNITS = {
-    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s^2": {"m": 1, "s": -2}, "s": {"s": 1},
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s^2": {"m": 1, "s": -2},
+    "m/s^3": {"m": 1, "s": -3}, "s": {"s": 1},
     "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "kg": {"kg": 1},
     "kg m^2": {"kg": 1, "m": 2}, "A": {"A": 1}, "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
     "W": {"kg": 1, "m": 2, "s": -3}, "N": {"kg": 1, "m": 1, "s": -2},

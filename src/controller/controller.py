@@ -36,7 +36,7 @@ class ControllerInputs:
     d_meas: np.ndarray = field(default_factory=lambda: np.full(4, 3e-3))  # m
     i_meas: np.ndarray = field(default_factory=lambda: np.zeros(4))  # A
     x_meas: float = 0.0  # m
-    sector: np.ndarray = field(default_factory=lambda: np.array([0, 0, 3, 3]))  # 0..5
+    x_edge_age: float = 0.0  # s
     z_ref: float = 0.0  # m
     alpha_ref: float = 0.0  # rad
     beta_ref: float = 0.0  # rad
@@ -76,11 +76,11 @@ class ControllerOutputs:
 @kernel
 def measurements_plausible(d: np.ndarray, i: np.ndarray, low: float, high: float,
                            current_limit: float, x: float, position_limit: float,
-                           sectors: np.ndarray) -> bool:
-    """Every gap within [low, high], every current and the position within their limits
-    (NaN fails), every sector 0..5?"""
+                           edge_age: float) -> bool:
+    """Every gap within [low, high], every current and the position within their limits,
+    the edge age finite and not negative (NaN fails)?"""
     return (((low <= d) & (d <= high)).all() and (np.abs(i) <= current_limit).all()
-            and abs(x) <= position_limit and sectors.min() >= 0 and sectors.max() <= 5)
+            and abs(x) <= position_limit and 0.0 <= edge_age < math.inf)
 
 
 def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:
@@ -93,12 +93,11 @@ def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:
     return ""
 
 
-def _propulsion_problem(x: float, sectors: np.ndarray) -> str:
+def _propulsion_problem(x: float, edge_age: float) -> str:
     if not abs(x) <= POSITION_LIMIT:
         return f"x_meas = {x} m is not a valid position"
-    for k, value in enumerate(np.asarray(sectors).tolist(), start=1):
-        if not (float(value).is_integer() and 0 <= value <= 5):
-            return f"sector[{k}] = {value} is not a sector 0..5"
+    if not 0.0 <= edge_age < math.inf:
+        return f"x_edge_age = {edge_age} s is not a valid time since an edge"
     return ""
 
 
@@ -106,7 +105,8 @@ def _propulsion_problem(x: float, sectors: np.ndarray) -> str:
 STATE = {"": ("references", "x_ref", "bad_samples", "landed"),
          "levitation.": ("x_hat", "xi", "u_prev", "u_applied", "reference", "ramping", "mode",
                          "active", "started"),
-         "propulsion.": ("x_hat", "started", "integral", "target")}
+         "propulsion.": ("x_hat", "cov", "count", "thrust", "started", "integral", "target",
+                         "holding", "mass")}
 MODES = ("gap", "zero_power")
 
 
@@ -121,9 +121,9 @@ class Controller:
 
     def __init__(self, params: ControllerParameters | None = None) -> None:
         self.params = params if params is not None else ControllerParameters()
-        self.design, feed_gain = store.get(self.params)
+        self.design = store.get(self.params)
         self.levitation = LevitationControl(self.params, self.design)
-        self.propulsion = PropulsionControl(self.params, feed_gain)
+        self.propulsion = PropulsionControl(self.params)
         self.reset()
 
     def _parts(self) -> dict[str, Any]:
@@ -161,15 +161,16 @@ class Controller:
     def step(self, inputs: ControllerInputs) -> ControllerOutputs:
         """One sample: check inputs, estimate, control."""
         problems = []
-        d, i, sectors = inputs.d_meas, inputs.i_meas, inputs.sector
-        if (type(d) is np.ndarray and type(i) is np.ndarray and type(sectors) is np.ndarray
-                and d.dtype == i.dtype == np.float64 and sectors.dtype == np.int64
+        d, i = inputs.d_meas, inputs.i_meas
+        x_meas, edge_age = float(inputs.x_meas), float(inputs.x_edge_age)
+        if (type(d) is np.ndarray and type(i) is np.ndarray
+                and d.dtype == i.dtype == np.float64
                 and measurements_plausible(d, i, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
-                                           float(inputs.x_meas), POSITION_LIMIT, sectors)):
+                                           x_meas, POSITION_LIMIT, edge_age)):
             lev_problem = prop_problem = ""  # the fast path: all plausible
         else:
             lev_problem = _levitation_problem(d, i)
-            prop_problem = _propulsion_problem(float(inputs.x_meas), sectors)
+            prop_problem = _propulsion_problem(x_meas, edge_age)
         refs = np.array([inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref],
                         dtype=float)
         for name, value in zip(REFERENCE_LIMITS, refs.tolist()):
@@ -204,13 +205,12 @@ class Controller:
             u_lev = lev.step(self.references, bool(inputs.lev_on), bool(inputs.zero_power))
 
         prop = self.propulsion
-        prop.estimate(None if prop_problem else float(inputs.x_meas))
+        prop.estimate(None if prop_problem else x_meas, edge_age, float(lev.x_hat[0, 3]))
         if prop_problem:
             problems.append(prop_problem + "; drives off")
             u_prop, comm = np.zeros(4), np.zeros(4, dtype=np.int64)
         else:
-            u_prop, comm = prop.step(self.x_ref, np.asarray(inputs.sector),
-                                     bool(inputs.prop_on) and not self.landed)
+            u_prop, comm = prop.step(self.x_ref, bool(inputs.prop_on) and not self.landed)
         return ControllerOutputs(u_lev, u_prop, comm, lev.estimates, float(prop.x_hat[0]),
                                  float(prop.x_hat[1]), prop.target, bool(problems),
                                  "; ".join(problems))

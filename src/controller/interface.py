@@ -35,9 +35,8 @@ INPUTS: list[Variable] = [
     *_corners("d_meas", "input", "Real", "m", "measured air gap", 3e-3),
     *_corners("i_meas", "input", "Real", "A", "measured coil current", 0.0),
     Variable("x_meas", "input", "Real", "m", "incremental feed position (1 cm steps)", 0.0),
-    *[Variable(v.name, v.causality, v.type, v.unit, v.description, v.start, 0, 5)
-      for v in _corners("sector", "input", "Integer", "", "light-barrier sector 0..5 of the "
-                        "drive", 0)],
+    Variable("x_edge_age", "input", "Real", "s", "time since the newest edge of the "
+             "incremental position (its capture timer)", 0.0, 0.0),
     Variable("z_ref", "input", "Real", "m", "reference of z (down, = mean gap deviation)", 0.0),
     Variable("alpha_ref", "input", "Real", "rad", "reference of the roll alpha", 0.0),
     Variable("beta_ref", "input", "Real", "rad", "reference of the pitch beta", 0.0),
@@ -52,7 +51,8 @@ INPUTS: list[Variable] = [
 OUTPUTS: list[Variable] = [
     *_corners("u_lev", "output", "Real", "V", "converter command of the levitation magnet"),
     *_corners("u_prop", "output", "Real", "V", "converter command of the linear drive"),
-    *_corners("comm", "output", "Integer", "", "commutation state 0..5 of the drive"),
+    *_corners("comm", "output", "Integer", "", "commutation advance 0..5 (sectors) for the "
+              "drive electronics (0: the phase pair of the light barrier's sector)"),
     Variable("z_est", "output", "Real", "m", "estimated z"),
     Variable("alpha_est", "output", "Real", "rad", "estimated roll"),
     Variable("beta_est", "output", "Real", "rad", "estimated pitch"),

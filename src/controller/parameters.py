@@ -106,20 +106,41 @@ class ControllerParameters:
     electrical_period: float = param(0.06, "m", "paper: 6 cm, rest positions every 6 cm")
     rest_offset: float = param(0.0, "m", "design: position of a rest position in the "
                                "incremental frame", minimum=None)
-    thrust_constant: float = param(0.06, "N/A", "design model: peak thrust per ampere-turn")
+    thrust_constant: float = param(0.06, "N/A", "design model: peak thrust per ampere-turn "
+                                   "of a front drive")
+    rear_drive_ratio: float = param(0.5, "1", "design model: thrust constant of the rear "
+                                    "drives relative to the front ones, and of their cogging",
+                                    maximum=1.0)
+    cogging_fundamental: float = param(3.0, "N", "design model: cogging amplitude of a front "
+                                       "drive at one electrical period", exclusive=False)
+    cogging_second_harmonic: float = param(0.3, "N", "design model: cogging amplitude of a "
+                                           "front drive at half the period", exclusive=False)
     drive_turns: float = param(100.0, "1", "design model: drive winding")
     drive_converter_gain: float = param(1.0, "A/V", "design model: drive converter")
     drive_time_constant: float = param(0.5e-3, "s", "design model: drive current loop", maximum=1.0)
-    position_gain: float = param(1.5, "1/s", "design: position loop, P")
+    position_gain: float = param(3.0, "1/s", "design: position loop, P (half the speed "
+                                 "loop's 6 rad/s)")
     speed_limit: float = param(1.0, "m/s", "design: feed speed of the positioning move", maximum=20.0)
+    braking: float = param(0.5, "m/s^2", "design: deceleration the position loop plans for "
+                           "(half the thrust limit's on the mass)")
     speed_gain: float = param(600.0, "N s/m", "design: speed loop P (6 rad/s on 100 kg)")
     speed_integral_time: float = param(0.3, "s", "design: speed loop I", maximum=100.0)
     thrust_limit: float = param(100.0, "N", "design: 4 drives x 25 N")
-    hold_speed: float = param(0.05, "m/s", "design: below this speed, within half a count "
-                              "of the target, the drives are switched off and cogging holds")
+    rest_tolerance: float = param(
+        0.5e-3, "m", "design: the drives are switched off, and the cogging holds the vehicle, "
+        "when the swing it would be left with in the rest position's well is below this",
+        maximum=0.03)
     feed_acceleration_noise: float = param(
         0.5, "m/s^2", "design: process noise of the speed estimator (Kalman filter on the 1 cm "
         "counts); lower is smoother, higher follows faster")
+    edge_position_noise: float = param(
+        0.1e-3, "m", "design: standard deviation of an edge of the incremental position "
+        "(edge positions of the flux guides, capture timing)")
+    feed_disturbance_noise: float = param(
+        1.0, "m/s^3", "design: random walk of the speed estimator's disturbance acceleration "
+        "(load, model error); lower is smoother, higher follows faster")
+    drag_coefficient: float = param(5.0, "N s/m", "design model: iron-loss drag per speed "
+                                    "(500 W at 10 m/s, VI.B)", exclusive=False)
     thrust_feedforward: float = param(
         0.0, "N s/m", "design: speed feedforward of the drag (5 N s/m for the iron losses)",
         exclusive=False)

@@ -1,17 +1,35 @@
-"""Propulsion: PI cascade position -> speed -> thrust with six-step commutation (IV.B).
+"""Propulsion: PI cascade position -> speed -> thrust; commutation by the drives (IV.B).
 
-- Position and speed from the 1 cm increments: a steady-state Kalman filter of a
-  double integrator (`control.dlqe`) on the quantized count; quantization is treated as
-  white noise of variance res^2/12.
+- Position and speed from the 1 cm increments and their edge times: a Kalman filter of
+  the feed (`feed_estimate`), state (x, v, a_d). It predicts with what the controller
+  knows, the thrust it commanded, the cogging at the estimated position and the
+  iron-loss drag (`known_acceleration`), on the vehicle's mass plus the payload the
+  levitation finds (its z disturbance force over g); a_d takes up the rest (model error).
+  Each count edge is a measurement of where the vehicle was ``x_edge_age`` s ago (the
+  capture timer): at 10 m/s that pins the position every sample, and in the last count
+  before a rest position the estimate runs on the model from the last edge. Between
+  edges the count only bounds the position. Treating the count as a noisy position
+  instead, as a filter without edge times must, makes its quantization error a slow
+  sawtooth whenever v Ts is near a whole number of counts, and the speed loop hunts
+  on it (sigma_v 0.01-0.02 m/s at 10 m/s).
 - The target is the 6 cm rest position nearest to x_ref (rest positions of the
   currentless drives, IV.B), so the vehicle never stops where current must hold it.
-- Position loop P with a speed limit; speed loop PI with thrust saturation and
-  conditional-integration anti-windup. Within half a count of the target and below
-  `hold_speed` the drives switch off and the cogging holds the vehicle.
-- Thrust split equally over the four drives; drive i gets u = F/4 / (k_mean N K) with
-  the mean six-step thrust constant k_mean = 3/pi k_peak. Commutation state of drive i
-  = its light-barrier sector, advanced by the sectors travelled during half a sample
-  plus the current loop's lag; the rear drives' sectors already carry their 180 deg.
+- Position loop P with a speed limit and a braking profile; speed loop PI with thrust
+  saturation and conditional-integration anti-windup, its gain scaled with the mass so
+  that a load keeps the loop's bandwidth. The drives switch off when the
+  swing the cogging well would be left with, sqrt(e^2 + (v/omega_well)^2), is below
+  `rest_tolerance`: the well then holds the vehicle without being excited. They stay off
+  while the estimate stays within `HOLD_COUNTS` of the target; a new target switches
+  them on.
+- Thrust split equally over the four drives; drive i gets u = F / (k_mean N K (2 + 2 s))
+  with the mean six-step thrust constant k_mean = 3/pi k_peak and the rear drives'
+  ratio s.
+- Commutation: the drive electronics switch the phase pair at every light-barrier edge
+  (`plant.drives`), so the commutation mean k_mean holds at any speed and sampling time.
+  Switched by a controller sampled at Ts, a pair would be held for v Ts of travel (a whole
+  sector per sample at 10 m/s and 1 ms): the thrust per ampere, and so the copper loss,
+  would depend on Ts. The controller sends the advance 0: the phase currents switch
+  instantly, only their amplitude lags, and an advance does not make up for that.
 """
 from __future__ import annotations
 
@@ -22,27 +40,43 @@ import numpy as np
 from .compiled import kernel
 from .parameters import ControllerParameters
 
+NO_ADVANCE = np.zeros(4, dtype=np.int64)  # commutation advance of the drive electronics
+HOLD_COUNTS = 1.5  # counts from the target within which the drives stay off once holding
+SECTOR = math.pi / 3.0  # 60 deg electrical: one count
+#: variance, in counts^2, of "not beyond the boundary" when an estimate crosses it before
+#: the edge is seen: the vehicle may be anywhere behind it, so the pull is soft (an exact
+#: measurement, repeated every sample, would stop the estimate there)
+BOUNDARY_VARIANCE_COUNTS = 1.0 / 16.0
+INITIAL_SPEED_STD = 0.1  # m/s: the feed's speed is unknown at the first sample (at rest)
+INITIAL_DISTURBANCE_STD = 1.0  # m/s^2: nor is the drag or load
+GRAVITY = 9.81  # m/s^2
+
 
 @kernel
 def feed_commands(position: float, speed: float, integral: float, target: float,
-                  sectors: np.ndarray, prop_on: bool, lead_time: float, resolution: float,
-                  hold_speed: float, speed_limit: float, position_gain: float,
-                  speed_gain: float, speed_integral_time: float, thrust_feedforward: float,
-                  thrust_limit: float, ts: float, volts_per_newton: float
-                  ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Drive commands (V), commutation states and the speed integral after this sample.
+                  holding: bool, prop_on: bool, resolution: float, rest_tolerance: float,
+                  well_omega: float, speed_limit: float, braking: float, position_gain: float,
+                  speed_gain: float,
+                  speed_integral_time: float, thrust_feedforward: float, thrust_limit: float,
+                  ts: float, volts_per_newton: float) -> tuple[np.ndarray, float, bool]:
+    """Drive commands (V), the speed integral and whether the drives hold off (the
+    cogging holds the vehicle at the target) after this sample.
 
-    Commutation: the sector advanced by the sectors travelled during the lead time
-    (rounded half to even, as Python's round). Position loop P with the speed limit,
-    speed loop PI with the thrust limit and conditional-integration anti-windup; within
-    half a count of the target and below `hold_speed` the drives are off.
+    Position loop P with the speed limit, speed loop PI with the thrust limit and
+    conditional-integration anti-windup. The drives go off when the swing the cogging
+    well would be left with, sqrt(error^2 + (speed / well_omega)^2), is below
+    ``rest_tolerance``, and stay off within `HOLD_COUNTS` of the target.
     """
-    lead = np.int64(np.rint(speed * lead_time / resolution))
-    comm = (sectors + lead) % 6
     error = target - position
-    if not prop_on or (abs(error) < resolution / 2 and abs(speed) < hold_speed):
-        return np.zeros(4), comm, 0.0
-    speed_ref = max(-speed_limit, min(speed_limit, position_gain * error))
+    if not prop_on:
+        return np.zeros(4), 0.0, False
+    if (holding and abs(error) < HOLD_COUNTS * resolution) or (
+            math.hypot(error, speed / well_omega) < rest_tolerance):
+        return np.zeros(4), 0.0, True
+    # P near the target; further out the speed from which braking at `braking` m/s^2
+    # stops at the target (the P law alone would ask for more than the thrust limit)
+    speed_ref = min(speed_limit, position_gain * abs(error), math.sqrt(2.0 * braking * abs(error)))
+    speed_ref = speed_ref if error >= 0.0 else -speed_ref
     speed_error = speed_ref - speed
     thrust = speed_gain * (speed_error + integral / speed_integral_time)
     thrust += thrust_feedforward * speed_ref
@@ -50,68 +84,162 @@ def feed_commands(position: float, speed: float, integral: float, target: float,
         thrust = thrust_limit if thrust > 0.0 else -thrust_limit
     else:
         integral += ts * speed_error
-    return np.full(4, thrust * volts_per_newton), comm, integral
+    return np.full(4, thrust * volts_per_newton), integral, False
 
 
-def feed_estimator_gain(p: ControllerParameters) -> np.ndarray:
-    """Steady-state Kalman gain (position, speed) of the feed on the 1 cm counts."""
-    import control
-
+def feed_model(p: ControllerParameters) -> tuple[np.ndarray, np.ndarray]:
+    """A of the sampled feed, state (x, v, a_d) in m, m/s, m/s^2 (a_d the unknown rest of
+    the acceleration: model error), and the constants of `known_acceleration`."""
     ts = p.Ts
-    a = np.array([[1.0, ts], [0.0, 1.0]])
-    g = np.array([[ts * ts / 2.0], [ts]])
-    c = np.array([[1.0, 0.0]])
-    rn = np.array([[(p.electrical_period / 6.0) ** 2 / 12.0]])
-    qn = np.array([[p.feed_acceleration_noise ** 2]])
-    _, cov, _ = control.dlqe(a, g, c, qn, rn)
-    return (cov @ c.T / (c @ cov @ c.T + rn))[:, 0]
+    a = np.array([[1.0, ts, ts * ts / 2.0], [0.0, 1.0, ts], [0.0, 0.0, 1.0]])
+    r = p.rear_drive_ratio
+    drives = np.array([2.0 * math.pi / p.electrical_period, p.rest_offset,
+                       2.0 * (1.0 - r) * p.cogging_fundamental,
+                       2.0 * (1.0 + r) * p.cogging_second_harmonic, p.drag_coefficient])
+    return a, drives
+
+
+def feed_process_noise(p: ControllerParameters) -> np.ndarray:
+    """Covariance added per sample: white acceleration noise (thrust ripple) and a random
+    walk of the disturbance acceleration."""
+    ts = p.Ts
+    g = np.array([[ts * ts / 2.0, 0.0], [ts, 0.0], [0.0, ts]])
+    return g @ np.diag([p.feed_acceleration_noise ** 2, p.feed_disturbance_noise ** 2]) @ g.T
+
+
+@kernel
+def known_acceleration(x: float, v: float, thrust: float, mass: float, drives: np.ndarray
+                       ) -> float:
+    """Acceleration (m/s^2) of the mass (kg) by the commanded thrust, the cogging at
+    position x and the iron-loss drag at speed v.
+
+    ``drives`` = (wavenumber, rest offset, net cogging A1, net cogging A2, drag
+    coefficient): the
+    drive electronics switch at the sector edges, so the thrust per ampere is
+    cos(psi) / (3/pi) of its mean, psi the angle within the sector (the same for front
+    and rear drives, 180 deg apart); the net cogging of the four drives is
+    -(A1 sin phi + A2 sin 2 phi) with phi = 0 at the rest positions.
+    """
+    wavenumber, offset, cog1, cog2, drag = drives
+    phi = wavenumber * (x - offset)
+    within = phi - SECTOR * np.floor(phi / SECTOR + 0.5)
+    shaped = thrust * np.cos(within) * (np.pi / 3.0)
+    return (shaped - cog1 * np.sin(phi) - cog2 * np.sin(2.0 * phi) - drag * v) / mass
+
+
+def cogging_well_omega(drives: np.ndarray, mass: float) -> float:
+    """Natural angular frequency (rad/s) of the vehicle in a rest position's cogging well:
+    stiffness (A1 + 2 A2) k of the net cogging at phi = 0 on the mass (kg)."""
+    wavenumber, _, cog1, cog2, _ = drives
+    return math.sqrt(max((cog1 + 2.0 * cog2) * wavenumber / mass, 1e-12))
+
+
+@kernel
+def feed_estimate(x_hat: np.ndarray, cov: np.ndarray, thrust: float, count: float,
+                  previous: float, age: float, a: np.ndarray, process: np.ndarray,
+                  mass: float, drives: np.ndarray, resolution: float, edge_variance: float,
+                  ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """One sample of the feed's Kalman filter: prediction with the held thrust and the
+    cogging, then correction with what the light barriers tell.
+
+    - The count changed since the last sample: the newest edge, the boundary the vehicle
+      crossed into this count, was passed ``age`` s ago (the capture timer), so
+      x(t - age) = x - age v + age^2/2 x'' is that boundary.
+    - No edge: the vehicle is still within this count. An estimate beyond the count's
+      boundary is pulled back to it; inside, the count tells nothing new (its
+      quantization is not noise: taken as white noise it would pull a slow vehicle to
+      the middle of the count).
+    """
+    known = known_acceleration(x_hat[0], x_hat[1], thrust, mass, drives)
+    x = a @ x_hat + np.array([ts * ts / 2.0, ts, 0.0]) * known
+    p = a @ cov @ a.T + process
+    half = resolution / 2.0
+    if count != previous and age <= ts * (1.0 + 1e-9):
+        c = np.array([1.0, -age, age * age / 2.0])
+        y = count - half * np.sign(count - previous) - age * age / 2.0 * known
+        r = edge_variance
+    elif abs(x[0] - count) > half:
+        c = np.array([1.0, 0.0, 0.0])
+        y = count + half * np.sign(x[0] - count)
+        r = BOUNDARY_VARIANCE_COUNTS * resolution * resolution
+    else:
+        return x, p
+    pc = p @ c
+    k = pc / (c @ pc + r)
+    x = x + k * (y - c @ x)
+    ikc = np.eye(3) - np.outer(k, c)
+    return x, ikc @ p @ ikc.T + r * np.outer(k, k)
 
 
 class PropulsionControl:
-    """State and control law of the feed x; ``gain`` is `feed_estimator_gain` (computed
-    here when not given)."""
+    """State and control law of the feed x."""
 
-    def __init__(self, p: ControllerParameters, gain: np.ndarray | None = None) -> None:
+    def __init__(self, p: ControllerParameters) -> None:
         self.p = p
         self.resolution = p.electrical_period / 6.0
-        ts = p.Ts
-        self.a = np.array([[1.0, ts], [0.0, 1.0]])
-        self.m = feed_estimator_gain(p) if gain is None else gain
-        self.volts_per_newton = 1.0 / (4.0 * 3.0 / math.pi * p.thrust_constant * p.drive_turns
+        self.a, self.drives = feed_model(p)
+        self.process = feed_process_noise(p)
+        self.initial_cov = np.diag([self.resolution ** 2 / 12.0, INITIAL_SPEED_STD ** 2,
+                                    INITIAL_DISTURBANCE_STD ** 2])
+        mean_thrust_constant = 3.0 / math.pi * p.thrust_constant * (2.0 + 2.0 * p.rear_drive_ratio)
+        self.volts_per_newton = 1.0 / (mean_thrust_constant * p.drive_turns
                                        * p.drive_converter_gain)
-        self.lead_time = ts / 2.0 + p.drive_time_constant
         self.reset()
 
     def reset(self) -> None:
-        self.x_hat = np.zeros(2)  # position, speed
+        self.x_hat = np.zeros(3)  # position, speed, disturbance acceleration
+        self.cov = self.initial_cov
+        self.count = 0.0  # m: the count of the last sample
+        self.thrust = 0.0  # N: commanded in the last sample, held until this one
         self.started = False
         self.integral = 0.0
         self.target = 0.0
+        self.holding = False
+        self.mass = self.p.mass  # kg: the vehicle and what it carries
 
-    def estimate(self, x_meas: float | None) -> None:
-        """Kalman prediction and correction with the count (skipped when invalid)."""
-        if self.started:
-            self.x_hat = self.a @ self.x_hat
-        if x_meas is not None:
-            if not self.started:
-                self.x_hat = np.array([x_meas, 0.0])
-            self.x_hat = self.x_hat + self.m * (x_meas - self.x_hat[0])
-        self.started = True
+    @property
+    def well_omega(self) -> float:
+        return cogging_well_omega(self.drives, self.mass)
+
+    def estimate(self, x_meas: float | None, edge_age: float = math.inf,
+                 load: float = 0.0) -> None:
+        """Kalman prediction, and correction by the count and the age of its newest edge
+        (`feed_estimate`); prediction only while the measurement is invalid. ``load`` is
+        the weight (N) the levitation carries beyond the vehicle's, the z disturbance
+        force its estimator finds: the feed moves the payload too (counted down to half
+        the vehicle's mass at most, which bounds what a bad estimate can do)."""
+        p = self.p
+        self.mass = max(p.mass + load / GRAVITY, 0.5 * p.mass)
+        if not self.started:
+            if x_meas is not None:
+                self.x_hat, self.cov = np.array([x_meas, 0.0, 0.0]), self.initial_cov
+                self.count, self.started = x_meas, True
+            return
+        count = self.count if x_meas is None else x_meas
+        self.x_hat, self.cov = feed_estimate(
+            self.x_hat, self.cov, self.thrust, count, self.count,
+            math.inf if x_meas is None else edge_age, self.a, self.process, self.mass,
+            self.drives, self.resolution, p.edge_position_noise ** 2, p.Ts)
+        self.count = count
 
     def quantize(self, x_ref: float) -> float:
         """The 6 cm rest position nearest to x_ref."""
         period, offset = self.p.electrical_period, self.p.rest_offset
         return offset + period * math.floor((x_ref - offset) / period + 0.5)
 
-    def step(self, x_ref: float, sectors: np.ndarray, prop_on: bool
-             ) -> tuple[np.ndarray, np.ndarray]:
-        """Drive commands (V) and commutation states for this sample (`feed_commands`)."""
+    def step(self, x_ref: float, prop_on: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Drive commands (V) and commutation advances (0) for this sample
+        (`feed_commands`)."""
         p = self.p
-        self.target = self.quantize(x_ref)
-        u, comm, self.integral = feed_commands(
+        target = self.quantize(x_ref)
+        if target != self.target:
+            self.target, self.holding = target, False
+        u, self.integral, self.holding = feed_commands(
             float(self.x_hat[0]), float(self.x_hat[1]), float(self.integral), self.target,
-            np.asarray(sectors, dtype=np.int64), bool(prop_on), self.lead_time,
-            self.resolution, p.hold_speed, p.speed_limit, p.position_gain, p.speed_gain,
+            bool(self.holding), bool(prop_on), self.resolution, p.rest_tolerance,
+            self.well_omega, p.speed_limit, p.braking, p.position_gain,
+            p.speed_gain * self.mass / p.mass,  # the same speed-loop bandwidth with a load
             p.speed_integral_time, p.thrust_feedforward, p.thrust_limit, p.Ts,
             self.volts_per_newton)
-        return u, comm
+        self.thrust = float(u[0]) / self.volts_per_newton
+        return u, NO_ADVANCE

@@ -1,7 +1,7 @@
 """Controller designs computed once: in memory per process, and in design files.
 
-A design (the levitation gains and estimators of every DOF in both modes, and the
-feed's Kalman gain) depends only on the parameter record. It is kept per process, and
+A design (the levitation gains and estimators of every DOF in both modes) depends
+only on the parameter record. It is kept per process, and
 can be written to a JSON file of exact numbers (floats in hexadecimal) that a later
 process reads instead of designing again: the FMU bundles the design of its default
 parameters, so an instance with those parameters needs neither the ~0.1 s of design
@@ -21,10 +21,9 @@ from threadpoolctl import threadpool_limits
 
 from .design import DofDesign, DofModel, LevitationDesign, design
 from .parameters import ControllerParameters
-from .propulsion import feed_estimator_gain
 
-Design = tuple[LevitationDesign, np.ndarray]  # levitation, feed estimator gain
-FORMAT = "maglev-controller-designs/1"
+Design = LevitationDesign
+FORMAT = "maglev-controller-designs/2"
 
 #: design files searched after the memory cache (the FMU adds its bundled one)
 FILES: list[Path] = []
@@ -46,7 +45,7 @@ def get(p: ControllerParameters) -> Design:
     found = _from_files(key(p))
     if found is None:
         with threadpool_limits(limits=1):
-            found = design(p), feed_estimator_gain(p)
+            found = design(p)
     if len(_MEMORY) > 32:
         _MEMORY.clear()
     _MEMORY[p] = found
@@ -120,13 +119,11 @@ def _decode(cls: type, d: dict[str, Any]) -> Any:
     return cls(**values)
 
 
-def _encode_design(found: Design) -> dict[str, Any]:
-    levitation, gain = found
+def _encode_design(levitation: Design) -> dict[str, Any]:
     return {"gap": [_encode(d) for d in levitation.gap],
-            "zero_power": [_encode(d) for d in levitation.zero_power], "feed_gain": _array(gain)}
+            "zero_power": [_encode(d) for d in levitation.zero_power]}
 
 
 def _decode_design(d: dict[str, Any]) -> Design:
-    levitation = LevitationDesign(tuple(_decode(DofDesign, x) for x in d["gap"]),
-                                  tuple(_decode(DofDesign, x) for x in d["zero_power"]))
-    return levitation, _unarray(d["feed_gain"])
+    return LevitationDesign(tuple(_decode(DofDesign, x) for x in d["gap"]),
+                            tuple(_decode(DofDesign, x) for x in d["zero_power"]))

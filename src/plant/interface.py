@@ -49,7 +49,10 @@ INPUTS: list[Variable] = [
               0.0),
     *_corners("u_prop", "input", "Real", "V", "converter command of the linear drive", 0.0),
     *[Variable(v.name, v.causality, v.type, v.unit, v.description, v.start, 0, 5)
-      for v in _corners("comm", "input", "Integer", "", "commutation state 0..5 of the drive", 0)],
+      for v in _corners("comm", "input", "Integer", "",
+                        "commutation advance 0..5 (sectors) of the drive electronics, which "
+                        "switch the phase pair at every light-barrier edge (0: the pair of "
+                        "the sector)", 0)],
     # 200 kg: at the converters' 10 A limit the magnets carry about 290 kg at 3 mm
     Variable("payload_mass", "input", "Real", "kg", "mass of the load on the platform", 0.0,
              0.0, 200.0),
@@ -66,6 +69,8 @@ REAL_OUTPUTS: list[Variable] = [
               "error"),
     *_corners("i_meas", "output", "Real", "A", "coil current reported by the converter"),
     Variable("x_meas", "output", "Real", "m", "optical incremental position (1 cm steps)"),
+    Variable("x_edge_age", "output", "Real", "s", "time since the newest edge of the "
+             "incremental position (its capture timer)"),
     *_corners("d", "output", "Real", "m", "true air gap"),
     *[Variable(n, "output", "Real", u, t) for n, u, t in zip(DOFS, DOF_UNITS, DOF_TEXT)],
     *[Variable(f"v_{n}", "output", "Real", f"{u}/s", f"rate of {n}")

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import fsolve
 
-from . import limits, losses
+from . import limits, losses, sensors
 from .compiled import kernel
 from .drives import DriveModel, drive_thrust, sector
 from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature, corrected, node_states
@@ -35,12 +35,13 @@ Q, V, TH_LEV, TH_PROP = slice(0, 7), slice(7, 14), slice(14, 18), slice(18, 22)
 N_INPUT = 9  # u_lev (4), u_prop (4), 1 (constant forces)
 
 MAX_SUBSTEP = 1e-3  # s: keeps e^{-t/T} of the 1 ms coils smooth for the quadrature
-MAX_TRAVEL = 0.01  # m per substep: 60 deg electrical of thrust and cogging ripple
+MAX_TRAVEL = 0.005  # m per substep: half a sector; the six-step thrust kinks at every
+#  sector edge (1 cm), which the Gauss quadrature of a substep resolves only when short
 CONTACT_MARGIN = 2e-4  # m: closer than this to rail or skid, contacts are integrated
 CONTACT_OMEGA_STEP = 0.5  # omega_contact * substep: stability of the explicit quadrature
 #: at most this many substeps per communication step: a step that would need more (a
 #: huge step size, an unphysical speed) is refused instead of running unbounded. At
-#: h = 1 ms the model needs 1 substep, 3 in contact, 10 at 100 m/s.
+#: h = 1 ms the model needs 1 substep, 2 at 10 m/s, 3 in contact, 20 at 100 m/s.
 MAX_SUBSTEPS = 1000
 
 REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
@@ -146,7 +147,7 @@ LAW_FIELDS = (
     ("gap_t", (7, 4)),  # q' -> gap rates
     ("from_local", (8, 7)),  # local forces -> generalized forces
     ("wavenumber", ()), ("drive_offsets", (4,)), ("k_peak", ()),  # drives, eq. 11
-    ("cogging_scales", (4,)), ("cog1", ()), ("cog2", ()),
+    ("drive_scales", (4,)), ("cog1", ()), ("cog2", ()),
     ("nonlinear", ()), ("f0", ()), ("k_theta", ()), ("k_d", ()), ("d0", ()),  # magnets
     ("k_rel", ()), ("pm_mmf", ()), ("d_pm", ()),
     ("contact_stiffness", ()), ("skid_gap", ()),  # rail and skids (limits)
@@ -172,7 +173,7 @@ def local_forces_of(states: np.ndarray, law: Any, cos_c: np.ndarray, sin_c: np.n
     forces = np.empty_like(local)
     angle = law["wavenumber"] * local[:, :4] + law["drive_offsets"]
     forces[:, :4] = drive_thrust(angle, np.ascontiguousarray(states[:, 18:22]), cos_c, sin_c,
-                                 law["k_peak"], law["cogging_scales"], law["cog1"], law["cog2"])
+                                 law["k_peak"], law["drive_scales"], law["cog1"], law["cog2"])
     deviation = np.ascontiguousarray(local[:, 4:])
     beyond = magnet_beyond_linear(np.ascontiguousarray(states[:, 14:18]), deviation,
                                   law["nonlinear"] != 0.0, law["f0"], law["k_theta"],
@@ -213,7 +214,7 @@ def integrate(state: np.ndarray, u: np.ndarray, start_force: np.ndarray, reuse: 
 
 @kernel
 def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c: np.ndarray,
-                  noise: np.ndarray, thrust_average: float
+                  noise: np.ndarray, thrust_average: float, edge_age: float
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The Real outputs (in REAL_OUTPUT_NAMES order) at ``state``, the light-barrier
     sectors, the generalized nonlinear force there without contacts (the next step's
@@ -225,7 +226,7 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
     gap = np.minimum(np.maximum(raw_gap, 0.0), law["skid_gap"])
     theta, theta_prop = state[14:18], state[18:22]
     angle = law["wavenumber"] * local[:4] + law["drive_offsets"]
-    thrust = drive_thrust(angle, theta_prop, cos_c, sin_c, law["k_peak"], law["cogging_scales"],
+    thrust = drive_thrust(angle, theta_prop, cos_c, sin_c, law["k_peak"], law["drive_scales"],
                           law["cog1"], law["cog2"])
     beyond, linear = magnet_beyond_linear(theta, local[4:8], law["nonlinear"] != 0.0, law["f0"],
                                           law["k_theta"], law["k_d"], law["d0"], law["k_rel"],
@@ -239,7 +240,8 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
                                    law["joint_pitch"], law["joint_amplitude"], law["joint_width"])
     real = np.concatenate((
         np.maximum(reading + noise, 0.0), coil_current,
-        np.array([counted_position(local[0], law["resolution"])]), gap, q, v, linear + beyond,
+        np.array([counted_position(local[0], law["resolution"]), edge_age]), gap, q, v,
+        linear + beyond,
         np.array([thrust.sum(), thrust_average, law["drag_coefficient"] * v[0], loss[0],
                   loss[1], loss[0] + loss[1], loss[2], loss[3], loss[4], loss[5], loss.sum()])))
     extremes = np.array([raw_gap.min(), raw_gap.max(), np.abs(v @ law["gap_t"]).max()])
@@ -317,7 +319,7 @@ class Plant:
         for name, value in dict(
                 to_forces=self._to_forces, to_local=self._to_local, gap_t=self._gap_t,
                 from_local=self._from_local, wavenumber=d.wavenumber, drive_offsets=d.offsets,
-                k_peak=d.k_peak, cogging_scales=d.cogging_scales, cog1=d.cog1, cog2=d.cog2,
+                k_peak=d.k_peak, drive_scales=d.scales, cog1=d.cog1, cog2=d.cog2,
                 nonlinear=m.nonlinear, f0=m.f0, k_theta=m.k_theta, k_d=m.k_d, d0=m.d0,
                 k_rel=m.k_rel, pm_mmf=m.pm_mmf, d_pm=m.d_pm,
                 contact_stiffness=p.contact_stiffness, skid_gap=p.skid_gap,
@@ -413,6 +415,7 @@ class Plant:
             s[lev] = q_lev
         self.state = s
         self.comm = np.zeros(4, dtype=np.int64)
+        self.edge_age = 0.0
         self._thrust_average = float(self.local_forces(
             s[None, :], self.drives.commutation(self.comm), False, 0.0)[0, :4].sum())
         self.outputs = self._outputs()
@@ -444,6 +447,10 @@ class Plant:
         if not math.isfinite(s.sum()):  # a NaN or inf anywhere
             raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
         self._thrust_average = float(thrust_average)
+        drive_x = self._to_local[:, 0]  # the incremental position counts drive 1
+        self.edge_age = sensors.last_edge_age(
+            float(self.state[Q] @ drive_x), float(self.state[V] @ drive_x), float(s[Q] @ drive_x),
+            float(s[V] @ drive_x), dt, self.params.position_resolution, self.edge_age)
         self.payload = payload
         self.state = s
         self.comm = comm
@@ -471,6 +478,7 @@ class Plant:
         return {"state": self.state, "time": self.time, "comm": self.comm,
                 "payload": np.array([self.payload.mass, self.payload.x, self.payload.y]),
                 "noise": self.sensors.noise_state(), "thrust_average": self._thrust_average,
+                "edge_age": self.edge_age,
                 "outputs": out.real, "sectors": np.asarray(out.sector, dtype=np.int64),
                 "contact": bool(out.contact), "end_force": self._end_force,
                 "end_current": self._end_state is self.state,
@@ -484,6 +492,7 @@ class Plant:
         self.payload = Payload(*(float(v) for v in items["payload"]))
         self.sensors.set_noise_state(items["noise"])
         self._thrust_average = float(items["thrust_average"])
+        self.edge_age = float(items["edge_age"])
         self.outputs = PlantOutputs(np.array(items["outputs"], dtype=float),
                                     np.array(items["sectors"], dtype=np.int64),
                                     bool(items["contact"]))
@@ -501,7 +510,8 @@ class Plant:
     def _outputs(self, commutation: tuple[np.ndarray, np.ndarray] | None = None) -> PlantOutputs:
         cos_c, sin_c = commutation or self.drives.commutation(self.comm)
         real, sectors, self._end_force, extremes = output_vector(
-            self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average)
+            self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average,
+            self.edge_age)
         self._end_state = self.state
         low, high, rate = extremes.tolist()
         self._gap_range = (low, high, rate)

@@ -137,17 +137,23 @@ class PlantParameters:
         0.06, "N/A", "estimate: peak thrust per ampere-turn of one drive (6 N/A at 100 "
         "turns), so ~30 N rated thrust per drive", minimum=0.0)
     drive_phase_resistance: float = param(
-        0.5, "ohm", "estimate: gives ~20 W drive copper loss at 50 N thrust (VI.B)",
+        0.3, "ohm", "estimate: the paper's 20 W drive copper loss at 50 N (VI.B) as ideal "
+        "six-step: equal currents in the four drives, two phases conducting, the rear drives "
+        "at rear_drive_ratio: 2 R I^2 x 4 = 20.3 W",
         minimum=0.0, exclusive=False)
     cogging_fundamental: float = param(
         3.0, "N", "estimate: ~10 % of rated thrust (Fig. 6), amplitude at one electrical "
         "period", minimum=0.0, exclusive=False)
     cogging_second_harmonic: float = param(
         0.3, "N", "estimate: 10 % of the fundamental", minimum=0.0, exclusive=False)
-    cogging_rear_ratio: float = param(
-        0.5, "1", "estimate: the paper keeps one stable rest position every 6 cm despite "
-        "the 180 deg shift (IV.B), so the front and rear fundamentals cannot cancel; "
-        "attributed to a larger air gap of the rear drives", minimum=0.0, exclusive=False, maximum=1.0)
+    rear_drive_ratio: float = param(
+        0.5, "1", "estimate: thrust constant and cogging of the rear drives relative to the "
+        "front ones. The paper keeps one stable rest position every 6 cm despite the 180 deg "
+        "shift (IV.B), so the front and rear cogging fundamentals cannot cancel (a ratio "
+        "below 0.67 leaves no rest position half-way); taken as a larger air gap of the "
+        "rear drives, which scales thrust and cogging alike (both are the permeance "
+        "variation times the magnets' MMF, see src/plant/README.md)",
+        minimum=0.0, exclusive=False, maximum=1.0)
     rear_drive_shift: float = param(math.pi, "rad", "paper: rear motors 180 deg electrical "
                                     "shifted (IV.B)", minimum=None)
 

@@ -6,8 +6,9 @@ the sensor reads a larger gap, modelled as a Gaussian bump of
 ``joint_error_amplitude`` and ``joint_error_width`` (VI.A, Fig. 8b). Noise is
 white, Gaussian, drawn per sample from a generator seeded by ``sensor_seed``.
 The incremental position counts the 60 deg sectors of drive 1 (IV.B): 1 cm
-steps, switching halfway between rest positions. The sectors themselves come
-from `drives.sector`.
+steps, switching halfway between rest positions. Its electronics time-stamp
+every count edge (a capture timer, as motor controllers have): `x_edge_age` is
+the time since the newest edge. The sectors themselves come from `drives.sector`.
 """
 from __future__ import annotations
 
@@ -31,6 +32,47 @@ def joint_error_at(track_position: np.ndarray, offset: float, pitch: float, ampl
 def counted_position(x_drive1: float, resolution: float) -> float:
     """Optical incremental position from drive 1's x displacement (`resolution` steps), m."""
     return resolution * np.floor(x_drive1 / resolution + 0.5)
+
+
+#: points at which a step's path of drive 1 is checked for count edges (cubic Hermite)
+EDGE_SEARCH_POINTS = 32
+
+
+@kernel
+def last_edge_age(x0: float, v0: float, x1: float, v1: float, dt: float, resolution: float,
+                  age: float) -> float:
+    """Time since the newest count edge at the end of a step of ``dt`` s, s.
+
+    Drive 1 moves from (x0, v0) to (x1, v1) (m, m/s); between them its path is the cubic
+    Hermite interpolant, exact to the jerk of the step. The newest edge is where the path
+    last entered the final count: found on `EDGE_SEARCH_POINTS` points, then by bisection
+    to 1e-12 of the step. Without an edge in the step the age grows by ``dt``.
+    """
+    final = np.floor(x1 / resolution + 0.5)
+    d0, d1 = v0 * dt, v1 * dt
+
+    def count_at(tau: float) -> float:
+        h00 = (1.0 + 2.0 * tau) * (1.0 - tau) ** 2
+        h10 = tau * (1.0 - tau) ** 2
+        h01 = tau * tau * (3.0 - 2.0 * tau)
+        h11 = tau * tau * (tau - 1.0)
+        return np.floor((h00 * x0 + h10 * d0 + h01 * x1 + h11 * d1) / resolution + 0.5)
+
+    outside = -1
+    for j in range(EDGE_SEARCH_POINTS - 1, -1, -1):
+        if count_at(j / EDGE_SEARCH_POINTS) != final:
+            outside = j
+            break
+    if outside < 0:
+        return age + dt
+    low, high = outside / EDGE_SEARCH_POINTS, (outside + 1.0) / EDGE_SEARCH_POINTS
+    while high - low > 1e-12:
+        middle = 0.5 * (low + high)
+        if count_at(middle) != final:
+            low = middle
+        else:
+            high = middle
+    return (1.0 - high) * dt
 
 
 class GapSensors:

@@ -22,7 +22,8 @@ def test_design_model_defaults_are_the_plant_nominal_values() -> None:
     for name in ("torsion_stiffness", "torsion_damping", "magnet_spacing_lateral",
                  "magnet_spacing_longitudinal", "nominal_gap", "k_theta", "coil_turns",
                  "converter_gain", "coil_time_constant", "electrical_period",
-                 "thrust_constant", "drive_turns", "drive_converter_gain",
+                 "thrust_constant", "rear_drive_ratio", "cogging_fundamental",
+                 "cogging_second_harmonic", "drive_turns", "drive_converter_gain",
                  "drive_time_constant", "gap_noise_std"):
         assert getattr(c, name) == pytest.approx(getattr(p, name)), name
     assert c.k_d == pytest.approx(p.k_d)

@@ -1,4 +1,6 @@
-"""Propulsion: the 2 m feed move, 6 cm quantization, six-step commutation, anti-windup."""
+"""Propulsion: the 2 m feed move, 6 cm quantization, commutation, anti-windup."""
+import math
+
 import numpy as np
 import pytest
 
@@ -41,33 +43,75 @@ def test_targets_are_quantized_to_6_cm(x_ref: float, target: float) -> None:
     assert PropulsionControl(ControllerParameters()).quantize(x_ref) == pytest.approx(target)
 
 
-def test_commutation_follows_each_drives_sector_with_the_rear_shifted() -> None:
-    plant = Plant()
-    controller = Controller()
-    for x in np.linspace(0.0, 0.06, 13):
-        plant.state[0] = x
-        out = plant.step(PlantInputs(), 1e-6)
-        c = controller.step(ControllerInputs(sector=out.sector, x_meas=out["x_meas"],
-                                             prop_on=False))
-        np.testing.assert_array_equal(c.comm, out.sector)  # at standstill: no lead
-        assert (c.comm[2] - c.comm[0]) % 6 == 3  # rear drives 180 deg electrical
+@pytest.mark.parametrize("speed, pushes", [(0.0, 1.0), (10.0, -1.0)])
+def test_commutation_is_left_to_the_drive_electronics(speed: float, pushes: float) -> None:
+    """The drives switch their phase pairs at the light-barrier edges: the controller
+    sends no advance, at standstill (accelerating) or at 10 m/s (braking to 1 m/s)."""
+    prop = PropulsionControl(ControllerParameters())
+    prop.x_hat = np.array([0.0, speed, 0.0])
+    u, comm = prop.step(5.0, True)
+    np.testing.assert_array_equal(comm, [0, 0, 0, 0])
+    assert (np.sign(u) == pushes).all()
 
 
-def test_commutation_leads_at_speed() -> None:
-    p = ControllerParameters()
-    prop = PropulsionControl(p)
-    prop.x_hat = np.array([0.0, 10.0])  # 10 m/s: 1 cm per ms
-    _, comm = prop.step(5.0, np.array([0, 0, 3, 3]), True)
-    lead = round(10.0 * (p.Ts / 2 + p.drive_time_constant) / 0.01)
-    assert lead == 1
-    np.testing.assert_array_equal(comm, [1, 1, 4, 4])
+def test_drives_stay_off_while_the_cogging_holds_the_vehicle() -> None:
+    """Once off at the target, a swing across a count edge does not switch them on; a
+    count beyond 1.5 from the target, or a new target, does."""
+    prop = PropulsionControl(ControllerParameters())
+    prop.x_hat = np.array([0.0, 0.0, 0.0])
+    u, _ = prop.step(0.0, True)
+    assert prop.holding and not u.any()
+    prop.x_hat = np.array([-0.01, 0.02, 0.0])  # one count off, moving: the swing in the well
+    u, _ = prop.step(0.0, True)
+    assert prop.holding and not u.any()
+    prop.x_hat = np.array([-0.02, 0.0, 0.0])  # two counts off: pushed out of the well
+    u, _ = prop.step(0.0, True)
+    assert not prop.holding and (u > 0).all()
+    prop.x_hat = np.array([0.0, 0.0, 0.0])
+    prop.step(0.0, True)
+    u, _ = prop.step(0.06, True)  # the next rest position
+    assert not prop.holding and (u > 0).all()
 
 
-def test_wrong_commutation_would_cost_the_thrust() -> None:
-    """Closed-form check through the plant: comm = sector gives thrust, comm + 3 brakes."""
+def test_an_advance_of_three_sectors_brakes() -> None:
+    """Closed-form check through the plant: advance 0 gives thrust, 3 reverses it."""
     plant = Plant()
     plant.reset()
-    good = plant.step(PlantInputs(u_prop=np.ones(4), comm=np.array([0, 0, 3, 3])), 2e-3)
+    good = plant.step(PlantInputs(u_prop=np.ones(4), comm=np.zeros(4, dtype=np.int64)), 2e-3)
     plant.reset()
-    bad = plant.step(PlantInputs(u_prop=np.ones(4), comm=np.array([3, 3, 0, 0])), 2e-3)
+    bad = plant.step(PlantInputs(u_prop=np.ones(4), comm=np.full(4, 3)), 2e-3)
     assert good["F_prop"] > 15.0 and bad["F_prop"] < -15.0
+
+
+def test_count_edges_pin_the_feed_estimate() -> None:
+    """A vehicle at a constant 0.37 m/s, the model exact (no drag or cogging): from the
+    counts and the ages of their newest edges alone the estimate finds the speed it did
+    not know at the start, and the position to 10 um (the count alone: +-5 mm)."""
+    p = ControllerParameters(drag_coefficient=0.0, cogging_fundamental=0.0,
+                             cogging_second_harmonic=0.0)
+    prop = PropulsionControl(p)
+    res, speed, x0 = 0.01, 0.37, 0.0021
+    last_edge = -math.inf
+    for k in range(400):
+        t = k * p.Ts
+        x = x0 + speed * t
+        count = res * math.floor(x / res + 0.5)
+        boundary = count - res / 2
+        if boundary > x0:
+            last_edge = (boundary - x0) / speed
+        prop.estimate(count, t - last_edge)
+        assert abs(prop.x_hat[0] - count) <= res / 2 + 1e-3  # never far outside the count
+    assert prop.x_hat[0] == pytest.approx(x, abs=1e-5)
+    assert prop.x_hat[1] == pytest.approx(speed, abs=1e-4)
+
+
+@pytest.mark.parametrize("error, speed, off", [(0.4e-3, 0.0, True), (0.0, 0.5e-3, True),
+                                               (0.6e-3, 0.0, False), (0.0, 2e-3, False)])
+def test_drives_go_off_where_the_well_would_be_left_swinging_less_than_the_tolerance(
+        error: float, speed: float, off: bool) -> None:
+    """Off when sqrt(e^2 + (v/omega)^2) < 0.5 mm, omega = 2.24 rad/s of the cogging well."""
+    prop = PropulsionControl(ControllerParameters())
+    assert prop.well_omega == pytest.approx(2.24, abs=0.01)
+    prop.x_hat = np.array([-error, speed, 0.0])
+    u, _ = prop.step(0.0, True)
+    assert prop.holding == off and (not u.any()) == off

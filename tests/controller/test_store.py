@@ -30,12 +30,10 @@ def test_a_design_file_gives_the_computed_design_bitwise(tmp_path, monkeypatch) 
     monkeypatch.setattr(store, "_LOADED", {})
     monkeypatch.setattr(store, "FILES", [path])
     for p in params:
-        stored, gain = store.get(p)
-        assert_same_design(stored, design(p))
-        assert gain.tobytes() == store.feed_estimator_gain(p).tobytes()
+        assert_same_design(store.get(p), design(p))
     fresh = ControllerParameters(fast_omega=20.0)  # not in the file: designed
     assert store.key(fresh) not in store._LOADED[path]
-    assert_same_design(store.get(fresh)[0], design(fresh))
+    assert_same_design(store.get(fresh), design(fresh))
 
 
 def test_controller_on_a_stored_design_commands_the_same(tmp_path, monkeypatch) -> None:

@@ -28,10 +28,11 @@ class ReplayController(Fmi2Slave):
         self.register_variable(Integer("delay_steps", causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.fixed))
         self.inputs = {}
-        for stem, kind in (("d_meas", Real), ("i_meas", Real), ("sector", Integer)):
+        for stem in ("d_meas", "i_meas"):
             for i in CORNERS:
-                self._input(f"{stem}[{i}]", kind)
+                self._input(f"{stem}[{i}]", Real)
         self._input("x_meas", Real)
+        self._input("x_edge_age", Real)
         for stem, kind in (("u_lev", Real), ("u_prop", Real), ("comm", Integer)):
             for i in CORNERS:
                 name = f"{stem}[{i}]"

@@ -13,6 +13,20 @@ ROOT = Path(__file__).resolve().parents[2]
 SYSTEM = ROOT / "cosim" / "system"
 
 
+def interface_links() -> set[str]:
+    """The product system's connections as the interface tables imply them: every
+    controller input the plant outputs, every plant input the controller outputs."""
+    from controller import interface as controller_side
+    from plant import interface as plant_side
+
+    def links(start: str, outputs: list, end: str, inputs: list) -> set[str]:
+        names = {v.name for v in outputs}
+        return {f"{start}.{v.name} -> {end}.{v.name}" for v in inputs if v.name in names}
+
+    return (links("plant", plant_side.OUTPUTS, "controller", controller_side.INPUTS)
+            | links("controller", controller_side.OUTPUTS, "plant", plant_side.INPUTS))
+
+
 @pytest.fixture(scope="session")
 def product_system() -> Path:
     """cosim/system with its FMUs in resources/ (`make test` puts them there)."""

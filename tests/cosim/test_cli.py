@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cosim.results import load_result
-from tests.cosim.conftest import write_scenario
+from tests.cosim.conftest import interface_links, write_scenario
 
 SHORT = """
 description = "short"
@@ -130,7 +130,8 @@ def test_list_validate_and_plot(product_system, tmp_path) -> None:
     listed = maglev("list")
     assert listed.returncode == 0 and "feed-2m" in listed.stdout and "z-step" in listed.stdout
     validated = maglev("validate")
-    assert validated.returncode == 0 and "25 connections" in validated.stdout
+    assert (validated.returncode == 0
+            and f"{len(interface_links())} connections" in validated.stdout)
     scenario = write_scenario(tmp_path, "short", SHORT)
     assert maglev("run", scenario, "--out", tmp_path / "out", "--quiet").returncode == 0
     png = tmp_path / "again.png"

@@ -3,8 +3,12 @@ both magnet models, and the report that `maglev report` writes from them."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
+
+from plant import PlantParameters
+from plant.losses import iron_drag
 
 from cosim.report import MODELS, make_report
 
@@ -24,7 +28,7 @@ BANDS = [
     "z step: first reaches 1 mm after", "z step: overshoot",
     "delta step: within 2 % of 1 mrad after", "delta step: gap change per gap",
     "lift-off: at 3 mm (+-0.05 mm) after lev_on", "lift-off: smallest gap after lev_on",
-    "2 m move: final position - nearest 6 cm rest position",
+    "2 m move: final position (mean of the last second) - nearest 6 cm rest position",
     "2 m move: target (nearest rest position to 2 m)",
     "2 m move: peak deviation of z from z_ref",
     "2 m move: peak z deviation near rail joints / elsewhere",
@@ -54,7 +58,14 @@ def test_missed_bands_are_reported_as_missed_with_their_reason(report: dict, mod
     average = report["metrics"][("levitation power: average during the move", model)]["value"]
     assert 30.0 < average < 35.0  # 30 W electronics + under a watt of compensation
     total = report["metrics"][("10 m/s cruise: total power", model)]["value"]
-    assert 680.0 < total < 700.0  # 130 + 500 + ~25 + ~31 W: the parts the model has
+    # the parts the model has: periphery, iron losses at 10 m/s, ideal six-step copper at
+    # the 50 N drag, levitation electronics, and at most a few watts of coil copper
+    p = PlantParameters()
+    current = iron_drag(p, 10.0) / (3 / math.pi * p.thrust_constant * p.drive_turns
+                                    * (2 + 2 * p.rear_drive_ratio))
+    parts = (p.periphery_power + p.iron_loss_magnets_ref + p.iron_loss_drives_ref
+             + 8 * p.drive_phase_resistance * current ** 2 + p.electronics_power)
+    assert parts < total < parts + 5.0
     assert "Levitation power during the 2 m move" in page and "Total power at 10 m/s" in page
 
 

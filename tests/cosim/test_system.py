@@ -3,14 +3,15 @@ import pytest
 
 from cosim.fmu import Component
 from cosim.system import SystemFileError, check_connections, load_system
+from tests.cosim.conftest import interface_links
 
 
 def test_product_system_is_plant_then_controller(product_system) -> None:
     system = load_system(product_system)
     assert [c.name for c in system.components] == ["plant", "controller"]
-    assert len(system.connections) == 25
     assert system.component("controller").parameters["Ts"] == "0.001"
     links = {str(c) for c in system.connections}
+    assert links == interface_links()
     assert "plant.d_meas[3] -> controller.d_meas[3]" in links
     assert "controller.comm[4] -> plant.comm[4]" in links
 

@@ -18,7 +18,7 @@ from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
-SCALARS = ("x_meas", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on",
+SCALARS = ("x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on",
            "prop_on", "zero_power")
 
 
@@ -32,7 +32,6 @@ def as_fmi(inputs: ControllerInputs) -> dict:
     for i in range(4):
         values[f"d_meas[{i + 1}]"] = float(inputs.d_meas[i])
         values[f"i_meas[{i + 1}]"] = float(inputs.i_meas[i])
-        values[f"sector[{i + 1}]"] = int(inputs.sector[i])
     return values
 
 

@@ -75,8 +75,8 @@ def test_time_accumulated_in_floating_point_and_a_remainder_step(plant_fmu, cont
     n = 10_000  # 10 s at 1 ms
     common = {"fmu": plant_fmu, "plant": str(plant_fmu), "controller": str(controller_fmu),
               "h": H, "steps": n,
-              "plant_to_controller": [f"{s}[{i}]" for s in ("d_meas", "i_meas", "sector")
-                                      for i in range(1, 5)] + ["x_meas"],
+              "plant_to_controller": [f"{s}[{i}]" for s in ("d_meas", "i_meas")
+                                      for i in range(1, 5)] + ["x_meas", "x_edge_age"],
               "controller_to_plant": [f"{s}[{i}]" for s in ("u_lev", "u_prop", "comm")
                                       for i in range(1, 5)]}
     exact = drive("float_time", {**common, "accumulate": False}, tmp_path)

@@ -74,9 +74,12 @@ def test_negative_mass_parameter_is_rejected() -> None:
 
 
 def test_steps_of_any_size_land_on_the_same_trajectory() -> None:
-    """Substepping: one 2 ms step equals twenty 0.1 ms steps (inputs held)."""
+    """Substepping: one 2 ms step equals twenty 0.1 ms steps (inputs held; the drives
+    push front and rear against each other, the rear ones at their half thrust constant
+    with twice the command: yaw and torsion, no feed)."""
     a, b = Plant(), Plant()
-    inputs = PlantInputs(u_lev=a.state[14:18] / 300 + 0.2, u_prop=np.full(4, 1.0))
+    inputs = PlantInputs(u_lev=a.state[14:18] / 300 + 0.2,
+                         u_prop=np.array([1.0, 1.0, -2.0, -2.0]))
     a.step(inputs, 2e-3)
     for _ in range(20):
         b.step(inputs, 1e-4)

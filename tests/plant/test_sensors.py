@@ -68,3 +68,29 @@ def test_noise_is_reproducible_by_seed() -> None:
     assert error.std() == pytest.approx(P.gap_noise_std, rel=0.05)
     a.reset()
     np.testing.assert_array_equal(a.read(gap, x), ra[0])
+
+
+def test_edge_age_is_the_time_since_the_newest_count_edge_at_any_step_size() -> None:
+    """Coasting at 0.37 m/s on the skids (no friction; the magnets uncontrolled would
+    leave the operating point) through the cogging: the age reported after 1 ms steps
+    equals the age after 0.05 ms steps at the same instants (both from the step's Hermite
+    path), is below the step where the count changed, and grows by the step elsewhere."""
+    from plant import PlantInputs
+
+    coarse, fine = Plant(), Plant()
+    coarse.reset("skids", speed=0.37)
+    fine.reset("skids", speed=0.37)
+    changed = 0
+    for _ in range(300):
+        before = coarse.outputs["x_meas"]
+        age_before = coarse.outputs["x_edge_age"]
+        out = coarse.step(PlantInputs(), 1e-3)
+        for _ in range(20):
+            reference = fine.step(PlantInputs(), 5e-5)
+        assert out["x_edge_age"] == pytest.approx(reference["x_edge_age"], abs=1e-10)
+        if out["x_meas"] != before:
+            changed += 1
+            assert 0.0 <= out["x_edge_age"] < 1e-3
+        else:
+            assert out["x_edge_age"] == pytest.approx(age_before + 1e-3, abs=1e-12)
+    assert changed == 11  # 0.11 m in 0.3 s: edges at 5, 15, ..., 105 mm
