@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import fsolve
 
 from . import limits, losses, sensors
 from .compiled import kernel
@@ -406,6 +405,8 @@ class Plant:
                 trial = s.copy()
                 trial[lev] = q_lev
                 return self.rhs(0.0, trial, inputs)[V][lev] * 1e-3
+
+            from scipy.optimize import fsolve  # ~0.3 s of imports only a rest on skids needs
 
             guess = np.zeros(4)
             guess[0] = self.params.skid_gap - self.params.nominal_gap
