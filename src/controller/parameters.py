@@ -123,7 +123,8 @@ class ControllerParameters:
     speed_limit: float = param(1.0, "m/s", "design: feed speed of the positioning move", maximum=20.0)
     braking: float = param(0.5, "m/s^2", "design: deceleration the position loop plans for "
                            "(half the thrust limit's on the mass)")
-    speed_gain: float = param(600.0, "N s/m", "design: speed loop P (6 rad/s on 100 kg)")
+    speed_gain: float = param(600.0, "N s/m", "design: speed loop P (6 rad/s on 100 kg; "
+                              "scaled with the feed's estimated mass)")
     speed_integral_time: float = param(0.3, "s", "design: speed loop I", maximum=100.0)
     thrust_limit: float = param(100.0, "N", "design: 4 drives x 25 N")
     rest_tolerance: float = param(

@@ -50,15 +50,18 @@ BOUNDARY_VARIANCE_COUNTS = 1.0 / 16.0
 INITIAL_SPEED_STD = 0.1  # m/s: the feed's speed is unknown at the first sample (at rest)
 INITIAL_DISTURBANCE_STD = 1.0  # m/s^2: nor is the drag or load
 GRAVITY = 9.81  # m/s^2
+#: the feed's mass relative to the empty vehicle's: a payload adds up to 200 kg (the
+#: plant's input range), and an estimate below half the vehicle is a fault, not a load
+MASS_RANGE = (0.5, 3.0)
 
 
 @kernel
 def feed_commands(position: float, speed: float, integral: float, target: float,
                   holding: bool, prop_on: bool, resolution: float, rest_tolerance: float,
                   well_omega: float, speed_limit: float, braking: float, position_gain: float,
-                  speed_gain: float,
-                  speed_integral_time: float, thrust_feedforward: float, thrust_limit: float,
-                  ts: float, volts_per_newton: float) -> tuple[np.ndarray, float, bool]:
+                  speed_gain: float, speed_integral_time: float, thrust_feedforward: float,
+                  thrust_limit: float, ts: float, volts_per_newton: float
+                  ) -> tuple[np.ndarray, float, bool]:
     """Drive commands (V), the speed integral and whether the drives hold off (the
     cogging holds the vehicle at the target) after this sample.
 
@@ -75,7 +78,8 @@ def feed_commands(position: float, speed: float, integral: float, target: float,
         return np.zeros(4), 0.0, True
     # P near the target; further out the speed from which braking at `braking` m/s^2
     # stops at the target (the P law alone would ask for more than the thrust limit)
-    speed_ref = min(speed_limit, position_gain * abs(error), math.sqrt(2.0 * braking * abs(error)))
+    distance = abs(error)
+    speed_ref = min(speed_limit, position_gain * distance, math.sqrt(2.0 * braking * distance))
     speed_ref = speed_ref if error >= 0.0 else -speed_ref
     speed_error = speed_ref - speed
     thrust = speed_gain * (speed_error + integral / speed_integral_time)
@@ -114,10 +118,9 @@ def known_acceleration(x: float, v: float, thrust: float, mass: float, drives: n
     position x and the iron-loss drag at speed v.
 
     ``drives`` = (wavenumber, rest offset, net cogging A1, net cogging A2, drag
-    coefficient): the
-    drive electronics switch at the sector edges, so the thrust per ampere is
-    cos(psi) / (3/pi) of its mean, psi the angle within the sector (the same for front
-    and rear drives, 180 deg apart); the net cogging of the four drives is
+    coefficient). The drive electronics switch at the sector edges, so the thrust per
+    ampere is cos(psi) / (3/pi) of its mean, psi the angle within the sector (the same for
+    front and rear drives, 180 deg apart); the net cogging of the four drives is
     -(A1 sin phi + A2 sin 2 phi) with phi = 0 at the rest positions.
     """
     wavenumber, offset, cog1, cog2, drag = drives
@@ -181,9 +184,8 @@ class PropulsionControl:
         self.process = feed_process_noise(p)
         self.initial_cov = np.diag([self.resolution ** 2 / 12.0, INITIAL_SPEED_STD ** 2,
                                     INITIAL_DISTURBANCE_STD ** 2])
-        mean_thrust_constant = 3.0 / math.pi * p.thrust_constant * (2.0 + 2.0 * p.rear_drive_ratio)
-        self.volts_per_newton = 1.0 / (mean_thrust_constant * p.drive_turns
-                                       * p.drive_converter_gain)
+        thrust_constant = 3.0 / math.pi * p.thrust_constant * (2.0 + 2.0 * p.rear_drive_ratio)
+        self.volts_per_newton = 1.0 / (thrust_constant * p.drive_turns * p.drive_converter_gain)
         self.reset()
 
     def reset(self) -> None:
@@ -206,10 +208,11 @@ class PropulsionControl:
         """Kalman prediction, and correction by the count and the age of its newest edge
         (`feed_estimate`); prediction only while the measurement is invalid. ``load`` is
         the weight (N) the levitation carries beyond the vehicle's, the z disturbance
-        force its estimator finds: the feed moves the payload too (counted down to half
-        the vehicle's mass at most, which bounds what a bad estimate can do)."""
+        force its estimator finds: the feed moves the payload too. The mass is kept within
+        `MASS_RANGE` of the vehicle's, which bounds what a bad estimate can do."""
         p = self.p
-        self.mass = max(p.mass + load / GRAVITY, 0.5 * p.mass)
+        low, high = MASS_RANGE
+        self.mass = min(max(p.mass + load / GRAVITY, low * p.mass), high * p.mass)
         if not self.started:
             if x_meas is not None:
                 self.x_hat, self.cov = np.array([x_meas, 0.0, 0.0]), self.initial_cov
