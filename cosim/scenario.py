@@ -85,7 +85,6 @@ class Scenario:
     inputs: tuple[InputTable, ...] = ()
     plot: tuple[str, ...] = ()
     record: tuple[str, ...] = ()
-    extra: dict[str, Any] = field(default_factory=dict)  # other tables (e.g. [report])
 
 
 def described(folder: Path, load: Callable[[Path], Any], error: type[Exception]
@@ -143,7 +142,7 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         parameters = {**inherited.get("parameters", {}), **data.get("parameters", {})}
         data = {**inherited, **data, "parameters": parameters}
     known_keys = {"description", "stop_time", "step", "start_time", "algorithm", "system",
-                  "parameters", "inputs", "output", "report"}
+                  "parameters", "inputs", "output"}
     unknown = sorted(set(data) - known_keys)
     if unknown:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}")
@@ -183,5 +182,4 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         system=(path.parent.parent / system).resolve() if system else None,
         parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
         plot=tuple(output.get("plot", ())),
-        record=tuple(output.get("record", ())),
-        extra={"report": data.get("report", {})})
+        record=tuple(output.get("record", ())))

@@ -55,7 +55,6 @@ class SystemSpec:
     path: Path
     components: list[ComponentSpec]
     connections: list[Connection]
-    default_stop_time: float | None = None
     _scratch: Any = None  # keeps an extracted archive alive
 
     def component(self, name: str) -> ComponentSpec:
@@ -120,10 +119,7 @@ def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
                                f"system connector; only component-to-component connections run")
         connections.append(Connection(c.startElement, c.startConnector, c.endElement,
                                       c.endConnector))
-    stop = None
-    if description.defaultExperiment is not None and description.defaultExperiment.stopTime:
-        stop = float(description.defaultExperiment.stopTime)
-    spec = SystemSpec(description.name or ssd.stem, path, components, connections, stop, scratch)
+    spec = SystemSpec(description.name or ssd.stem, path, components, connections, scratch)
     names = [c.name for c in components]
     if len(set(names)) != len(names):
         raise SystemFileError(f"{ssd}: component names are not unique: {names}")

@@ -32,8 +32,6 @@ CORNER_SIGNS = np.array([[1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0]])
 CORNER_TORSION_SHARE = np.array([0.5, 0.5, -0.5, -0.5])
 N_DOF = 7
 LEVITATION_DOFS = (2, 3, 4, 6)  # z, alpha, beta, delta in q (eq. 16)
-PROPULSION_DOFS = (0, 1, 5)  # x, y, gamma
-DOF_NAMES = ("x", "y", "z", "alpha", "beta", "gamma", "delta")
 
 
 def skew(s: np.ndarray) -> np.ndarray:

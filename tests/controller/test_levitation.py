@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from controller import ControllerParameters
-from cosim.metrics import first_reach, first_within, overshoot, window
+from cosim.metrics import first_reach, first_within, overshoot
 from cosim.twin import run
 from plant import PlantParameters
 
@@ -53,8 +53,7 @@ def test_liftoff_from_the_skids(model: str) -> None:
     lifted = r["time"] > 0.1
     assert g[lifted].min() > 2.0e-3  # never near the rail
     assert not r["contact"][r["time"] > 0.4].any()
-    settled = window(r["time"], g, 1.0) if g.ndim == 1 else g[r["time"] >= 1.0]
-    np.testing.assert_allclose(settled, 3e-3, atol=3e-5)  # at 3 mm within 1 s
+    np.testing.assert_allclose(g[r["time"] >= 1.0], 3e-3, atol=3e-5)  # at 3 mm within 1 s
 
 
 @pytest.mark.parametrize("model", ["linear", "nonlinear"])
