@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
-FMU_TOOLS := fmus/build.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
+FMU_TOOLS := fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
 
 SCENARIO ?= feed-2m
 
@@ -24,11 +24,11 @@ fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu
 
 # the system folder cosim/system holds copies under resources/ (an unpacked SSP)
 fmus/MaglevPlant.fmu: $(INSTALLED) $(PLANT_SOURCES) $(FMU_TOOLS)
-	$(BIN)/python fmus/build.py MaglevPlant
+	$(BIN)/python fmus/build_fmu.py MaglevPlant
 	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
 
 fmus/MaglevController.fmu: $(INSTALLED) $(CONTROLLER_SOURCES) $(FMU_TOOLS)
-	$(BIN)/python fmus/build.py MaglevController
+	$(BIN)/python fmus/build_fmu.py MaglevController
 	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
 
 run: $(INSTALLED) fmus

@@ -34,7 +34,7 @@ def product_system() -> Path:
         target = SYSTEM / "resources" / f"{name}.fmu"
         built = ROOT / "fmus" / f"{name}.fmu"
         if not built.exists():
-            subprocess.run([sys.executable, str(ROOT / "fmus" / "build.py"), name], check=True)
+            subprocess.run([sys.executable, str(ROOT / "fmus" / "build_fmu.py"), name], check=True)
         if not target.exists() or target.stat().st_mtime < built.stat().st_mtime:
             target.parent.mkdir(exist_ok=True)
             shutil.copy(built, target)

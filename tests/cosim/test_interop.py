@@ -60,7 +60,7 @@ BUILD_REPLAY = """
 import sys, zipfile
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-import build  # fmus/build.py: its post-processing gives the replay the same units
+import build_fmu as build  # fmus/build_fmu.py: its post-processing gives the replay the same units
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 from pythonfmu.builder import FmuBuilder
 folder = Path(sys.argv[2])

@@ -16,7 +16,7 @@ def fmu_path(name: str) -> Path:
     """The built FMU; `make test` builds it first, a bare pytest run builds it here."""
     path = ROOT / "fmus" / f"{name}.fmu"
     if not path.exists():
-        subprocess.run([sys.executable, str(ROOT / "fmus" / "build.py"), name], check=True)
+        subprocess.run([sys.executable, str(ROOT / "fmus" / "build_fmu.py"), name], check=True)
     return path
 
 

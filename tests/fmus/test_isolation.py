@@ -50,7 +50,7 @@ def build_changed_plant(folder: Path) -> Path:
     old = 'periphery_power: float = param(130.0, "W"'
     assert old in text
     parameters.write_text(text.replace(old, 'periphery_power: float = param(140.0, "W"'))
-    subprocess.run([sys.executable, str(copy / "fmus" / "build.py"), "MaglevPlant", "--out",
+    subprocess.run([sys.executable, str(copy / "fmus" / "build_fmu.py"), "MaglevPlant", "--out",
                     str(folder / "out"), "--no-warm"], check=True, capture_output=True,
                    timeout=600)
     return folder / "out" / "MaglevPlant.fmu"

@@ -142,7 +142,7 @@ def test_readme_lists_the_interfaces() -> None:
     root = Path(__file__).resolve().parents[2]
     sys.path.insert(0, str(root / "fmus"))
     try:
-        import build
+        import build_fmu as build
     finally:
         sys.path.remove(str(root / "fmus"))
     readme = (root / "README.md").read_text()

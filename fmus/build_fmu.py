@@ -1,7 +1,7 @@
 """Build MaglevPlant.fmu and MaglevController.fmu: pythonfmu, our binary, a clean
 modelDescription.
 
-    python fmus/build.py [--out fmus]
+    python fmus/build_fmu.py [--out fmus]
 
 Each FMU bundles in resources/ its `src/` package, `maglev_boot.py` (which loads that
 code as the FMU's own, apart from whatever the host imported), `maglev_fmi.py` and
