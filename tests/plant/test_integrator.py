@@ -5,7 +5,6 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm, solve_discrete_are
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
-from plant.drives import sector
 from plant.integrator import ExponentialQuadrature
 
 
@@ -44,9 +43,9 @@ def closed_loop_errors(model: str, speed: float, h: float, horizon: float = 0.2
     The open-loop plant is unstable (heave 65 rad/s, pitch 108 rad/s): over 0.2 s any
     difference, solve_ivp's own tolerance included, would grow by e^(108*0.2) ~ 2e9,
     which measures the problem's conditioning, not the integrator. So both runs get
-    the same prescribed inputs (random levitation voltages, a thrust command and the
-    commutation of the nominal trajectory) plus a sampled LQR feedback of their own
-    state, held over each step exactly like a controller's output.
+    the same prescribed inputs (random levitation voltages, a thrust command; the drive
+    electronics commutate on the light barriers, advance 0) plus a sampled LQR feedback
+    of their own state, held over each step exactly like a controller's output.
     """
     plant = Plant(PlantParameters(magnet_model=model))
     plant.reset(speed=speed)
@@ -67,14 +66,13 @@ def closed_loop_errors(model: str, speed: float, h: float, horizon: float = 0.2
     steps = int(round(horizon / h))
     rng = np.random.default_rng(1)
     prescribed = s0[14:18] / 300.0 + 0.3 * rng.standard_normal((steps, 4))
-    u_prop = np.full(4, 2.2)  # ~50 N against the drag at 10 m/s
+    u_prop = np.full(4, 2.2)  # ~38 N against the 50 N drag at 10 m/s
 
     def inputs(k: int, state: np.ndarray) -> PlantInputs:
         deviation = state - s0
         deviation[0] = 0.0
-        x_nominal = speed * k * h
-        comm = sector(2 * np.pi * x_nominal / 0.06 + np.array([0, 0, np.pi, np.pi]))
-        return PlantInputs(u_lev=prescribed[k] - gain @ deviation, u_prop=u_prop, comm=comm)
+        return PlantInputs(u_lev=prescribed[k] - gain @ deviation, u_prop=u_prop,
+                           comm=np.zeros(4, dtype=np.int64))
 
     ours, reference = [], []
     atol = np.r_[np.full(14, 1e-13), np.full(8, 1e-8)]
