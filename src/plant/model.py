@@ -34,13 +34,13 @@ Q, V, TH_LEV, TH_PROP = slice(0, 7), slice(7, 14), slice(14, 18), slice(18, 22)
 N_INPUT = 9  # u_lev (4), u_prop (4), 1 (constant forces)
 
 MAX_SUBSTEP = 1e-3  # s: keeps e^{-t/T} of the 1 ms coils smooth for the quadrature
-MAX_TRAVEL = 0.005  # m per substep: half a sector; the six-step thrust kinks at every
+MAX_TRAVEL = 0.0025  # m per substep: a quarter sector; the six-step thrust kinks at every
 #  sector edge (1 cm), which the Gauss quadrature of a substep resolves only when short
 CONTACT_MARGIN = 2e-4  # m: closer than this to rail or skid, contacts are integrated
 CONTACT_OMEGA_STEP = 0.5  # omega_contact * substep: stability of the explicit quadrature
 #: at most this many substeps per communication step: a step that would need more (a
 #: huge step size, an unphysical speed) is refused instead of running unbounded. At
-#: h = 1 ms the model needs 1 substep, 2 at 10 m/s, 3 in contact, 20 at 100 m/s.
+#: h = 1 ms the model needs 1 substep, 4 at 10 m/s, 3 in contact, 40 at 100 m/s.
 MAX_SUBSTEPS = 1000
 
 REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
