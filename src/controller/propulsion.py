@@ -91,16 +91,18 @@ def feed_commands(position: float, speed: float, integral: float, target: float,
     return np.full(4, thrust * volts_per_newton), integral, False
 
 
-def feed_model(p: ControllerParameters) -> tuple[np.ndarray, np.ndarray]:
-    """A of the sampled feed, state (x, v, a_d) in m, m/s, m/s^2 (a_d the unknown rest of
-    the acceleration: model error), and the constants of `known_acceleration`."""
+def feed_model(p: ControllerParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A and b of the sampled feed, state (x, v, a_d) in m, m/s, m/s^2 (a_d the unknown
+    rest of the acceleration: model error) with a known acceleration held over the sample,
+    and the constants of `known_acceleration`."""
     ts = p.Ts
     a = np.array([[1.0, ts, ts * ts / 2.0], [0.0, 1.0, ts], [0.0, 0.0, 1.0]])
+    b = np.array([ts * ts / 2.0, ts, 0.0])
     r = p.rear_drive_ratio
     drives = np.array([2.0 * math.pi / p.electrical_period, p.rest_offset,
                        2.0 * (1.0 - r) * p.cogging_fundamental,
                        2.0 * (1.0 + r) * p.cogging_second_harmonic, p.drag_coefficient])
-    return a, drives
+    return a, b, drives
 
 
 def feed_process_noise(p: ControllerParameters) -> np.ndarray:
@@ -139,7 +141,8 @@ def cogging_well_omega(drives: np.ndarray, mass: float) -> float:
 
 @kernel
 def feed_estimate(x_hat: np.ndarray, cov: np.ndarray, thrust: float, count: float,
-                  previous: float, age: float, a: np.ndarray, process: np.ndarray,
+                  previous: float, age: float, a: np.ndarray, b: np.ndarray,
+                  process: np.ndarray,
                   mass: float, drives: np.ndarray, resolution: float, edge_variance: float,
                   ts: float) -> tuple[np.ndarray, np.ndarray]:
     """One sample of the feed's Kalman filter: prediction with the held thrust and the
@@ -154,7 +157,7 @@ def feed_estimate(x_hat: np.ndarray, cov: np.ndarray, thrust: float, count: floa
       the middle of the count).
     """
     known = known_acceleration(x_hat[0], x_hat[1], thrust, mass, drives)
-    x = a @ x_hat + np.array([ts * ts / 2.0, ts, 0.0]) * known
+    x = a @ x_hat + b * known
     p = a @ cov @ a.T + process
     half = resolution / 2.0
     if count != previous and age <= ts * (1.0 + 1e-9):
@@ -180,7 +183,7 @@ class PropulsionControl:
     def __init__(self, p: ControllerParameters) -> None:
         self.p = p
         self.resolution = p.electrical_period / 6.0
-        self.a, self.drives = feed_model(p)
+        self.a, self.b, self.drives = feed_model(p)
         self.process = feed_process_noise(p)
         self.initial_cov = np.diag([self.resolution ** 2 / 12.0, INITIAL_SPEED_STD ** 2,
                                     INITIAL_DISTURBANCE_STD ** 2])
@@ -221,7 +224,7 @@ class PropulsionControl:
         count = self.count if x_meas is None else x_meas
         self.x_hat, self.cov = feed_estimate(
             self.x_hat, self.cov, self.thrust, count, self.count,
-            math.inf if x_meas is None else edge_age, self.a, self.process, self.mass,
+            math.inf if x_meas is None else edge_age, self.a, self.b, self.process, self.mass,
             self.drives, self.resolution, p.edge_position_noise ** 2, p.Ts)
         self.count = count
 

@@ -13,6 +13,17 @@ ROOT = Path(__file__).resolve().parents[2]
 SYSTEM = ROOT / "cosim" / "system"
 
 
+def ideal_drive_copper(p, thrust: float) -> float:
+    """Copper loss (W) of ideal six-step at a net thrust (N): equal currents in the four
+    drives, I = F / (3/pi k_peak N (2 + 2 s)) with s the rear drives' ratio, two phases
+    conducting, 4 x 2 R I^2."""
+    import math
+
+    current = thrust / (3.0 / math.pi * p.thrust_constant * p.drive_turns
+                        * (2.0 + 2.0 * p.rear_drive_ratio))
+    return 4 * 2 * p.drive_phase_resistance * current ** 2
+
+
 def interface_links() -> set[str]:
     """The product system's connections as the interface tables imply them: every
     controller input the plant outputs, every plant input the controller outputs."""

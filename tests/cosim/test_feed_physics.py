@@ -2,8 +2,6 @@
 10 m/s hold is steady with the copper loss of ideal six-step at any sampling time."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -15,6 +13,7 @@ from cosim.system import PRODUCT_SYSTEM, load_system
 from cosim.twin import run
 from plant import PlantParameters
 from plant.losses import iron_drag
+from tests.cosim.conftest import ideal_drive_copper
 
 RECORD = ["plant.x", "plant.v_x", "plant.P_cu_prop", "controller.x_target"]
 
@@ -75,11 +74,7 @@ def test_the_speed_loop_holds_10_m_s_without_hunting(holds: dict) -> None:
 def test_drive_copper_at_10_m_s_is_ideal_six_step_at_any_sampling_time(holds: dict) -> None:
     """At constant speed the thrust is the drag (50 N); ideal six-step with equal currents
     in the four drives needs I = F / (3/pi k_peak N (2 + 2 s)) and loses 4 x 2 R I^2."""
-    p = PlantParameters()
-    drag = iron_drag(p, 10.0)
-    current = drag / (3.0 / math.pi * p.thrust_constant * p.drive_turns
-                      * (2.0 + 2.0 * p.rear_drive_ratio))
-    ideal = 4 * 2 * p.drive_phase_resistance * current ** 2
+    ideal = ideal_drive_copper(PlantParameters(), iron_drag(PlantParameters(), 10.0))
     assert ideal == pytest.approx(20.3, abs=0.1)  # the paper's 20 W (VI.B)
     copper = {ts: hold_window(series, "P_cu_prop").mean() for ts, series in holds.items()}
     assert max(copper.values()) / min(copper.values()) < 1.10

@@ -3,7 +3,6 @@ both magnet models, and the report that `maglev report` writes from them."""
 from __future__ import annotations
 
 import json
-import math
 
 import pytest
 
@@ -11,6 +10,7 @@ from plant import PlantParameters
 from plant.losses import iron_drag
 
 from cosim.report import MODELS, make_report
+from tests.cosim.conftest import ideal_drive_copper
 
 #: bands the model misses for physical reasons written in cosim/report.py NOTES
 MISSED = {"levitation power: average during the move", "10 m/s cruise: total power"}
@@ -61,10 +61,8 @@ def test_missed_bands_are_reported_as_missed_with_their_reason(report: dict, mod
     # the parts the model has: periphery, iron losses at 10 m/s, ideal six-step copper at
     # the 50 N drag, levitation electronics, and at most a few watts of coil copper
     p = PlantParameters()
-    current = iron_drag(p, 10.0) / (3 / math.pi * p.thrust_constant * p.drive_turns
-                                    * (2 + 2 * p.rear_drive_ratio))
     parts = (p.periphery_power + p.iron_loss_magnets_ref + p.iron_loss_drives_ref
-             + 8 * p.drive_phase_resistance * current ** 2 + p.electronics_power)
+             + ideal_drive_copper(p, iron_drag(p, 10.0)) + p.electronics_power)
     assert parts < total < parts + 5.0
     assert "Levitation power during the 2 m move" in page and "Total power at 10 m/s" in page
 
