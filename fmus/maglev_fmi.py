@@ -118,6 +118,105 @@ class Access:
                              if specs and all(v.name in positions for v in specs) else None)
 
 
+SERVE_GET, SERVE_SET = 1, 2  # fmi2_python.c: what the binary may answer without Python
+INT32_RANGE = (-2**31, 2**31 - 1)
+
+
+class _SharedTable(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_uint32), ("value", ctypes.c_void_p), ("low", ctypes.c_void_p),
+                ("high", ctypes.c_void_p), ("access", ctypes.c_void_p)]
+
+
+class _SharedLayout(ctypes.Structure):  # fmi2_python.c `Shared`, field by field
+    _fields_ = [("fast", ctypes.c_int32), ("dirty", ctypes.c_int32), ("real", _SharedTable),
+                ("integer", _SharedTable), ("boolean", _SharedTable)]
+
+
+class _Column:
+    """The shared values of one type, indexed by value reference."""
+
+    DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.int32}
+
+    def __init__(self, type_: str, specs: dict[int, Spec], table: _SharedTable) -> None:
+        dtype = self.DTYPE[type_]
+        n = max(specs, default=-1) + 1
+        self.value, self.access = np.zeros(n, dtype), np.zeros(n, np.uint8)
+        self.low, self.high = np.zeros(n, dtype), np.zeros(n, dtype)
+        inputs = {vr: v for vr, v in specs.items() if v.causality == "input"}
+        outputs = {vr: v for vr, v in specs.items() if v.causality == "output"}
+        for vr, v in inputs.items():
+            self.access[vr] = SERVE_GET | SERVE_SET
+            if type_ == "Real":
+                self.low[vr], self.high[vr] = v.low, v.high
+            elif type_ == "Integer":  # an int32 x is in [low, high] iff in these
+                self.low[vr] = max(INT32_RANGE[0], min(INT32_RANGE[1], math.ceil(v.low)))
+                self.high[vr] = max(INT32_RANGE[0], min(INT32_RANGE[1], math.floor(v.high)))
+        for vr in outputs:
+            self.access[vr] = SERVE_GET
+        self.input_refs = np.array(list(inputs), dtype=np.intp)
+        self.input_names = [v.name for v in inputs.values()]
+        self.output_refs = np.array(list(outputs), dtype=np.intp)
+        self.output_names = [v.name for v in outputs.values()]
+        table.n, table.value, table.access = n, self.value.ctypes.data, self.access.ctypes.data
+        if type_ != "Boolean":  # Booleans have no range: the binary stores x != 0
+            table.low, table.high = self.low.ctypes.data, self.high.ctypes.data
+
+
+class Shared:
+    """The inputs and outputs the FMU's binary answers gets and sets of without calling
+    Python (fmi2_python.c), in memory this object owns. `Instance` keeps them current:
+    after every call that ends in stepping mode it writes the outputs (and the inputs)
+    here and allows the binary to serve them (``fast``); before every call it takes the
+    inputs the binary was given (``dirty``). Sets the binary serves are exactly those
+    `Instance` would accept: inputs, each value within its declared range (not NaN)."""
+
+    def __init__(self, slave: "TableSlave") -> None:
+        self.layout = _SharedLayout()
+        by_type: dict[str, dict[int, Spec]] = {t: {} for t in _Column.DTYPE}
+        for vr, var in slave.vars.items():
+            if type(var).__name__ in by_type:
+                by_type[type(var).__name__][vr] = slave.table[var.name]
+        self.columns = [_Column(t, specs, getattr(self.layout, t.lower()))
+                        for t, specs in by_type.items()]
+        real = self.columns[0]
+        positions = slave.real_output_positions
+        #: the Real outputs' positions in `real_output_vector`, when the slave has one
+        self.real_positions = (np.array([positions[n] for n in real.output_names], np.intp)
+                               if all(n in positions for n in real.output_names) else None)
+
+    @property
+    def address(self) -> int:
+        return ctypes.addressof(self.layout)
+
+    def take_inputs(self, slave: "TableSlave") -> None:
+        """Copy the inputs the binary was given into the slave's values."""
+        self.layout.dirty = 0
+        real, integer, boolean = self.columns
+        values = slave.values
+        values.update(zip(real.input_names, real.value[real.input_refs].tolist()))
+        values.update(zip(integer.input_names, integer.value[integer.input_refs].tolist()))
+        values.update(zip(boolean.input_names, map(bool, boolean.value[boolean.input_refs])))
+
+    def publish(self, slave: "TableSlave", stepping: bool, inputs: bool) -> None:
+        """Write the outputs (and with ``inputs`` the inputs) here; serve them while
+        ``stepping``."""
+        self.layout.fast = 0
+        if not stepping:
+            return
+        real = self.columns[0]
+        if self.real_positions is not None:
+            real.value[real.output_refs] = slave.real_output_vector()[self.real_positions]
+        else:
+            real.value[real.output_refs] = [slave.getters[n]() for n in real.output_names]
+        for column in self.columns[1:]:
+            column.value[column.output_refs] = [int(slave.getters[n]())
+                                                for n in column.output_names]
+        if inputs:
+            for column in self.columns:
+                column.value[column.input_refs] = [slave.values[n] for n in column.input_names]
+        self.layout.fast = 1
+
+
 class TableSlave(Fmi2Slave):
     """A slave declared by tables of variables. Subclasses set the tables and
     implement `create`, `advance`, `output_getter`, `state_items` and `load_state`."""
@@ -216,19 +315,27 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
         name = FMI_NAMES.get(method.__name__) or "fmi2" + "".join(
             p.capitalize() for p in method.__name__.split("_"))
 
+        stepping = method.__name__ == "do_step"  # changes the outputs only
+
         def call(self: "Instance", *args: Any) -> int:
+            shared = self.shared
+            if shared.layout.dirty:
+                shared.take_inputs(self.slave)
             if self.phase not in allowed:
                 return self.refuse(f"{name} is not allowed in {self.phase}"
                                    + (f" ({self.failure})" if self.phase == FAILED else ""))
             try:
                 status = method(self, *args)
+                shared.publish(self.slave, self.phase == STEPPING, inputs=not stepping)
                 return OK if status is None else status
             except FmiError as error:
                 self.log(f"{name}: {error}", error.status)
                 if error.poison:
                     self.fail(str(error))
+                shared.publish(self.slave, self.phase == STEPPING, inputs=True)
                 return error.status
             except Exception as error:  # a bug: say where, keep the host alive
+                shared.layout.fast = 0
                 text = "".join(traceback.format_exception_only(error)).strip()
                 self.log(f"{name}: internal error: {text}", ERROR)
                 self.fail(f"internal error in {name}: {text}")
@@ -251,6 +358,7 @@ class Instance:
         self._log, self.logging_on = log, logging_on
         self.strings: list[bytes] = []  # getString results stay valid until the next call
         self._new_slave()
+        self.shared = Shared(self.slave)
 
     def _new_slave(self) -> None:
         self.slave = self.factory()
@@ -279,6 +387,10 @@ class Instance:
 
     def alive(self) -> int:
         return 1
+
+    def shared_address(self) -> int:
+        """Where the binary finds the values it may serve (`Shared`)."""
+        return self.shared.address
 
     # ----- life cycle -----
     @_fmi_call(ANY)
@@ -318,6 +430,7 @@ class Instance:
         self._new_slave()
 
     def free(self) -> int:
+        self.shared.layout.fast = 0
         self.slave = None  # type: ignore[assignment]
         return OK
 
@@ -460,6 +573,8 @@ class Instance:
 
     def get_state(self) -> Any:
         try:
+            if self.shared.layout.dirty:
+                self.shared.take_inputs(self.slave)
             return fmu_state.encode(self.guid, self._items())
         except Exception as error:
             self.log(f"fmi2GetFMUstate: {error}", ERROR)

@@ -15,6 +15,9 @@
  *   exactly once; no Python object outlives the call that made it except the instance.
  * - Python is never finalized by this library: a process exit tears nothing down that
  *   threads (BLAS pools, the host's own) may still use. See fmus/README.md.
+ * - In stepping mode, gets and sets of inputs and outputs are answered from value tables
+ *   the Python instance shares (maglev_fmi.Shared) without a Python call; anything they
+ *   do not cover, or a value out of range, goes to Python as every other call does.
  * - FMU states are plain bytes copied into memory this library owns; the Python side
  *   validates them completely before they touch an instance.
  *
@@ -71,6 +74,7 @@ static struct {
     PyObject* (*GetAttrString)(PyObject*, const char*);
     PyObject* (*CallMethod)(PyObject*, const char*, const char*, ...);
     long (*LongAsLong)(PyObject*);
+    unsigned long long (*LongAsUnsignedLongLong)(PyObject*);
     double (*FloatAsDouble)(PyObject*);
     int (*BytesAsStringAndSize)(PyObject*, char**, Py_ssize_t*);
     void (*DecRef)(PyObject*);
@@ -82,8 +86,27 @@ static pthread_once_t python_once = PTHREAD_ONCE_INIT;
 static char python_problem[1024] = "";  /* why Python is unusable, or "" */
 static int python_initialized_here = 0;
 
+/* The values a get or set may be served from here, without Python (maglev_fmi.Shared,
+ * whose ctypes layout this mirrors). The Python instance owns the memory and keeps it
+ * current; `fast` is 1 only while it is (in stepping mode, between its calls). */
+typedef struct {
+    uint32_t n;              /* value references 0 .. n-1 */
+    void* value;             /* double[n] (Real) or int32_t[n] (Integer, Boolean) */
+    const void* low;         /* a set is served only if low <= value <= high (not NaN); */
+    const void* high;        /* NULL for Booleans (no range) */
+    const uint8_t* access;   /* per value reference: SERVE_GET | SERVE_SET */
+} SharedTable;
+typedef struct {
+    int32_t fast;
+    int32_t dirty;           /* set here after a set served here: Python reads the values */
+    SharedTable real, integer, boolean;
+} Shared;
+#define SERVE_GET 1u
+#define SERVE_SET 2u
+
 typedef struct {
     PyObject* object;  /* the Python instance (maglev_fmi.Instance) */
+    Shared* shared;    /* or NULL: every call goes to Python */
     fmi2CallbackLogger logger;
     fmi2ComponentEnvironment environment;
     char* name;
@@ -162,6 +185,7 @@ static void start_python(void) {
     py.GetAttrString = resolve(library, "PyObject_GetAttrString");
     py.CallMethod = resolve(library, "PyObject_CallMethod");
     py.LongAsLong = resolve(library, "PyLong_AsLong");
+    py.LongAsUnsignedLongLong = resolve(library, "PyLong_AsUnsignedLongLong");
     py.FloatAsDouble = resolve(library, "PyFloat_AsDouble");
     py.BytesAsStringAndSize = resolve(library, "PyBytes_AsStringAndSize");
     py.DecRef = resolve(library, "Py_DecRef");
@@ -320,6 +344,15 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
             self->object = NULL;
         }
     }
+    if (self->object != NULL) {  /* 0 or an error: no values are served here */
+        PyObject* address = py.CallMethod(self->object, "shared_address", NULL);
+        self->shared = address ? (Shared*)(uintptr_t)py.LongAsUnsignedLongLong(address) : NULL;
+        if (address) py.DecRef(address);
+        if (py.ErrOccurred()) {
+            py.ErrClear();
+            self->shared = NULL;
+        }
+    }
     py.GILStateRelease(gil);
     if (self->object == NULL) {
         if (module == NULL)
@@ -336,6 +369,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
 EXPORT void fmi2FreeInstance(fmi2Component c) {
     Instance* self = (Instance*)c;
     if (self == NULL) return;
+    self->shared = NULL;  /* the Python instance owns it */
     int gil = py.GILStateEnsure();
     PyObject* result = py.CallMethod(self->object, "free", NULL);
     if (result) py.DecRef(result); else py.ErrClear();
@@ -371,30 +405,106 @@ NO_ARGUMENTS(fmi2ExitInitializationMode, "exit_initialization_mode")
 NO_ARGUMENTS(fmi2Terminate, "terminate")
 NO_ARGUMENTS(fmi2Reset, "reset")
 
-/* ---- values: the Python side reads and writes the host's arrays by address ---- */
+/* ---- values ----
+ * In stepping mode a get or set of Reals, Integers or Booleans that the shared tables
+ * serve (outputs and inputs; a set only of inputs, with every value in its declared
+ * range) is answered here. Anything else (a parameter, an unknown value reference, a
+ * value out of range, another mode) goes to the Python side, which reads and writes the
+ * host's arrays by address and answers with the error and its message. */
+#define TABLE(kind) (self->shared ? &self->shared->kind : NULL)
+
+static const SharedTable* served(const Instance* self, const SharedTable* table,
+                                 const fmi2ValueReference* vr, size_t nvr, unsigned mode) {
+    if (table == NULL || !self->shared->fast || table->access == NULL) return NULL;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= table->n || !(table->access[vr[i]] & mode)) return NULL;
+    return table;
+}
+
+static int get_real_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
+                         size_t nvr, fmi2Real* value) {
+    const SharedTable* t = served(self, table, vr, nvr, SERVE_GET);
+    if (t == NULL) return 0;
+    const double* v = t->value;
+    for (size_t i = 0; i < nvr; i++) value[i] = v[vr[i]];
+    return 1;
+}
+
+static int get_int_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
+                        size_t nvr, int* value) {
+    const SharedTable* t = served(self, table, vr, nvr, SERVE_GET);
+    if (t == NULL) return 0;
+    const int32_t* v = t->value;
+    for (size_t i = 0; i < nvr; i++) value[i] = v[vr[i]];
+    return 1;
+}
+
+static int set_real_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
+                         size_t nvr, const fmi2Real* value) {
+    const SharedTable* t = served(self, table, vr, nvr, SERVE_SET);
+    if (t == NULL) return 0;
+    const double *low = t->low, *high = t->high;
+    for (size_t i = 0; i < nvr; i++)
+        if (!(low[vr[i]] <= value[i] && value[i] <= high[vr[i]])) return 0;  /* also NaN */
+    double* v = t->value;
+    for (size_t i = 0; i < nvr; i++) v[vr[i]] = value[i];
+    self->shared->dirty = 1;
+    return 1;
+}
+
+static int set_int_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
+                        size_t nvr, const int* value) {
+    const SharedTable* t = served(self, table, vr, nvr, SERVE_SET);
+    if (t == NULL) return 0;
+    const int32_t *low = t->low, *high = t->high;
+    if (low != NULL)
+        for (size_t i = 0; i < nvr; i++)
+            if (!(low[vr[i]] <= value[i] && value[i] <= high[vr[i]])) return 0;
+    int32_t* v = t->value;
+    for (size_t i = 0; i < nvr; i++) v[vr[i]] = low != NULL ? value[i] : value[i] != 0;
+    self->shared->dirty = 1;
+    return 1;
+}
+
 #define ADDRESS(p) ((unsigned long long)(uintptr_t)(p))
-#define ACCESS(function, method)                                                          \
+#define ACCESS(function, method, here)                                                    \
     INSTANCE(c);                                                                          \
     if (bad_arrays(self, vr, nvr, value, function)) return fmi2Error;                      \
-    if (nvr == 0) return fmi2OK;                                                          \
+    if (nvr == 0 || (here)) return fmi2OK;                                                \
     CALL(self, method, "(KnK)", ADDRESS(vr), (Py_ssize_t)nvr, ADDRESS(value))
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                              fmi2Real value[]) { ACCESS("fmi2GetReal", "get_real"); }
+                              fmi2Real value[]) {
+    ACCESS("fmi2GetReal", "get_real", get_real_here(self, TABLE(real), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                 fmi2Integer value[]) { ACCESS("fmi2GetInteger", "get_integer"); }
+                                 fmi2Integer value[]) {
+    ACCESS("fmi2GetInteger", "get_integer", get_int_here(self, TABLE(integer), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                 fmi2Boolean value[]) { ACCESS("fmi2GetBoolean", "get_boolean"); }
+                                 fmi2Boolean value[]) {
+    ACCESS("fmi2GetBoolean", "get_boolean", get_int_here(self, TABLE(boolean), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                fmi2String value[]) { ACCESS("fmi2GetString", "get_string"); }
+                                fmi2String value[]) {
+    ACCESS("fmi2GetString", "get_string", 0);
+}
 EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                              const fmi2Real value[]) { ACCESS("fmi2SetReal", "set_real"); }
+                              const fmi2Real value[]) {
+    ACCESS("fmi2SetReal", "set_real", set_real_here(self, TABLE(real), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                 const fmi2Integer value[]) { ACCESS("fmi2SetInteger", "set_integer"); }
+                                 const fmi2Integer value[]) {
+    ACCESS("fmi2SetInteger", "set_integer", set_int_here(self, TABLE(integer), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                 const fmi2Boolean value[]) { ACCESS("fmi2SetBoolean", "set_boolean"); }
+                                 const fmi2Boolean value[]) {
+    ACCESS("fmi2SetBoolean", "set_boolean", set_int_here(self, TABLE(boolean), vr, nvr, value));
+}
 EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                const fmi2String value[]) { ACCESS("fmi2SetString", "set_string"); }
+                                const fmi2String value[]) {
+    ACCESS("fmi2SetString", "set_string", 0);
+}
 
 /* ---- FMU state: bytes owned here, validated by the Python side ---- */
 static State* make_state(const char* data, size_t size) {

@@ -209,6 +209,60 @@ def misuse(spec: dict) -> dict:
     return {"statuses": statuses, "log": list(c.log)}
 
 
+def served(spec: dict) -> dict:
+    """Gets and sets in stepping mode, which the binary answers from the values the
+    Python side shares: each refused value, the state taken after a set, Booleans."""
+    import gc
+
+    c = start(spec)
+    run_steps(c, [{"h": 1e-3}], [])
+    name, good = spec["input"], spec["good"]
+    answers: dict[str, Any] = {}
+    python_calls: list[str] = []  # the gets and sets that reached the Python instance
+    instance, = [o for o in gc.get_objects() if type(o).__name__ == "Instance"
+                 and hasattr(o, "shared_address")]
+    for method in ("get_real", "get_integer", "get_boolean", "set_real", "set_integer",
+                   "set_boolean"):
+        def counted(*args: Any, method: str = method, inner: Any = getattr(instance, method)
+                    ) -> int:
+            python_calls.append(method)
+            return inner(*args)
+        setattr(instance, method, counted)  # the binary calls the instance's attribute
+
+    def attempt(label: str, call: Any) -> None:
+        python_calls.clear()
+        try:
+            call()
+            answers[label] = "ok"
+        except FmuError as error:
+            answers[label] = error.status
+        answers[label + ": answered by Python"] = python_calls[:]
+        c.dead = False  # a refused value is an fmi2Error that changes nothing
+        answers[label + ": value after"] = c.get([name])[name]
+
+    attempt("good", lambda: c.set({name: good}))
+    for label, value in spec["bad"].items():
+        attempt(label, lambda value=value: c.set({name: value}))
+    pair = c.writer(c.variable(name).type, [c.variable(n).valueReference
+                                            for n in (name, spec["other"])])
+    attempt("pair with a bad second value", lambda: pair([spec["other_good"],
+                                                          spec["other_bad"]]))
+    state = c.get_state()  # holds `good`, set without a Python call
+    c.set({name: spec["other_good"]})
+    c.set_state(state)
+    answers["after set_state"] = c.get([name])[name]
+    if "boolean" in spec:
+        flag = c.variable(spec["boolean"]).valueReference
+        c._call("setBoolean", [flag], [2])  # any non-zero fmi2Boolean is true
+        answers["boolean set to 2"] = c.get([spec["boolean"]])[spec["boolean"]]
+    before = c.get([spec["output"]])[spec["output"]]
+    c._call("terminate")
+    answers["output after terminate equals before"] = (
+        c.get([spec["output"]])[spec["output"]] == before)
+    c.terminate_and_free()
+    return {"answers": answers, "log": list(c.log)}
+
+
 def initial_dependencies(spec: dict) -> dict:
     """For each input: which outputs change at the end of initialization when that input
     alone is changed in initialization mode (a fresh instance each)."""
