@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import limits, losses, sensors
+from . import limits, losses
 from .compiled import kernel
 from .drives import DriveModel, drive_thrust, sector
 from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature, corrected, node_states
@@ -26,7 +26,7 @@ from .magnets import MagnetModel, magnet_beyond_linear
 from .mechanics import Kinematics, Payload, gravity_force, linear_matrices, mass_matrix
 from .parameters import PlantParameters
 from .losses import loss_constants, loss_powers
-from .sensors import GapSensors, counted_position, joint_error_at
+from .sensors import GapSensors, counted_position, joint_error_at, last_edge_age
 from .transforms import LEVITATION_DOFS, N_DOF
 
 N_STATE = 22
@@ -214,10 +214,11 @@ def integrate(state: np.ndarray, u: np.ndarray, start_force: np.ndarray, reuse: 
 @kernel
 def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c: np.ndarray,
                   noise: np.ndarray, thrust_average: float, edge_age: float
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The Real outputs (in REAL_OUTPUT_NAMES order) at ``state``, the light-barrier
-    sectors, the generalized nonlinear force there without contacts (the next step's
-    predictor starts from it) and (lowest raw gap, highest raw gap, fastest gap rate)."""
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Real outputs (in REAL_OUTPUT_NAMES order) at ``state``, the gap readings
+    before ``noise``, the light-barrier sectors, the generalized nonlinear force there
+    without contacts (the next step's predictor starts from it) and (lowest raw gap,
+    highest raw gap, fastest gap rate)."""
     law = laws[0]
     q, v = state[:7], state[7:14]
     local = q @ law["to_local"]
@@ -244,7 +245,29 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
         np.array([thrust.sum(), thrust_average, law["drag_coefficient"] * v[0], loss[0],
                   loss[1], loss[0] + loss[1], loss[2], loss[3], loss[4], loss[5], loss.sum()])))
     extremes = np.array([raw_gap.min(), raw_gap.max(), np.abs(v @ law["gap_t"]).max()])
-    return real, sector(angle), end_force, extremes
+    return real, reading, sector(angle), end_force, extremes
+
+
+@kernel
+def advance(state: np.ndarray, u: np.ndarray, start_force: np.ndarray, reuse: bool,
+            predictor: np.ndarray, corrector: np.ndarray, n_sub: int, laws: np.ndarray,
+            cos_c: np.ndarray, sin_c: np.ndarray, contacts: bool, contact_damping: float,
+            dt: float, edge_age: float) -> tuple:
+    """One communication step of ``dt`` s in one call: `integrate`, the count's
+    `sensors.last_edge_age` along drive 1 and `output_vector` at the end without sensor
+    noise (the gap readings before noise returned apart, for the caller to add it once
+    the step is accepted). Returns (state, thrust average, edge age, Real outputs,
+    readings, sectors, end force, extremes)."""
+    law = laws[0]
+    s, thrust_average = integrate(state, u, start_force, reuse, predictor, corrector, n_sub,
+                                  laws, cos_c, sin_c, contacts, contact_damping)
+    drive_x = np.ascontiguousarray(law["to_local"][:, 0])  # the count follows drive 1
+    age = last_edge_age(np.dot(state[:7], drive_x), np.dot(state[7:14], drive_x),
+                        np.dot(s[:7], drive_x), np.dot(s[7:14], drive_x), dt, law["resolution"],
+                        edge_age)
+    real, reading, sectors, end_force, extremes = output_vector(s, laws, cos_c, sin_c,
+                                                                np.zeros(4), thrust_average, age)
+    return s, thrust_average, age, real, reading, sectors, end_force, extremes
 
 
 class LinearPart:
@@ -441,22 +464,20 @@ class Plant:
         stepper = lin.stepper(dt / n_sub)
         # the outputs of the last step hold the force at this state for the same comm
         reuse = (not contacts and self._end_state is s and bool((comm == self.comm).all()))
-        s, thrust_average = integrate(s, self._input_vector(inputs), self._end_force, reuse,
-                                      stepper.predictor, stepper.corrector, n_sub, self.laws,
-                                      commutation[0], commutation[1], contacts,
-                                      lin.contact_damping)
+        s, thrust_average, edge_age, real, reading, sectors, end_force, extremes = advance(
+            s, self._input_vector(inputs), self._end_force, reuse, stepper.predictor,
+            stepper.corrector, n_sub, self.laws, commutation[0], commutation[1], contacts,
+            lin.contact_damping, dt, self.edge_age)
         if not math.isfinite(s.sum()):  # a NaN or inf anywhere
             raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
+        real[:4] = np.maximum(reading + self.sensors.noise(), 0.0)
         self._thrust_average = float(thrust_average)
-        drive_x = self._to_local[:, 0]  # the incremental position counts drive 1
-        self.edge_age = sensors.last_edge_age(
-            float(self.state[Q] @ drive_x), float(self.state[V] @ drive_x), float(s[Q] @ drive_x),
-            float(s[V] @ drive_x), dt, self.params.position_resolution, self.edge_age)
+        self.edge_age = float(edge_age)
         self.payload = payload
         self.state = s
         self.comm = comm
         self.time += dt
-        self.outputs = self._outputs(commutation)
+        self.outputs = self._take_outputs(real, sectors, end_force, extremes)
         return self.outputs
 
     @staticmethod
@@ -508,12 +529,17 @@ class Plant:
         reach = rate * dt + 0.5 * lin.corner_acceleration * dt * dt + CONTACT_MARGIN
         return low - reach < 0.0 or high + reach > self.params.skid_gap
 
-    def _outputs(self, commutation: tuple[np.ndarray, np.ndarray] | None = None) -> PlantOutputs:
-        cos_c, sin_c = commutation or self.drives.commutation(self.comm)
-        real, sectors, self._end_force, extremes = output_vector(
+    def _outputs(self) -> PlantOutputs:
+        cos_c, sin_c = self.drives.commutation(self.comm)
+        real, _, sectors, end_force, extremes = output_vector(
             self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average,
             self.edge_age)
-        self._end_state = self.state
+        return self._take_outputs(real, sectors, end_force, extremes)
+
+    def _take_outputs(self, real: np.ndarray, sectors: np.ndarray, end_force: np.ndarray,
+                      extremes: np.ndarray) -> PlantOutputs:
+        """Hold the outputs at ``self.state`` and what the next step reuses of them."""
+        self._end_force, self._end_state = end_force, self.state
         low, high, rate = extremes.tolist()
         self._gap_range = (low, high, rate)
         return PlantOutputs(real, sectors, low <= 0.0 or high >= self.params.skid_gap)
