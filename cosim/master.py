@@ -416,11 +416,19 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
                 writers[comp][type_]([values[src][type_][i] for _, src, i in links]
                                      + [cast(table.at(t)) for _, table in tables])
 
+    # a recorded row: the value lists read last, joined, then picked into their columns
+    parts = [(comp, type_) for comp, types in plan.columns.items() for type_ in types]
+    offsets = np.cumsum([0] + [len(plan.out_refs[c][t]) for c, t in parts])
+    columns = np.concatenate([plan.columns[c][t][0] for c, t in parts] + [[]]).astype(int)
+    picks = np.concatenate([plan.columns[c][t][1] + offsets[k]
+                            for k, (c, t) in enumerate(parts)] + [[]]).astype(int)
+
     def store(row: int, t: float) -> None:
         data[row, 0] = t
-        for comp, types in plan.columns.items():
-            for type_, (cols, idx) in types.items():
-                data[row, cols] = np.asarray(values[comp][type_], dtype=float)[idx]
+        joined: list = []
+        for comp, type_ in parts:
+            joined += values[comp][type_]
+        data[row, columns] = np.array(joined, dtype=float)[picks]
 
     check = interrupt.check
     interrupt.escalate = True
