@@ -110,11 +110,11 @@ class MaglevController(TableSlave):
                              f"Ts = {ts} s: Ts must equal the step or be an integer multiple of "
                              f"it (and the step must stay the same)")
         if (self.steps + 1) % n == 0:
-            before, message, held = self.model.snapshot(), self.out.fault_message, self.out
+            before, message, held = self.model.undo_point(), self.out.fault_message, self.out
             out = self.model.step(self._inputs())
             self._take(out)
             if not self.outputs_finite():
-                self.model.restore(before)
+                self.model.undo(before)
                 self._take(held)
                 raise ValueError("the control law gave non-finite commands (check the tuning "
                                  "parameters)")

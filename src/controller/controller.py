@@ -135,6 +135,17 @@ class Controller:
         return {prefix + name: getattr(part, name) for prefix, part in self._parts().items()
                 for name in STATE[prefix]}
 
+    def undo_point(self) -> list[tuple[Any, dict[str, Any]]]:
+        """What `undo` needs to return to now: each part's attributes (a sample rebinds
+        them, never changes them in place), cheaper than a `snapshot`."""
+        return [(part, dict(vars(part))) for part in self._parts().values()]
+
+    @staticmethod
+    def undo(point: list[tuple[Any, dict[str, Any]]]) -> None:
+        """Return to an `undo_point`."""
+        for part, attributes in point:
+            vars(part).update(attributes)
+
     def restore(self, items: dict[str, Any]) -> None:
         """Take over a `snapshot` (shapes and finiteness already validated); each value
         keeps the type of the attribute it replaces."""

@@ -78,3 +78,28 @@ def test_persistent_sensor_fault_lands_the_vehicle_safely_in_closed_loop() -> No
     np.testing.assert_allclose(gaps[after], 6e-3, atol=1e-6)  # resting on the skids
     assert gaps.min() > 1e-3  # it never went for the rail
     assert all(np.isfinite(r[f"u_lev[{i}]"]).all() for i in range(1, 5))
+
+
+def test_undo_returns_to_the_point_before_the_samples() -> None:
+    """The FMU undoes a sample whose commands are not finite with `undo`: afterwards the
+    controller continues exactly as if the samples since `undo_point` never happened."""
+    def moving(k: int) -> ControllerInputs:
+        return sample(prop_on=True, x_ref=0.3, x_meas=0.01 * (k // 20),
+                      d_meas=np.full(4, 3e-3 + 1e-5 * math.sin(k)))
+
+    controller, twin = Controller(), Controller()
+    for k in range(50):
+        controller.step(moving(k))
+        twin.step(moving(k))
+    point = controller.undo_point()
+    for k in range(50, 60):
+        controller.step(moving(k))
+    assert not np.array_equal(controller.snapshot()["levitation.x_hat"],
+                              twin.snapshot()["levitation.x_hat"])
+    controller.undo(point)
+    for k in range(50, 80):
+        ours, theirs = controller.step(moving(k)), twin.step(moving(k))
+        assert np.array_equal(ours.u_lev, theirs.u_lev) and np.array_equal(ours.u_prop,
+                                                                            theirs.u_prop)
+    for name, value in twin.snapshot().items():
+        assert np.array_equal(controller.snapshot()[name], value), name
