@@ -34,6 +34,7 @@ from .scenario import ALGORITHMS, Scenario, ScenarioError, list_scenarios, load_
 
 if TYPE_CHECKING:
     from .master import RunResult
+    from .plot_worker import PlotWorker
 
 EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a closed pipe
@@ -82,8 +83,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
-    result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario,
-                          plot=not args.no_plot)
+    worker: PlotWorker | None = None
+    if not args.no_plot and scenario.plot:
+        from .plot_worker import PlotWorker
+
+        worker = PlotWorker()  # imports matplotlib on another core while the run goes on
+    try:
+        result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario,
+                              plot=not args.no_plot, worker=worker)
+    finally:
+        if worker is not None:
+            worker.close()
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
                     (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
     at = result.metadata.get("reached_time")
@@ -122,12 +132,18 @@ def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
     return result
 
 
-def _plotter(result: RunResult, scenario: Scenario) -> Callable[[Path], Any] | None:
-    """What writes the PNG of the scenario's variables, if there is one to draw."""
+def _plotter(result: RunResult, scenario: Scenario, worker: PlotWorker | None = None
+             ) -> Callable[[Path], Any] | None:
+    """What writes the PNG of the scenario's variables, if there is one to draw: the
+    `plot_worker.PlotWorker` if one is given and can, else this process."""
     if not scenario.plot or len(result.data) < 2 or result.status == "interrupted":
         return None
 
     def plot(path: Path) -> None:
+        if worker is not None and worker.plot(result.data, list(result.names),
+                                              list(result.units), list(scenario.plot), path,
+                                              scenario.description):
+            return
         from .plot import plot_result
         from .results import as_loaded
 
@@ -135,14 +151,14 @@ def _plotter(result: RunResult, scenario: Scenario) -> Callable[[Path], Any] | N
     return plot
 
 
-def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True
-          ) -> tuple[RunResult, dict[str, Path]]:
+def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True,
+          worker: PlotWorker | None = None) -> tuple[RunResult, dict[str, Path]]:
     """Write the result (and its plot); Ctrl-C meanwhile writes it as interrupted."""
     from .results import write_result
 
     try:
         try:
-            plotter = _plotter(result, scenario) if plot else None
+            plotter = _plotter(result, scenario, worker) if plot else None
             return result, write_result(result, out, scenario.name, plotter)
         except KeyboardInterrupt:
             result = result.interrupted("interrupted by the user while the result was written")

@@ -18,6 +18,22 @@ from .results import LoadedResult  # noqa: E402
 SCALES = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
 
 
+def warm_up() -> None:
+    """Draw a small figure with text into memory: loads the fonts and the renderer, as
+    `plot_worker` does before the run's data arrive."""
+    import io
+
+    fig, ax = plt.subplots(figsize=(2, 1))
+    try:
+        ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+        ax.set_ylabel("[mm]")
+        ax.legend(loc="best", fontsize="small")
+        fig.tight_layout()
+        fig.savefig(io.BytesIO(), dpi=110)
+    finally:
+        plt.close(fig)
+
+
 def plot_result(result: LoadedResult, variables: list, path: Path, title: str = "") -> Path:
     """Plot variables against time. A list of names is one axis; plain names that share
     a unit share an axis."""

@@ -277,13 +277,17 @@ def test_ctrl_c_while_writing_or_plotting(product_system, tmp_path, monkeypatch,
                 raise KeyboardInterrupt
             return original(*args, **kwargs)
         return patched
-    if target == "plot":
+    if target == "plot":  # drawn by the plot worker, while this process waits for it
+        monkeypatch.setattr(subprocess.Popen, "communicate",
+                            interrupt_first(subprocess.Popen.communicate))
         monkeypatch.setattr(plot, "plot_result", interrupt_first(plot.plot_result))
     else:
         monkeypatch.setattr(results, "write_result", interrupt_first(results.write_result))
     assert cli.main(["run", str(short), "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert "Traceback" not in err and "while the result was written" in err
+    if target == "plot":  # the Ctrl-C came while waiting for the worker, not in-process
+        assert isinstance(calls[0][0], subprocess.Popen)
     after = snapshot(out)
     assert {n: after[n] for n in complete} == complete
     assert set(after) - set(complete) == {"short.partial.csv", "short.partial.json"}

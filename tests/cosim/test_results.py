@@ -45,3 +45,27 @@ def test_a_list_is_one_axis_and_plain_names_group_by_unit(tmp_path) -> None:
         plt.subplots = original
     assert created == [3, 2]  # x alone, then m and rad; or: one m axis, one rad axis
     assert (tmp_path / "a.png").stat().st_size > 10_000
+
+
+def test_the_plot_worker_draws_the_same_png_and_leaves_nothing_when_ended(tmp_path) -> None:
+    """`maglev run` has its plot drawn by a helper process that imported matplotlib during
+    the run: the same bytes as drawn here. A worker that has ended draws nothing (the caller
+    then draws in-process), and ending one leaves no files behind."""
+    from cosim.plot_worker import PlotWorker
+    from cosim.results import as_loaded
+
+    run = result()
+    variables = [["plant.x"], "plant.d[1]", "plant.alpha"]
+    plot_result(as_loaded(run), variables, tmp_path / "here.png", title="t")
+    worker = PlotWorker()
+    try:
+        assert worker.plot(run.data, run.names, run.units, variables, tmp_path / "there.png",
+                           "t")
+    finally:
+        worker.close()
+    assert (tmp_path / "there.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+    assert not worker.plot(run.data, run.names, run.units, variables, tmp_path / "x.png", "t")
+    ended = PlotWorker()
+    ended.close()
+    assert ended.process.returncode != 0  # ended by SIGTERM, not done
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["here.png", "there.png"]
