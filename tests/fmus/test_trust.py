@@ -88,6 +88,62 @@ def test_time_accumulated_in_floating_point_and_a_remainder_step(plant_fmu, cont
     assert abs(accumulated["z"][-1] - accumulated["z"][-2]) <= 1e-12
 
 
+@pytest.mark.parametrize("which", ["plant", "controller"])
+def test_initial_unknowns_declare_what_initialization_really_depends_on(
+        which: str, plant_fmu, controller_fmu, tmp_path) -> None:
+    """Change each input alone in initialization mode: only outputs that declare it in
+    their InitialUnknowns dependencies change (the plant's depend on the payload only, so
+    the system's connections form no loop at initialization)."""
+    from fmpy import read_model_description
+
+    fmu = plant_fmu if which == "plant" else controller_fmu
+    md = read_model_description(str(fmu))
+    declared = {u.variable.name: {d.name for d in u.dependencies} for u in md.initialUnknowns}
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    changes = {v.name: (not v.start if v.type == "Boolean" else
+                        (int(v.start) + 1) % 6 if v.type == "Integer" else
+                        float(v.start) + (1e-4 if v.unit in ("m", "rad") else 1.0))
+               for v in inputs}
+    base = {"payload_mass": 5.0} if which == "plant" else {}
+    result = drive("initial_dependencies", {"fmu": fmu, "changes": changes, "base": base},
+                   tmp_path)
+    for name, outputs in result["changed"].items():
+        for output in outputs:
+            assert name in declared[output], f"{output} changes with {name} at initialization"
+    if which == "plant":
+        assert result["changed"]["payload_mass"] and not result["changed"]["u_lev[1]"]
+        assert all(d.causality == "parameter" or d.name.startswith("payload_")
+                   for u in md.initialUnknowns for d in u.dependencies)
+    else:
+        assert result["changed"]["d_meas[1]"]
+
+
+def test_a_missing_python_package_is_named_with_the_command_to_install_it(plant_fmu,
+                                                                        tmp_path) -> None:
+    """A host Python without scipy: instantiation fails cleanly (the host goes on) and the
+    error log names the package and how to install the FMU's requirements."""
+    import subprocess
+    import sys
+
+    (tmp_path / "sitecustomize.py").write_text("import sys\nsys.modules['scipy'] = None\n")
+    code = f"""
+from cosim.fmu import Component, FmuError
+c = Component({str(plant_fmu)!r}, "p")
+try:
+    c.instantiate()
+    print("instantiated")
+except FmuError:
+    print("refused")
+print("\\n".join(c.log))
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300, env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
+    lines = done.stdout.splitlines()
+    assert done.returncode == 0 and lines[0] == "refused", done.stdout + done.stderr[-2000:]
+    assert any(line.startswith("[error]") and "'scipy'" in line and "pip install -r" in line
+               and "requirements.txt" in line for line in lines[1:]), lines
+
+
 SERVED = {  # (FMU, input, good value, bad values, a second input, its good/bad, output)
     "plant Real": ("plant", "payload_mass", 20.0, {"nan": math.nan, "inf": math.inf,
                                                    "1e300": 1e300, "-1": -1.0},
