@@ -388,10 +388,14 @@ def table(results: dict) -> str:
     run_row("fmpy simulate_ssp, h = 1 ms", "ours not slower")
     run_row("pure Python twin, h = 1 ms", "cost floor of the models")
     b = results["breakdown of ours, h = 1 ms"]
+    steps = round(b["simulated_s"] / 1e-3)
     for part, share in b["share"].items():
         target = "< 20 %" if part.startswith("master") else ""
-        rows.append(f"| breakdown: {part} | {100 * share:.1f} % ({b['seconds'][part]:.2f} s of "
+        rows.append(f"| breakdown: {part} | {1e6 * b['seconds'][part] / steps:.0f} us per "
+                    f"macro step, {100 * share:.1f} % ({b['seconds'][part]:.2f} s of "
                     f"{b['wall_s']:.2f} s) | {target} |")
+    rows.append(f"| breakdown: all | {1e6 * b['wall_s'] / steps:.0f} us per macro step | "
+                f"<= 40 us |")
     for label, us in results["plant step cost (us)"].items():
         rows.append(f"| Plant.step at dt = 1 ms, {label} | {us:.0f} us | tens of us |")
     for model, acc in results["plant accuracy vs solve_ivp"].items():
