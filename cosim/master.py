@@ -400,21 +400,26 @@ def _simulate(system: SystemSpec, scenario: Scenario, interrupt: Interrupt, *,
         for type_, reader in (readers if everything else link_readers)[comp]:
             values[comp][type_] = reader()
 
+    # per component, the types it has inputs of: (type, writer, links, tables, cast)
+    fed = {c: [(t, writers[c][t], [(src, i) for _, src, i in plan.inputs[c][t]],
+                [table for _, table in plan.tables[c][t]], CAST[t])
+               for t in NUMERIC if plan.inputs[c][t] or plan.tables[c][t]] for c in order}
+
     def feed(comp: str, t: float, ready: list[str] | None = None) -> None:
         """Set comp's inputs from its sources' outputs and its tables at t. During
         initialization (``ready`` given) only sources already initialized count."""
+        if ready is None:
+            for type_, write, links, tables, cast in fed[comp]:
+                write([values[src][type_][i] for src, i in links]
+                      + [cast(table.at(t)) for table in tables])
+            return
+        names = var_names[comp]
         for type_ in NUMERIC:
             links, tables = plan.inputs[comp][type_], plan.tables[comp][type_]
-            if ready is not None:
-                names = var_names[comp]
-                components[comp].set(
-                    {names[type_, ref]: values[src][type_][i] for ref, src, i in links
-                     if src in ready}
-                    | {names[type_, ref]: CAST[type_](table.at(t)) for ref, table in tables})
-            elif links or tables:
-                cast = CAST[type_]
-                writers[comp][type_]([values[src][type_][i] for _, src, i in links]
-                                     + [cast(table.at(t)) for _, table in tables])
+            components[comp].set(
+                {names[type_, ref]: values[src][type_][i] for ref, src, i in links
+                 if src in ready}
+                | {names[type_, ref]: CAST[type_](table.at(t)) for ref, table in tables})
 
     # a recorded row: the value lists read last, joined, then picked into their columns
     parts = [(comp, type_) for comp, types in plan.columns.items() for type_ in types]

@@ -31,6 +31,10 @@ Two layers, bundled into both FMUs (same code, one module name):
   error)
   ============================  ==============================================
 
+  In stepping mode the binary answers gets and sets of inputs and outputs itself, from
+  the values `Shared` holds, exactly as this table says (anything it cannot answer so,
+  a refused value included, comes here).
+
   A refused value, state or out-of-order call changes nothing: the instance stays
   where it was (more lenient than FMI 2.0 requires after fmi2Error). A failed
   initialization or an internal error puts the instance into the error state, where it
@@ -315,7 +319,7 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
         name = FMI_NAMES.get(method.__name__) or "fmi2" + "".join(
             p.capitalize() for p in method.__name__.split("_"))
 
-        stepping = method.__name__ == "do_step"  # changes the outputs only
+        outputs_only = method.__name__ == "do_step"  # what it may change of the values
 
         def call(self: "Instance", *args: Any) -> int:
             shared = self.shared
@@ -326,7 +330,7 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
                                    + (f" ({self.failure})" if self.phase == FAILED else ""))
             try:
                 status = method(self, *args)
-                shared.publish(self.slave, self.phase == STEPPING, inputs=not stepping)
+                shared.publish(self.slave, self.phase == STEPPING, inputs=not outputs_only)
                 return OK if status is None else status
             except FmiError as error:
                 self.log(f"{name}: {error}", error.status)
