@@ -391,17 +391,19 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
 
 @contextmanager
 def _quieted() -> Iterator[None]:
-    """The master's and Dask's log lines off: every failure is a row of the table, and a
-    cluster's start and stop are no news."""
-    loggers = [logging.getLogger(name) for name in ("cosim", "distributed")]
-    levels = [logger.level for logger in loggers]
-    for logger in loggers:
-        logger.setLevel(logging.CRITICAL)
+    """Log lines below CRITICAL off in this process while a sweep runs: every failure is a
+    row of the table, and a cluster's start and stop are no news. Process-wide, because
+    Dask sets levels on its own child loggers and its client runs a tornado event loop
+    in another thread: after a Ctrl-C, `distributed.utils.sync` cancels its future from a
+    loop callback, and when that ran while the client closed, `tornado.application`
+    logged the callback's failure with a traceback (seen once in a CI run of the
+    interrupted-sweep test)."""
+    previous = logging.root.manager.disable
+    logging.disable(logging.ERROR)
     try:
         yield
     finally:
-        for logger, level in zip(loggers, levels):
-            logger.setLevel(level)
+        logging.disable(previous)
 
 
 def _bar(total: int, shown: bool) -> Any:

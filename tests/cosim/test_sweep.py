@@ -210,6 +210,20 @@ def test_interrupted_sweep_resumes_with_only_the_missing_runs(product_system, tm
     assert rerun.returncode == 2 and "--resume finishes it, or choose another --out" in stderr
 
 
+def test_a_sweep_quiets_dask_and_its_event_loop_until_it_ends(caplog) -> None:
+    """The log lines of Dask's client, its tornado loop and asyncio are off while a sweep
+    runs (a Ctrl-C once printed a tornado callback's traceback), and back afterwards."""
+    import logging
+
+    from cosim.sweep import _quieted
+
+    with _quieted():
+        for name in ("distributed.client", "tornado.application", "asyncio", "cosim.master"):
+            logging.getLogger(name).error("noise from %s", name)
+    logging.getLogger("tornado.application").error("after the sweep")
+    assert [record.getMessage() for record in caplog.records] == ["after the sweep"]
+
+
 def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text('scenario = "z-step"\n[factors]\n"plant.k_theta" = [0.16]\n[metrics]\n'
