@@ -421,21 +421,14 @@ static const SharedTable* served(const Instance* self, const SharedTable* table,
     return table;
 }
 
-static int get_real_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
-                         size_t nvr, fmi2Real* value) {
+/* a served get: the values by value reference, `size` bytes each (double or int32_t) */
+static int get_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
+                    size_t nvr, void* value, size_t size) {
     const SharedTable* t = served(self, table, vr, nvr, SERVE_GET);
     if (t == NULL) return 0;
-    const double* v = t->value;
-    for (size_t i = 0; i < nvr; i++) value[i] = v[vr[i]];
-    return 1;
-}
-
-static int get_int_here(Instance* self, const SharedTable* table, const fmi2ValueReference* vr,
-                        size_t nvr, int* value) {
-    const SharedTable* t = served(self, table, vr, nvr, SERVE_GET);
-    if (t == NULL) return 0;
-    const int32_t* v = t->value;
-    for (size_t i = 0; i < nvr; i++) value[i] = v[vr[i]];
+    const char* source = t->value;
+    for (size_t i = 0; i < nvr; i++)
+        memcpy((char*)value + i * size, source + (size_t)vr[i] * size, size);
     return 1;
 }
 
@@ -475,15 +468,18 @@ static int set_int_here(Instance* self, const SharedTable* table, const fmi2Valu
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                               fmi2Real value[]) {
-    ACCESS("fmi2GetReal", "get_real", get_real_here(self, TABLE(real), vr, nvr, value));
+    ACCESS("fmi2GetReal", "get_real",
+           get_here(self, TABLE(real), vr, nvr, value, sizeof(double)));
 }
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                  fmi2Integer value[]) {
-    ACCESS("fmi2GetInteger", "get_integer", get_int_here(self, TABLE(integer), vr, nvr, value));
+    ACCESS("fmi2GetInteger", "get_integer",
+           get_here(self, TABLE(integer), vr, nvr, value, sizeof(int32_t)));
 }
 EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                  fmi2Boolean value[]) {
-    ACCESS("fmi2GetBoolean", "get_boolean", get_int_here(self, TABLE(boolean), vr, nvr, value));
+    ACCESS("fmi2GetBoolean", "get_boolean",
+           get_here(self, TABLE(boolean), vr, nvr, value, sizeof(int32_t)));
 }
 EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                 fmi2String value[]) {
