@@ -26,8 +26,8 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim import fmu as fmu_module  # noqa: E402
 from cosim.master import simulate  # noqa: E402
+from cosim.observers import CallTimer  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
 from cosim.system import PRODUCT_SYSTEM, load_system  # noqa: E402
 
@@ -137,37 +137,16 @@ def twin(repeat: int) -> dict:
 
 def breakdown(stop: float = 4.0) -> dict:
     """Where the wall time of one of our runs goes: each component's doStep (its Python
-    model behind pythonfmu), the get/set calls, and the master's own bookkeeping."""
-    spent = {"plant.doStep": 0.0, "controller.doStep": 0.0, "get/set": 0.0}
-    clock = time.perf_counter
-    original = {name: getattr(fmu_module.Component, name) for name in ("reader", "writer",
-                                                                        "stepper")}
-
-    def timed(name: str) -> Callable:
-        def make(self: Any, *args: Any) -> Callable:
-            inner = original[name](self, *args)
-            key = f"{self.name}.doStep" if name == "stepper" else "get/set"
-
-            def call(*a: Any) -> Any:
-                start = clock()
-                out = inner(*a)
-                spent[key] += clock() - start
-                return out
-            return call
-        return make
-
-    scenario, system = load_scenario(SCENARIO), load_system(PRODUCT_SYSTEM)
-    for name in original:
-        setattr(fmu_module.Component, name, timed(name))
-    try:
-        result = simulate(system, scenario, stop_time=stop)
-    finally:
-        for name, fn in original.items():
-            setattr(fmu_module.Component, name, fn)
+    model behind its FMU binary), the get/set calls, and the master's own bookkeeping,
+    timed by a `CallTimer` observer."""
+    timer = CallTimer()
+    result = simulate(load_system(PRODUCT_SYSTEM), load_scenario(SCENARIO), stop_time=stop,
+                      observers=[timer])
+    parts = {"plant.doStep": 0.0, "controller.doStep": 0.0, "get/set": 0.0}
+    for (component, call), seconds in timer.seconds.items():
+        parts[f"{component}.doStep" if call == "doStep" else "get/set"] += seconds
     total = result.metadata["wall_seconds"]
-    loop = sum(spent.values())
-    parts = {k: v for k, v in spent.items()}
-    parts["master (init, bookkeeping, recording)"] = total - loop
+    parts["master (init, bookkeeping, recording)"] = total - sum(parts.values())
     return {"simulated_s": stop, "wall_s": total,
             "seconds": parts, "share": {k: v / total for k, v in parts.items()}}
 
@@ -196,8 +175,7 @@ def plant_step_cost(repeat: int) -> dict:
 
 
 def accuracy() -> dict:
-    sys.path.insert(0, str(ROOT))
-    from tests.plant.test_integrator import closed_loop_errors
+    from plant.reference import closed_loop_errors
     out = {}
     for model in ("linear", "nonlinear"):
         gap, x = closed_loop_errors(model, 10.0, 1e-3)

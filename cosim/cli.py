@@ -112,7 +112,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
               overrides: dict[str, str]) -> RunResult:
     """The run, with Ctrl-C held while it lasts (a Ctrl-C makes it "interrupted")."""
-    from .master import held_interrupts, simulate
+    from .interrupts import held_interrupts
+    from .master import simulate
 
     result: RunResult | None = None
     late = False

@@ -95,7 +95,7 @@ def run_ecos(system_path: Path, scenario: Scenario, record: list[str],
     from ecospy import EcosLib, EcosSimulation
     from fmpy import read_model_description
 
-    from .master import parse_value
+    from .wiring import parse_value
 
     EcosLib.set_log_level("warn")
     stop = scenario.stop_time if stop_time is None else stop_time

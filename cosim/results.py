@@ -19,7 +19,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .master import RunResult, held_interrupts
+from .interrupts import held_interrupts
+from .master import RunResult
 
 KINDS = ("csv", "json", "png")
 

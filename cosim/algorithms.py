@@ -1,0 +1,155 @@
+"""How the components exchange values and step: `Exchange`, `initialize`, and the
+algorithms `GaussSeidel` and `Jacobi`.
+
+- `Exchange` holds the values last read from each component and, per component, the
+  calls that read its outputs and set its inputs (connections, then scenario tables).
+- `initialize`: parameters and scenario inputs in initialization mode; each component
+  leaves initialization in system order and its outputs are passed to the connected
+  inputs at once, so later components start from their predecessors' initial outputs.
+  Before the first step all outputs are passed on.
+- Gauss-Seidel: components step in system order, each on the newest outputs of the
+  others (a component after its source sees the source's outputs of t_{k+1}, so a
+  controller after the plant acts on the plant's outputs of the same communication
+  point; one before it lags one step). Jacobi: all inputs are taken at t_k, then all
+  components step; every connection lags one step (what libcosim does).
+
+Components need only what `cosim.fmu.Component` offers: ``reader(type, refs)``,
+``writer(type, refs)``, ``stepper()``, ``set(values by name)``, and for `initialize`
+the life-cycle calls.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol, Sequence
+
+from .observers import Observer
+from .wiring import CAST, NUMERIC, Plan
+
+
+class Exchange:
+    """The values passed between components (see the module docstring)."""
+
+    def __init__(self, plan: Plan, components: dict[str, Any],
+                 observers: Sequence[Observer] = ()) -> None:
+        self.plan, self.components = plan, components
+        #: per component and type, the values of ``plan.out_refs`` read last
+        self.values: dict[str, dict[str, list]] = {c: {t: [] for t in NUMERIC}
+                                                   for c in plan.order}
+
+        def hooked(comp: str, call: str, function: Callable) -> Callable:
+            for observer in observers:
+                function = observer.wrap(comp, call, function)
+            return function
+        self.readers = {c: [(t, hooked(c, "get", components[c].reader(t, refs)))
+                            for t, refs in plan.out_refs[c].items() if refs]
+                        for c in plan.order}
+        # between recorded points: only what the connections need (a prefix of the list)
+        self.link_readers = {c: [(t, hooked(c, "get", components[c].reader(
+            t, refs[:plan.linked[c][t]]))) for t, refs in plan.out_refs[c].items()
+            if plan.linked[c][t]] for c in plan.order}
+        self.steppers = {c: hooked(c, "doStep", components[c].stepper()) for c in plan.order}
+        #: per component, the types it has inputs of: (type, writer, links, tables, cast)
+        self.fed = {c: [(t, hooked(c, "set", components[c].writer(
+            t, [ref for ref, _, _ in plan.inputs[c][t]] + [ref for ref, _ in plan.tables[c][t]])),
+            [(src, i) for _, src, i in plan.inputs[c][t]],
+            [table for _, table in plan.tables[c][t]], CAST[t])
+            for t in NUMERIC if plan.inputs[c][t] or plan.tables[c][t]] for c in plan.order}
+
+    def reader(self, comp: str, everything: bool = True) -> Callable[[], None]:
+        """Read comp's outputs: all of them, or only those connections need."""
+        readers, values = (self.readers if everything else self.link_readers)[comp], self.values
+
+        def read() -> None:
+            for type_, reader in readers:
+                values[comp][type_] = reader()
+        return read
+
+    def feeder(self, comp: str) -> Callable[[float], None]:
+        """Set comp's inputs at time t: its sources' outputs and its tables at t."""
+        fed, values = self.fed[comp], self.values
+
+        def feed(t: float) -> None:
+            for type_, write, links, tables, cast in fed:
+                write([values[src][type_][i] for src, i in links]
+                      + [cast(table.at(t)) for table in tables])
+        return feed
+
+    def feed_initial(self, comp: str, t: float, ready: list[str]) -> None:
+        """During initialization: set comp's inputs by name from the sources already
+        initialized (``ready``) and from its tables at t."""
+        plan = self.plan
+        names = {(v.type, v.valueReference): v.name
+                 for v in self.components[comp].variables.values()}
+        for type_ in NUMERIC:
+            links, tables = plan.inputs[comp][type_], plan.tables[comp][type_]
+            self.components[comp].set(
+                {names[type_, ref]: self.values[src][type_][i] for ref, src, i in links
+                 if src in ready}
+                | {names[type_, ref]: CAST[type_](table.at(t)) for ref, table in tables})
+
+
+def initialize(exchange: Exchange, start_values: dict[str, dict[str, Any]], t0: float,
+               stop: float, check: Callable[[], None]) -> None:
+    """Instantiate, set the start values, leave initialization in system order (each
+    component on its predecessors' initial outputs), then pass all outputs on.
+    ``check()`` runs before each component's calls (it raises to stop)."""
+    components, order = exchange.components, exchange.plan.order
+    for comp in order:
+        check()
+        if not components[comp].instantiated:
+            components[comp].instantiate()
+    for comp in order:
+        check()
+        components[comp].setup(t0, stop)
+        components[comp].set(start_values[comp])
+    ready: list[str] = []
+    for comp in order:
+        check()
+        exchange.feed_initial(comp, t0, ready)
+        components[comp].exit_initialization()
+        exchange.reader(comp)()
+        ready.append(comp)
+    for comp in order:
+        exchange.feeder(comp)(t0)
+
+
+class Algorithm(Protocol):
+    """One communication step of all components from t to t + h; ``recorded``: read
+    every output (the point is recorded), not only those connections need."""
+
+    def step(self, t: float, h: float, recorded: bool) -> None: ...
+
+
+class GaussSeidel:
+    """Each component in system order: set its inputs, step, read its outputs."""
+
+    def __init__(self, exchange: Exchange) -> None:
+        self.parts = [(exchange.feeder(c), exchange.steppers[c], exchange.reader(c),
+                       exchange.reader(c, everything=False)) for c in exchange.plan.order]
+
+    def step(self, t: float, h: float, recorded: bool) -> None:
+        for feed, do_step, read_all, read_links in self.parts:
+            feed(t)
+            do_step(t, h)
+            (read_all if recorded else read_links)()
+
+
+class Jacobi:
+    """All inputs set at t, then all components step, then all outputs are read."""
+
+    def __init__(self, exchange: Exchange) -> None:
+        order = exchange.plan.order
+        self.feeds = [exchange.feeder(c) for c in order]
+        self.steppers = [exchange.steppers[c] for c in order]
+        self.reads = [(exchange.reader(c), exchange.reader(c, everything=False)) for c in order]
+
+    def step(self, t: float, h: float, recorded: bool) -> None:
+        for feed in self.feeds:
+            feed(t)
+        for do_step in self.steppers:
+            do_step(t, h)
+        for read_all, read_links in self.reads:
+            (read_all if recorded else read_links)()
+
+
+ALGORITHMS: dict[str, Callable[[Exchange], Algorithm]] = {
+    "gauss-seidel": GaussSeidel, "jacobi": Jacobi}

@@ -1,0 +1,72 @@
+"""Ctrl-C during a run: SIGINT is held, and the run stops at the next safe point.
+
+Python FMUs (pythonfmu) run their code in this interpreter, so a KeyboardInterrupt
+raised inside one would come back as the FMU's fatal status. While a run holds SIGINT
+(`held_interrupts`), the first Ctrl-C only sets a flag that the master checks at every
+communication point (and between the initialization calls); a second Ctrl-C still
+raises at once (a hung FMU).
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Any, Iterator
+
+
+class Interrupt:
+    """What Ctrl-C did while SIGINT was held (see `held_interrupts`)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.escalate = True  # a second Ctrl-C raises at once; off while cleaning up
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.requested and self.escalate:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt here, at a safe point, if Ctrl-C was pressed."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+
+_HELD: list[Interrupt] = []
+
+
+@contextmanager
+def held_interrupts() -> Iterator[Interrupt]:
+    """Hold SIGINT: the first Ctrl-C only sets ``requested`` (see `Interrupt`).
+
+    Nested uses share the outermost holder. Off the main thread, or when the program has
+    its own SIGINT handler, nothing is held and KeyboardInterrupt behaves as usual.
+    """
+    if _HELD:
+        yield _HELD[-1]
+        return
+    interrupt = Interrupt()
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield interrupt
+        return
+    unraisable = sys.unraisablehook
+
+    def swallow(info: Any) -> None:
+        # a KeyboardInterrupt raised in a ctypes callback (the FMU logger) cannot
+        # propagate; ctypes would print it as a traceback
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            interrupt.requested = True
+        else:
+            unraisable(info)
+
+    previous = signal.signal(signal.SIGINT, interrupt.handle)
+    sys.unraisablehook = swallow
+    _HELD.append(interrupt)
+    try:
+        yield interrupt
+    finally:
+        _HELD.pop()
+        signal.signal(signal.SIGINT, previous)
+        sys.unraisablehook = unraisable

@@ -1,0 +1,213 @@
+"""What a run is wired from, checked before anything runs: the time base, the start
+values, and which value references are read, set and recorded (`Plan`)."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .scenario import Scenario
+from .system import SystemSpec
+
+NUMERIC = ("Real", "Integer", "Boolean")
+CAST = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+class ConfigurationError(ValueError):
+    """The run cannot start: bad step, unknown variable, unparsable value, bad FMU."""
+
+
+def parse_value(variable: Any, text: Any, where: str) -> Any:
+    """A value for an FMI variable from text (or a TOML value), checked against its type."""
+    try:
+        if variable.type == "Real":
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        if variable.type in ("Integer", "Enumeration"):
+            if isinstance(text, float) and not text.is_integer():
+                raise ValueError
+            return int(text)
+        if variable.type == "Boolean":
+            return _parse_boolean(text)
+        return str(text)
+    except (TypeError, ValueError):
+        described = f" ({variable.description})" if variable.description else ""
+        raise ConfigurationError(f"{where}: {text!r} is not a valid {variable.type} "
+                                 f"value{described}") from None
+
+
+def _parse_boolean(text: Any) -> bool:
+    if isinstance(text, bool):
+        return text
+    lowered = str(text).strip().lower()
+    if lowered in ("true", "1"):
+        return True
+    if lowered in ("false", "0"):
+        return False
+    raise ValueError(text)
+
+
+def split_name(name: str, components: dict[str, Any], where: str) -> tuple[str, Any]:
+    """(component, model variable) of 'component.variable'."""
+    comp, dot, var = name.partition(".")
+    if not dot or comp not in components:
+        raise ConfigurationError(f"{where}: {name!r} is not 'component.variable' of the system "
+                                 f"(components: {', '.join(components)})")
+    variable = components[comp].variables.get(var)
+    if variable is None:
+        raise ConfigurationError(f"{where}: {comp} has no variable {var!r}")
+    return comp, variable
+
+
+def step_count(start: float, stop: float, step: float) -> int:
+    """The number of whole steps of ``step`` s from ``start`` to ``stop``."""
+    if not (math.isfinite(step) and step > 0):
+        raise ConfigurationError(f"step must be a positive number of seconds, got {step!r}")
+    if not (math.isfinite(stop) and stop > start):
+        raise ConfigurationError(f"stop time {stop!r} must lie after the start time {start}")
+    n = round((stop - start) / step)
+    if n < 1 or abs(n * step - (stop - start)) > 1e-9 * max(1.0, abs(stop)):
+        raise ConfigurationError(f"step {step} s does not divide the run from {start} s to "
+                                 f"{stop} s into whole steps")
+    return n
+
+
+def steps_per_output(interval: float | None, h: float) -> int:
+    """Communication steps per recorded point for an output interval (s)."""
+    if interval is None:
+        return 1
+    ratio = interval / h if math.isfinite(interval) and interval > 0 else 0.0
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * ratio:
+        raise ConfigurationError(f"output interval {interval!r} s must be a positive integer "
+                                 f"multiple of the communication step {h!r} s")
+    return n
+
+
+def start_values(system: SystemSpec, scenario: Scenario, overrides: dict[str, Any],
+                 components: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per component, the values set in initialization mode: system bindings, then the
+    scenario's parameters, then command-line overrides (each later one wins)."""
+    values: dict[str, dict[str, Any]] = {spec.name: {} for spec in system.components}
+    for spec in system.components:
+        for var_name, text in spec.parameters.items():
+            comp, var = split_name(f"{spec.name}.{var_name}", components, "system parameter")
+            values[comp][var.name] = parse_value(var, text, f"{spec.name}.{var_name}")
+    for source, given in (("scenario parameter", scenario.parameters), ("--param", overrides)):
+        for name, text in given.items():
+            comp, var = split_name(name, components, source)
+            if var.causality not in ("parameter", "input"):
+                raise ConfigurationError(f"{source} {name} is a {var.causality}; only "
+                                         f"parameters and inputs take values")
+            values[comp][var.name] = parse_value(var, text, f"{source} {name}")
+    return values
+
+
+def default_record(order: list[str], components: dict[str, Any]) -> list[str]:
+    """Every numeric output of every component, in system order."""
+    return [f"{c}.{v.name}" for c in order for v in components[c].variables.values()
+            if v.causality == "output" and v.type in NUMERIC]
+
+
+def _by_type() -> dict[str, list]:
+    return {t: [] for t in NUMERIC}
+
+
+class Plan:
+    """Value references and index maps of a run, computed once before the loop.
+
+    - ``out_refs[c][type]``: the outputs of c read each step; the first
+      ``linked[c][type]`` of them feed connections (read at every step), the rest are only
+      recorded (read only at the points that are recorded).
+    - ``inputs[c][type]``: (value reference, source component, index into the source's
+      ``out_refs``) per connected input; ``tables[c][type]``: (value reference, scenario
+      input table) per scheduled input.
+    - ``names``, ``units``: the recorded columns ("time" first); ``columns[c][type]`` =
+      (column numbers, indices into ``out_refs[c][type]``).
+    """
+
+    def __init__(self, order: list[str], components: dict[str, Any], system: SystemSpec,
+                 scenario: Scenario, record: list[str]) -> None:
+        self.order = order
+        recorded = [self._recorded(name, components) for name in record]
+        self.outputs: dict[str, dict[str, list]] = {c: _by_type() for c in order}
+        self._add_outputs((c.start_component, components[c.start_component]
+                           .variables[c.start_variable]) for c in system.connections)
+        self.linked = {c: {t: len(vs) for t, vs in types.items()}
+                       for c, types in self.outputs.items()}
+        self._add_outputs(recorded)
+        self.out_refs = {c: {t: [v.valueReference for v in vs] for t, vs in types.items()}
+                         for c, types in self.outputs.items()}
+        self.position = {(c, v.name): (t, i) for c in order
+                         for t, vs in self.outputs[c].items() for i, v in enumerate(vs)}
+        self.inputs: dict[str, dict[str, list]] = {c: _by_type() for c in order}
+        for conn in system.connections:
+            var = components[conn.end_component].variables[conn.end_variable]
+            type_, index = self.position[(conn.start_component, conn.start_variable)]
+            self.inputs[conn.end_component][type_].append(
+                (var.valueReference, conn.start_component, index))
+        self.tables = self._tables(system, scenario, components)
+        self.names, self.units = ["time"], ["s"]
+        self.columns = self._columns(record, recorded)
+
+    @staticmethod
+    def _recorded(name: str, components: dict[str, Any]) -> tuple[str, Any]:
+        comp, var = split_name(name, components, f"recorded variable {name}")
+        if var.causality != "output" or var.type not in NUMERIC:
+            raise ConfigurationError(f"recorded variable {name} must be a numeric output")
+        return comp, var
+
+    def _add_outputs(self, outputs: Any) -> None:
+        for comp, var in outputs:
+            if var not in self.outputs[comp][var.type]:
+                self.outputs[comp][var.type].append(var)
+
+    def _tables(self, system: SystemSpec, scenario: Scenario, components: dict[str, Any]
+                ) -> dict[str, dict[str, list]]:
+        connected = {(c.end_component, c.end_variable) for c in system.connections}
+        tables: dict[str, dict[str, list]] = {c: _by_type() for c in self.order}
+        for table in scenario.inputs:
+            comp, var = split_name(table.variable, components, "scenario input")
+            if var.causality != "input" or var.type not in NUMERIC:
+                raise ConfigurationError(f"scenario input {table.variable} must be a numeric "
+                                         f"input (it is a {var.type} {var.causality})")
+            if (comp, var.name) in connected:
+                raise ConfigurationError(f"scenario input {table.variable} is already fed by a "
+                                         f"connection")
+            for value in table.value:
+                parse_value(var, value, f"scenario input {table.variable}")
+            tables[comp][var.type].append((var.valueReference, table))
+        return tables
+
+    def _columns(self, record: list[str], recorded: list[tuple[str, Any]]
+                 ) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+        picks: dict[tuple[str, str], tuple[list, list]] = {}
+        for name, (comp, var) in zip(record, recorded):
+            type_, index = self.position[(comp, var.name)]
+            cols, idx = picks.setdefault((comp, type_), ([], []))
+            cols.append(len(self.names))
+            idx.append(index)
+            self.names.append(name)
+            self.units.append(var.unit or ("1" if var.type == "Real" else ""))
+        columns: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+        for (comp, type_), (cols, idx) in picks.items():
+            columns.setdefault(comp, {})[type_] = (np.array(cols), np.array(idx))
+        return columns
+
+    def check_plot(self, plot: Any, components: dict[str, Any]) -> None:
+        """Every variable to plot (a name, or a list of names for one axis) is recorded."""
+        for entry in plot:
+            for name in entry if isinstance(entry, (list, tuple)) else [entry]:
+                if not isinstance(name, str):
+                    raise ConfigurationError(f"plot: {name!r} is not a variable name")
+                if name in self.names:
+                    continue
+                _, var = split_name(name, components, f"plot variable {name}")
+                if var.causality != "output" or var.type not in NUMERIC:
+                    raise ConfigurationError(f"plot variable {name} is a {var.type} "
+                                             f"{var.causality}; only numeric outputs are "
+                                             f"recorded")
+                raise ConfigurationError(f"plot variable {name} is not in the record list")
