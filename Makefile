@@ -9,14 +9,14 @@ FMU_TOOLS := fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_s
 
 SCENARIO ?= feed-2m
 
-.PHONY: install fmus run test bench fuzz exits clean
+.PHONY: install fmus run test test-fast lint docs bench fuzz exits clean
 
 install: $(INSTALLED)
 
 $(INSTALLED): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,lint]'
 	touch $@
 
 # an FMU is rebuilt only when its sources changed
@@ -36,6 +36,15 @@ run: $(INSTALLED) fmus
 
 test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
+
+# the unit tests: physics, control law, the master's parts, the docs (no FMU steps)
+test-fast: $(INSTALLED) fmus
+	$(BIN)/python -m pytest -m "not slow"
+
+# ruff (pyflakes, pycodestyle, bugbear, complexity <= 12) everywhere; mypy on src/ and cosim/
+lint: $(INSTALLED)
+	$(BIN)/ruff check src cosim fmus tests benchmarks
+	$(BIN)/mypy
 
 # the hostile-host matrix: every Real input and parameter x nan/inf/-inf/+-1e300/-1 x
 # before/during initialization and stepping, each case in its own process (not in CI)

@@ -159,7 +159,7 @@ def plant_step_cost(repeat: int) -> dict:
 
     out = {}
     for label, speed in (("standstill", 0.0), ("10 m/s", 10.0)):
-        def go() -> float:
+        def go(speed: float = speed) -> float:
             plant, ctrl = Plant(), Controller()
             y = plant.reset(speed=speed)
             spent = 0.0

@@ -78,7 +78,7 @@ class Component:
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.log: deque[str] = deque(maxlen=log_lines)
         self.warnings: list[str] = []
-        self.dead = False
+        self.dead = ""  # the status that broke the instance ("error", "fatal"), or ""
         self.time: float | None = None
         self._unzipped = extract(str(self.path))
         self._slave = FMU2Slave(guid=self.description.guid, unzipDirectory=self._unzipped,
@@ -219,7 +219,7 @@ class Component:
         return out
 
     # ----- fast access for the stepping loop -----
-    _C_TYPES = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
+    _C_TYPES: dict[str, Any] = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
 
     def reader(self, type_: str, refs: list[int]) -> Any:
         """A function returning the values of ``refs`` (one FMI call, buffers reused)."""

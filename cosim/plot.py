@@ -98,33 +98,11 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
             label = f"{m.column} [{unit}]" if unit else m.column
             values = [(r, r[m.column]) for r in ok if isinstance(r.get(m.column), (int, float))]
             if kind == "line":
-                pairs = sorted((r[factors[0]], v) for r, v in values)
-                ax.plot([p[0] for p in pairs], [p[1] for p in pairs], "o-")
-                ax.set_xlabel(factors[0])
-                ax.set_ylabel(label)
+                _line_panel(ax, factors[0], label, values)
             elif kind == "map":
-                xs = list(dict.fromkeys(study.factors[0].values))
-                ys = list(dict.fromkeys(study.factors[1].values))
-                grid = np.full((len(ys), len(xs)), np.nan)
-                for r, v in values:
-                    grid[ys.index(r[factors[1]]), xs.index(r[factors[0]])] = v
-                image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
-                ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
-                ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
-                ax.set_xlabel(factors[0])
-                ax.set_ylabel(factors[1])
-                fig.colorbar(image, ax=ax, label=label)
+                _map_panel(fig, ax, study.factors, label, values)
             else:
-                x = np.array([v for _, v in values], dtype=float)
-                x = x[np.isfinite(x)]
-                if len(x):
-                    ax.hist(x, bins=min(30, max(5, len(x) // 3)))
-                    for q, style in ((50, "--"), (99, ":")):
-                        ax.axvline(np.percentile(x, q), color="k", linestyle=style,
-                                   label=f"p{q} = {np.percentile(x, q):.4g}")
-                    ax.legend(fontsize="small")
-                ax.set_xlabel(label)
-                ax.set_ylabel("runs")
+                _histogram_panel(ax, label, values)
             ax.set_title(m.column, fontsize="medium")
             if kind != "map":
                 ax.grid(True, alpha=0.3)
@@ -141,3 +119,40 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
         plt.close(fig)
         tmp.unlink(missing_ok=True)
     return path
+
+
+def _line_panel(ax: Any, factor: str, label: str, values: list) -> None:
+    """A metric over the one factor of a grid."""
+    pairs = sorted((r[factor], v) for r, v in values)
+    ax.plot([p[0] for p in pairs], [p[1] for p in pairs], "o-")
+    ax.set_xlabel(factor)
+    ax.set_ylabel(label)
+
+
+def _map_panel(fig: Any, ax: Any, factors: Any, label: str, values: list) -> None:
+    """A metric as a heat map over the two factors of a grid."""
+    xs = list(dict.fromkeys(factors[0].values))
+    ys = list(dict.fromkeys(factors[1].values))
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for r, v in values:
+        grid[ys.index(r[factors[1].variable]), xs.index(r[factors[0].variable])] = v
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+    ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
+    ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
+    ax.set_xlabel(factors[0].variable)
+    ax.set_ylabel(factors[1].variable)
+    fig.colorbar(image, ax=ax, label=label)
+
+
+def _histogram_panel(ax: Any, label: str, values: list) -> None:
+    """A sampled design's metric: histogram with median and 99th percentile."""
+    x = np.array([v for _, v in values], dtype=float)
+    x = x[np.isfinite(x)]
+    if len(x):
+        ax.hist(x, bins=min(30, max(5, len(x) // 3)))
+        for q, style in ((50, "--"), (99, ":")):
+            ax.axvline(np.percentile(x, q), color="k", linestyle=style,
+                       label=f"p{q} = {np.percentile(x, q):.4g}")
+        ax.legend(fontsize="small")
+    ax.set_xlabel(label)
+    ax.set_ylabel("runs")

@@ -13,7 +13,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -90,12 +90,21 @@ def _near_joint(x: np.ndarray, within: float = 0.02) -> np.ndarray:
 
 
 def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
-    """All metrics of one magnet model's runs."""
+    """All metrics of one magnet model's runs, experiment by experiment."""
     out: list[Metric] = []
 
     def add(name: str, unit: str, paper: str, band: tuple[float, float], value: float) -> None:
         out.append(Metric(name, unit, paper, band, float(value), model))
+    for experiment in (_steps, _liftoff, _feed, _cruise, _suitcase):
+        experiment(results, add)
+    return out
 
+
+Add = Callable[[str, str, str, tuple[float, float], float], None]
+
+
+def _steps(results: dict[str, RunResult], add: Add) -> None:
+    """The z and torsion steps (VI.A, Fig. 7)."""
     r = results["z-step"]
     add("z step: first reaches 1 mm after", "s", "about 0.1 s", (0.05, 0.15),
         metric.time_to_reach(r, variable="plant.z", start=0.2, target=1e-3))
@@ -109,6 +118,9 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     change = np.abs(_gaps(r)[-1] - _gaps(r)[0]).mean()
     add("delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42), 1e3 * change)
 
+
+def _liftoff(results: dict[str, RunResult], add: Add) -> None:
+    """Lift-off from the skids (VI.A)."""
     r = results["liftoff"]
     t, g = r.column("time"), _gaps(r)
     settled = np.all(np.abs(g - 3e-3) < 5e-5, axis=1)
@@ -119,6 +131,9 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("lift-off: smallest gap after lev_on", "mm", "no rail contact", (1.0, math.inf),
         1e3 * metric.min_gap(r, start=0.1))
 
+
+def _feed(results: dict[str, RunResult], add: Add) -> None:
+    """The 2 m move with rail joints (VI.A, Fig. 8; VI.B, Fig. 9)."""
     r = results["feed-2m"]
     x = r.column("plant.x")
     target = r.column("controller.x_target")[-1]
@@ -144,6 +159,9 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("levitation power: peak during the move", "W", "> 100 W, above the average",
         (average, math.inf), p[moving].max())
 
+
+def _cruise(results: dict[str, RunResult], add: Add) -> None:
+    """The 10 m/s cruise: thrust and losses (VI.B)."""
     r = results["cruise-10"]
     hold = dict(zip(("start", "stop"), HOLD))
     add("10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s", (9.8, 10.2),
@@ -158,6 +176,9 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("10 m/s cruise: total power", "W", "approx. 800 W", (700.0, 900.0),
         metric.mean(r, variable="plant.P_total", **hold))
 
+
+def _suitcase(results: dict[str, RunResult], add: Add) -> None:
+    """A 20 kg suitcase placed off-centre, then zero-power mode (VI.A, VI.B)."""
     r = results["suitcase"]
     add("suitcase: samples in rail or skid contact", "1", "stable under load", (0, 0),
         metric.contact_samples(r))
@@ -172,7 +193,6 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     add("suitcase, zero-power mode: largest mean coil current", "A",
         "coil current kept near zero at any load", (0.0, 0.05),
         metric.coil_current_mean(r, start=5.0))
-    return out
 
 
 NOTES = """
@@ -306,7 +326,7 @@ def figure_liftoff_suitcase(results: dict[str, RunResult], path: Path) -> None:
     _save(fig, path)
 
 
-def _save(fig: object, path: Path) -> None:
+def _save(fig: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig.tight_layout()

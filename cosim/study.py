@@ -220,15 +220,23 @@ def _factor(where: str, variable: str, spec: Any, design: str) -> Factor:
     if not isinstance(spec, dict):
         raise StudyError(f"{where}: expected a list, a range or a distribution, got {spec!r}")
     if "range" in spec:
-        if design != "grid":
-            raise StudyError(f"{where}: a range belongs to a grid design; in a {design} "
-                             f"design use distribution = \"uniform\"")
-        ends, num = spec["range"], spec.get("num")
-        if (not isinstance(ends, list) or len(ends) != 2 or isinstance(num, bool)
-                or not isinstance(num, int) or num < 2):
-            raise StudyError(f"{where}: range needs two ends and num >= 2, got {spec!r}")
-        low, high = (_number(f"{where}.range", e) for e in ends)
-        return Factor(variable, tuple(float(v) for v in np.linspace(low, high, num)))
+        return _range_factor(where, variable, spec, design)
+    return _distribution_factor(where, variable, spec, design)
+
+
+def _range_factor(where: str, variable: str, spec: dict, design: str) -> Factor:
+    if design != "grid":
+        raise StudyError(f"{where}: a range belongs to a grid design; in a {design} "
+                         f"design use distribution = \"uniform\"")
+    ends, num = spec["range"], spec.get("num")
+    if (not isinstance(ends, list) or len(ends) != 2 or isinstance(num, bool)
+            or not isinstance(num, int) or num < 2):
+        raise StudyError(f"{where}: range needs two ends and num >= 2, got {spec!r}")
+    low, high = (_number(f"{where}.range", e) for e in ends)
+    return Factor(variable, tuple(float(v) for v in np.linspace(low, high, num)))
+
+
+def _distribution_factor(where: str, variable: str, spec: dict, design: str) -> Factor:
     name = spec.get("distribution")
     if name not in DISTRIBUTIONS:
         raise StudyError(f"{where}: distribution must be one of {', '.join(DISTRIBUTIONS)}, "
@@ -250,33 +258,21 @@ def _factor(where: str, variable: str, spec: Any, design: str) -> Factor:
     return Factor(variable, (), name, arguments)
 
 
+KNOWN_KEYS = {"description", "scenario", "stop_time", "step", "design", "samples", "seed",
+              "parameters", "factors", "metrics"}
+RESERVED_COLUMNS = {"run_id", "index", "status", "message", "wall_seconds"}
+
+
 def load_study(name_or_path: str | Path, folder: Path = STUDIES,
                scenarios: Path = SCENARIOS) -> Study:
     """A study by name (a file in ``folder``) or by path."""
     path, data = read_toml(name_or_path, folder, "study", StudyError)
     where = path.name
-    known = {"description", "scenario", "stop_time", "step", "design", "samples", "seed", "parameters",
-             "factors", "metrics"}
-    unknown = sorted(set(data) - known)
+    unknown = sorted(set(data) - KNOWN_KEYS)
     if unknown:
         raise StudyError(f"{where}: unknown key(s) {', '.join(unknown)}")
-    if "scenario" not in data:
-        raise StudyError(f"{where}: missing scenario")
-    base = str(data["scenario"])
-    try:
-        scenario = load_scenario(path.parent / base if base.endswith(".toml") else base,
-                                 scenarios)
-    except ScenarioError as error:
-        raise StudyError(f"{where}: scenario: {error}") from None
-    design = data.get("design", "grid")
-    if design not in DESIGNS:
-        raise StudyError(f"{where}: design must be one of {', '.join(DESIGNS)}, got {design!r}")
-    samples, seed = data.get("samples", 0), data.get("seed", 0)
-    if design != "grid":
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            raise StudyError(f"{where}: a {design} design needs samples >= 1, got {samples!r}")
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise StudyError(f"{where}: seed must be an integer >= 0, got {seed!r}")
+    scenario = _study_scenario(where, path, data, scenarios)
+    design, samples, seed = _design(where, data)
     factors = data.get("factors", {})
     if not isinstance(factors, dict) or not factors:
         raise StudyError(f"{where}: needs at least one factor in [factors]")
@@ -287,7 +283,44 @@ def load_study(name_or_path: str | Path, folder: Path = STUDIES,
         raise StudyError(f"{where}: factor(s) {', '.join(sorted(tabulated))} are tabulated "
                          f"inputs of scenario {scenario.name}; the table would replace the "
                          f"factor's value at t0")
-    metrics = data.get("metrics", {})
+    specs = _metric_specs(where, data.get("metrics", {}), set(factors))
+    stop, step = data.get("stop_time"), data.get("step")
+    for key, value in (("stop_time", stop), ("step", step)):
+        if value is not None and _number(f"{where}: {key}", value) <= 0:
+            raise StudyError(f"{where}: {key} must be > 0, got {value!r}")
+    return Study(
+        name=path.stem, path=path, description=str(data.get("description", "")),
+        scenario=scenario, design=design, factors=parsed, metrics=tuple(specs),
+        parameters=dict(data.get("parameters", {})), samples=samples if design != "grid" else 0,
+        seed=seed, stop_time=None if stop is None else float(stop),
+        step=None if step is None else float(step))
+
+
+def _study_scenario(where: str, path: Path, data: dict, scenarios: Path) -> Scenario:
+    if "scenario" not in data:
+        raise StudyError(f"{where}: missing scenario")
+    base = str(data["scenario"])
+    try:
+        return load_scenario(path.parent / base if base.endswith(".toml") else base, scenarios)
+    except ScenarioError as error:
+        raise StudyError(f"{where}: scenario: {error}") from None
+
+
+def _design(where: str, data: dict) -> tuple[str, int, int]:
+    """(design, samples, seed); samples and seed are checked for sampled designs."""
+    design = data.get("design", "grid")
+    if design not in DESIGNS:
+        raise StudyError(f"{where}: design must be one of {', '.join(DESIGNS)}, got {design!r}")
+    samples, seed = data.get("samples", 0), data.get("seed", 0)
+    if design != "grid":
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise StudyError(f"{where}: a {design} design needs samples >= 1, got {samples!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise StudyError(f"{where}: seed must be an integer >= 0, got {seed!r}")
+    return design, samples, seed
+
+
+def _metric_specs(where: str, metrics: Any, factors: set[str]) -> list[MetricSpec]:
     if not isinstance(metrics, dict) or not metrics:
         raise StudyError(f"{where}: needs at least one metric in [metrics]")
     specs = []
@@ -300,17 +333,7 @@ def load_study(name_or_path: str | Path, folder: Path = STUDIES,
         except MetricError as error:
             raise StudyError(f"{where}: metric {column}: {error}") from None
         specs.append(MetricSpec(column, spec["metric"], options))
-    reserved = {"run_id", "index", "status", "message", "wall_seconds"}
-    clash = sorted((reserved | set(factors)) & set(metrics))
+    clash = sorted((RESERVED_COLUMNS | factors) & set(metrics))
     if clash:
         raise StudyError(f"{where}: metric column name(s) {', '.join(clash)} are taken")
-    stop, step = data.get("stop_time"), data.get("step")
-    for key, value in (("stop_time", stop), ("step", step)):
-        if value is not None and _number(f"{where}: {key}", value) <= 0:
-            raise StudyError(f"{where}: {key} must be > 0, got {value!r}")
-    return Study(
-        name=path.stem, path=path, description=str(data.get("description", "")),
-        scenario=scenario, design=design, factors=parsed, metrics=tuple(specs),
-        parameters=dict(data.get("parameters", {})), samples=samples if design != "grid" else 0,
-        seed=seed, stop_time=None if stop is None else float(stop),
-        step=None if step is None else float(step))
+    return specs

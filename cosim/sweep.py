@@ -190,7 +190,7 @@ def execute(system: SystemSpec, study: Study, run: Run,
 def _execute_on_worker(plugin: str, study: Study, run: Run, keep_series: bool) -> Outcome:
     from distributed import get_worker
 
-    on_worker = get_worker().plugins[plugin]
+    on_worker: Any = get_worker().plugins[plugin]  # a SystemOnWorker
     with on_worker.lock:
         return execute(on_worker.system, study, run, on_worker.instances, keep_series)
 

@@ -68,55 +68,17 @@ class SystemSpec:
 def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
     """Read a system folder, `.ssd` file or `.ssp` archive."""
     path = Path(path)
-    scratch = None
-    if path.is_dir():
-        ssd, root = path / "SystemStructure.ssd", path
-    elif path.suffix == ".ssd":
-        ssd, root = path, path.parent
-    elif path.suffix == ".ssp":
-        if not path.is_file():
-            raise SystemFileError(f"no system archive at {path}")
-        scratch = tempfile.TemporaryDirectory(prefix="maglev-ssp-")
-        try:
-            with zipfile.ZipFile(path) as archive:
-                archive.extractall(scratch.name)
-        except zipfile.BadZipFile as error:
-            raise SystemFileError(f"{path} is not an SSP archive ({error})") from None
-        ssd, root = Path(scratch.name) / "SystemStructure.ssd", Path(scratch.name)
-    else:
-        raise SystemFileError(f"{path} is not a system folder, .ssd or .ssp file")
+    ssd, root, scratch = _locate(path)
     if not ssd.is_file():
         raise SystemFileError(f"no SystemStructure.ssd at {ssd}")
-    with tempfile.TemporaryDirectory() as tmp:
-        wrapped = Path(tmp) / "system.ssp"
-        with zipfile.ZipFile(wrapped, "w") as archive:
-            archive.write(ssd, "SystemStructure.ssd")
-        try:
-            description = read_ssd(str(wrapped), validate=True)
-        except Exception as error:  # lxml or schema errors: one line is enough
-            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-            raise SystemFileError(f"{ssd} is not a valid SSP 1.0 system file: {first}") from None
+    description = _read_valid(ssd)
     system = description.system
-    components = []
-    for element in system.elements:
-        if element.source is None or not str(element.source).endswith(".fmu"):
-            raise SystemFileError(f"{ssd}: component {element.name!r} is not an FMU "
-                               f"(source {element.source!r}); only FMU components are supported")
-        parameters = {}
-        for binding in element.parameterBindings:
-            if binding.source:
-                raise SystemFileError(f"{ssd}: component {element.name!r} binds parameters from "
-                                   f"{binding.source!r}; only inline parameter values are supported")
-            for parameter_set in binding.parameterValues:
-                for p in parameter_set.parameters:
-                    parameters[p.name] = p.value
-        components.append(ComponentSpec(element.name, (root / element.source).resolve(),
-                                        parameters))
+    components = [_component(ssd, root, element) for element in system.elements]
     connections = []
     for c in system.connections:
         if not c.startElement or not c.endElement:
             raise SystemFileError(f"{ssd}: connection {c.startConnector} -> {c.endConnector} uses a "
-                               f"system connector; only component-to-component connections run")
+                                  f"system connector; only component-to-component connections run")
         connections.append(Connection(c.startElement, c.startConnector, c.endElement,
                                       c.endConnector))
     spec = SystemSpec(description.name or ssd.stem, path, components, connections, scratch)
@@ -127,8 +89,56 @@ def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
         for end in (connection.start_component, connection.end_component):
             if end not in names:
                 raise SystemFileError(f"{ssd}: connection {connection} names an unknown component "
-                                   f"{end!r}")
+                                      f"{end!r}")
     return spec
+
+
+def _locate(path: Path) -> tuple[Path, Path, Any]:
+    """(the .ssd file, the folder its sources are relative to, the scratch folder an
+    archive was unpacked into, kept alive with the system)."""
+    if path.is_dir():
+        return path / "SystemStructure.ssd", path, None
+    if path.suffix == ".ssd":
+        return path, path.parent, None
+    if path.suffix != ".ssp":
+        raise SystemFileError(f"{path} is not a system folder, .ssd or .ssp file")
+    if not path.is_file():
+        raise SystemFileError(f"no system archive at {path}")
+    scratch = tempfile.TemporaryDirectory(prefix="maglev-ssp-")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            archive.extractall(scratch.name)
+    except zipfile.BadZipFile as error:
+        raise SystemFileError(f"{path} is not an SSP archive ({error})") from None
+    return Path(scratch.name) / "SystemStructure.ssd", Path(scratch.name), scratch
+
+
+def _read_valid(ssd: Path) -> Any:
+    """fmpy's reading of the .ssd, validated against the SSP 1.0 schema."""
+    with tempfile.TemporaryDirectory() as tmp:
+        wrapped = Path(tmp) / "system.ssp"
+        with zipfile.ZipFile(wrapped, "w") as archive:
+            archive.write(ssd, "SystemStructure.ssd")
+        try:
+            return read_ssd(str(wrapped), validate=True)
+        except Exception as error:  # lxml or schema errors: one line is enough
+            first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise SystemFileError(f"{ssd} is not a valid SSP 1.0 system file: {first}") from None
+
+
+def _component(ssd: Path, root: Path, element: Any) -> ComponentSpec:
+    if element.source is None or not str(element.source).endswith(".fmu"):
+        raise SystemFileError(f"{ssd}: component {element.name!r} is not an FMU "
+                              f"(source {element.source!r}); only FMU components are supported")
+    parameters = {}
+    for binding in element.parameterBindings:
+        if binding.source:
+            raise SystemFileError(f"{ssd}: component {element.name!r} binds parameters from "
+                                  f"{binding.source!r}; only inline parameter values are supported")
+        for parameter_set in binding.parameterValues:
+            for p in parameter_set.parameters:
+                parameters[p.name] = p.value
+    return ComponentSpec(element.name, (root / element.source).resolve(), parameters)
 
 
 def check_connections(system: SystemSpec, components: dict[str, Component]) -> None:

@@ -69,17 +69,14 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
     """
     schedule = schedule or (lambda t: {})
     ctrl = Controller(controller_params)
-    ts = ctrl.params.Ts
-    h = ts if step is None else step
-    ratio = ts / h
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ValueError(f"controller sample time {ts} s is not a multiple of the step {h} s")
-    ratio = round(ratio)
+    h = ctrl.params.Ts if step is None else step
+    ratio = _steps_per_sample(ctrl.params.Ts, h)
     if algorithm not in ("gauss-seidel", "jacobi"):
         raise ValueError(f"algorithm must be 'gauss-seidel' or 'jacobi', got {algorithm!r}")
     plant = Plant(plant_params)
     external = schedule(0.0)
     y = plant.reset(initial, payload=payload(external))
+
     def sampled(out: PlantOutputs, t: float, ext: dict) -> ControllerInputs:
         inputs = controller_inputs(out, ext)
         if inject is not None:
@@ -88,22 +85,8 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
 
     u = ctrl.step(sampled(y, 0.0, external))
     n = int(math.floor(stop_time / h + 1e-9))
-    series: dict[str, list] = {name: [] for name in RECORDED + ("time", "contact", "fault",
-                                                                "x_target", "v_x_est")}
-    series.update({f"u_lev[{i}]": [] for i in range(1, 5)})
-
-    def record(t: float) -> None:
-        series["time"].append(t)
-        for name in RECORDED:
-            series[name].append(y[name])
-        series["contact"].append(y.contact)
-        series["fault"].append(u.fault)
-        series["x_target"].append(u.x_target)
-        series["v_x_est"].append(u.v_x_est)
-        for i in range(4):
-            series[f"u_lev[{i + 1}]"].append(u.u_lev[i])
-
-    record(0.0)
+    series = _Series()
+    series.add(0.0, y, u)
     for k in range(n):  # as the master: external inputs of t_k for the step from t_k
         t_next = (k + 1) * h
         held = plant_inputs(u, external)
@@ -117,5 +100,36 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
             if (k + 1) % ratio == 0:
                 u = ctrl.step(sampled(y, k * h, external))
         external = schedule(t_next)
-        record(t_next)
-    return {name: np.asarray(values) for name, values in series.items()}
+        series.add(t_next, y, u)
+    return series.arrays()
+
+
+def _steps_per_sample(ts: float, h: float) -> int:
+    ratio = ts / h
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(f"controller sample time {ts} s is not a multiple of the step {h} s")
+    return round(ratio)
+
+
+class _Series:
+    """The time series `run` returns, one point per communication step."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, list] = {name: [] for name in RECORDED + (
+            "time", "contact", "fault", "x_target", "v_x_est")}
+        self.values.update({f"u_lev[{i}]": [] for i in range(1, 5)})
+
+    def add(self, t: float, y: PlantOutputs, u: ControllerOutputs) -> None:
+        series = self.values
+        series["time"].append(t)
+        for name in RECORDED:
+            series[name].append(y[name])
+        series["contact"].append(y.contact)
+        series["fault"].append(u.fault)
+        series["x_target"].append(u.x_target)
+        series["v_x_est"].append(u.v_x_est)
+        for i in range(4):
+            series[f"u_lev[{i + 1}]"].append(u.u_lev[i])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: np.asarray(values) for name, values in self.values.items()}

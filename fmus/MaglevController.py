@@ -60,7 +60,8 @@ class MaglevController(TableSlave):
         if index:
             return lambda s=stem, i=int(index[:-1]) - 1: getattr(self.out, s)[i]
         if name in ESTIMATES:
-            return lambda i=ESTIMATES.index(name): self.out.estimates[i]
+            position = ESTIMATES.index(name)
+            return lambda: self.out.estimates[position]
         return lambda: getattr(self.out, name)
 
     def _take(self, out: ControllerOutputs) -> None:

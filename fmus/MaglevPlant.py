@@ -41,7 +41,8 @@ class MaglevPlant(TableSlave):
             return lambda i=REAL_OUTPUT_INDEX[name]: self.out.real[i]
         if name == "contact":
             return lambda: self.out.contact
-        return lambda i=int(name[len("sector["):-1]) - 1: self.out.sector[i]
+        position = int(name[len("sector["):-1]) - 1
+        return lambda: self.out.sector[position]
 
     def real_output_vector(self) -> np.ndarray:
         return self.out.real

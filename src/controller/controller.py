@@ -79,8 +79,8 @@ def measurements_plausible(d: np.ndarray, i: np.ndarray, low: float, high: float
                            edge_age: float) -> bool:
     """Every gap within [low, high], every current and the position within their limits,
     the edge age finite and not negative (NaN fails)?"""
-    return (((low <= d) & (d <= high)).all() and (np.abs(i) <= current_limit).all()
-            and abs(x) <= position_limit and 0.0 <= edge_age < math.inf)
+    return bool(((low <= d) & (d <= high)).all() and (np.abs(i) <= current_limit).all()
+                and abs(x) <= position_limit and 0.0 <= edge_age < math.inf)
 
 
 def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:

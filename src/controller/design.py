@@ -34,6 +34,7 @@ magnets carry the load alone). Steps:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -82,14 +83,14 @@ MEASURED = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])  # q and Theta
 
 def geometry_factors(p: ControllerParameters) -> np.ndarray:
     """Squared column norms c_j of J~_BA for (z alpha beta delta)."""
-    a, l = p.magnet_spacing_lateral, p.magnet_spacing_longitudinal
+    a, l = p.magnet_spacing_lateral, p.magnet_spacing_longitudinal  # noqa: E741 (the paper's a, l)
     return np.array([4.0, a * a, l * l, a * a / 4.0])
 
 
 def J_lev_BA(p: ControllerParameters) -> np.ndarray:
     """Gap deviations from (z alpha beta delta); the corner order of the plant (1..4 =
     front-left, front-right, rear-right, rear-left, z down)."""
-    a, l = p.magnet_spacing_lateral, p.magnet_spacing_longitudinal
+    a, l = p.magnet_spacing_lateral, p.magnet_spacing_longitudinal  # noqa: E741 (the paper's a, l)
     return np.array([[1.0, -a / 2, -l / 2, -a / 4],
                      [1.0, a / 2, -l / 2, a / 4],
                      [1.0, a / 2, l / 2, -a / 4],
@@ -123,7 +124,7 @@ def dof_models(p: ControllerParameters) -> list[DofModel]:
     return models
 
 
-def python_control():
+def python_control() -> Any:
     """python-control, imported when a design is computed (it takes ~2 s to import, and a
     stored design needs none of it: `store`)."""
     import control
@@ -305,7 +306,8 @@ def closed_loop_sampled(d: DofDesign, p: ControllerParameters) -> np.ndarray:
 
 def _poles(values: np.ndarray) -> str:
     """Poles as text, conjugate pairs once: '-12 +- 20.8j, -353'."""
-    out, seen = [], []
+    out: list[str] = []
+    seen: list[complex] = []
     for v in sorted(np.asarray(values, dtype=complex), key=lambda v: (abs(v), v.imag)):
         if any(np.isclose(v, np.conj(s)) for s in seen) and abs(v.imag) > 1e-9:
             continue

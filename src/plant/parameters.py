@@ -58,7 +58,8 @@ class PlantParameters:
 
     # --- two-body mechanics (front and rear half of the H-frame) ---
     body_mass: float = param(
-        50.0, "kg", "estimate: each half of a 100 kg vehicle (the zero-power point of 4 x ~250 N, see magnet_force_nominal)",
+        50.0, "kg", "estimate: each half of a 100 kg vehicle (the zero-power point of 4 x ~250 N, "
+                    "see magnet_force_nominal)",
         minimum=0.0, maximum=1e4)
     body_cog_distance: float = param(
         0.3, "m", "estimate: centre of gravity of each half midway between axle and centre",

@@ -56,7 +56,7 @@ def closed_loop_errors(model: str, speed: float, h: float, horizon: float = 0.2
         plant.step(inputs(k, plant.state), h)
         ours.append(plant.state.copy())
         held = inputs(k, state)
-        state = solve_ivp(lambda t, y: plant.rhs(t, y, held), (0.0, h), state, method="DOP853",
+        state = solve_ivp(lambda t, y, held=held: plant.rhs(t, y, held), (0.0, h), state, method="DOP853",
                           rtol=1e-10, atol=atol).y[:, -1]
         reference.append(state)
     ours_q, ref_q = np.array(ours)[:, :7], np.array(reference)[:, :7]

@@ -8,6 +8,8 @@ import pytest
 from controller import Controller, ControllerInputs, ControllerParameters
 from cosim.twin import run
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 
 def sample(**changes) -> ControllerInputs:
     inputs = ControllerInputs(prop_on=False)

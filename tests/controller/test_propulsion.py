@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from controller import Controller, ControllerInputs, ControllerParameters
+from controller import ControllerParameters
 from controller.propulsion import PropulsionControl
 from cosim.twin import run
 from plant import Plant, PlantInputs

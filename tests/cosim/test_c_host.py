@@ -11,12 +11,15 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import pytest
 from fmpy import read_model_description
 
 from cosim.master import simulate
 from cosim.scenario import load_scenario
 from cosim.system import PRODUCT_SYSTEM, load_system
 from tests.cosim.conftest import ROOT, write_scenario
+
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 SCENARIO = """
 description = "z step in C"

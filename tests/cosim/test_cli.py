@@ -14,6 +14,8 @@ import pytest
 from cosim.results import load_result
 from tests.cosim.conftest import interface_links, write_scenario
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 SHORT = """
 description = "short"
 stop_time = 0.1

@@ -19,6 +19,8 @@ from cosim.results import load_result
 from tests.cosim.conftest import ROOT, write_scenario
 from tests.cosim.test_cli import FAILING, SHORT, maglev
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 #: runs `maglev run ...` with a marker on stderr when the FMU work reaches a phase, so a
 #: test can send SIGINT in that phase rather than after a guessed delay
 DRIVER = """

@@ -8,9 +8,12 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import controller.compiled
 import plant.compiled
+
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 RUN = """
 import json, sys

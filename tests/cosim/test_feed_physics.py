@@ -15,6 +15,8 @@ from plant import PlantParameters
 from plant.losses import iron_drag
 from tests.cosim.conftest import ideal_drive_copper
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 RECORD = ["plant.x", "plant.v_x", "plant.P_cu_prop", "controller.x_target"]
 
 

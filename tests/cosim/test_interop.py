@@ -19,6 +19,8 @@ from cosim.scenario import load_scenario
 from cosim.system import load_system
 from tests.cosim.conftest import write_scenario
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 GAPS = [f"plant.d[{i}]" for i in range(1, 5)]
 
 

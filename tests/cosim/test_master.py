@@ -9,6 +9,8 @@ from cosim.system import load_system
 from cosim.twin import run
 from tests.cosim.conftest import write_scenario
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 STEP = """
 description = "short z step"
 stop_time = 0.3

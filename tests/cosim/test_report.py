@@ -12,6 +12,8 @@ from plant.losses import iron_drag
 from cosim.report import MODELS, make_report
 from tests.cosim.conftest import ideal_drive_copper
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 #: bands the model misses for physical reasons written in cosim/report.py NOTES
 MISSED = {"levitation power: average during the move", "10 m/s cruise: total power"}
 

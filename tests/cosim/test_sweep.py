@@ -25,6 +25,8 @@ from cosim.study import Study, load_study
 from cosim.sweep import read_table, sweep
 from cosim.system import load_system
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 ROOT = Path(__file__).resolve().parents[2]
 METRICS = """
 [metrics]

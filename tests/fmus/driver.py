@@ -172,7 +172,7 @@ def tamper(spec: dict) -> dict:
         except FmuError as error:
             if error.status != "error":
                 accepted.append(f"{name}: {error.status}")
-            c.dead = False  # a refused state is an fmi2Error that changes nothing
+            c.dead = ""  # a refused state is an fmi2Error that changes nothing
     rest = spec["steps"][10:]
     after, _ = run_steps(c, rest, spec["record"], t)
     c.set_state(c.deserialize_state(data))
@@ -194,7 +194,7 @@ def misuse(spec: dict) -> dict:
             statuses[name] = "ok"
         except FmuError as error:
             statuses[name] = error.status
-        c.dead = False
+        c.dead = ""
 
     run_steps(c, spec["steps"][:3], [])
     attempt("repeated communication point", lambda: c.do_step(2 * h, h))
@@ -223,8 +223,9 @@ def served(spec: dict) -> dict:
                  and hasattr(o, "shared_address")]
     for method in ("get_real", "get_integer", "get_boolean", "set_real", "set_integer",
                    "set_boolean"):
-        def counted(*args: Any, method: str = method, inner: Any = getattr(instance, method)
-                    ) -> int:
+        original = getattr(instance, method)
+
+        def counted(*args: Any, method: str = method, inner: Any = original) -> int:
             python_calls.append(method)
             return inner(*args)
         setattr(instance, method, counted)  # the binary calls the instance's attribute
@@ -237,7 +238,7 @@ def served(spec: dict) -> dict:
         except FmuError as error:
             answers[label] = error.status
         answers[label + ": answered by Python"] = python_calls[:]
-        c.dead = False  # a refused value is an fmi2Error that changes nothing
+        c.dead = ""  # a refused value is an fmi2Error that changes nothing
         answers[label + ": value after"] = c.get([name])[name]
 
     attempt("good", lambda: c.set({name: good}))

@@ -16,6 +16,8 @@ from cosim.twin import controller_inputs, plant_inputs
 from plant import Plant, PlantParameters
 from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
 SCALARS = ("x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on",

@@ -2,7 +2,11 @@
 (`make exits` runs 500 per FMU)."""
 from __future__ import annotations
 
+import pytest
+
 from tests.fmus.exits import run_exits
+
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 
 def test_processes_exit_cleanly_from_python_and_c_hosts(plant_fmu, controller_fmu) -> None:

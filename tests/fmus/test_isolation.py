@@ -9,6 +9,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 ROOT = Path(__file__).resolve().parents[2]
 
 HOST = """

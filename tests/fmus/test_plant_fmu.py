@@ -13,6 +13,8 @@ from plant import Plant, PlantInputs, PlantParameters
 from plant.interface import OUTPUTS
 from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
 

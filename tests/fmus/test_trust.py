@@ -8,6 +8,8 @@ import pytest
 
 from tests.fmus.conftest import drive
 
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 H = 1e-3
 
 

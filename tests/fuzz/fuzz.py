@@ -504,7 +504,7 @@ def _next_call(result: dict[str, Any], after: int, name: str) -> tuple | None:
 def status_problems(result: dict[str, Any]) -> list[tuple[str, str]]:
     """(a) Fatal, (d) Discard or Error without a log message, and a NULL instance."""
     problems = []
-    for i, name, status, nlogs, _ in _calls(result):
+    for _, name, status, nlogs, _ in _calls(result):
         if status == NO_INSTANCE:
             problems.append(("wrong_status", "fmi2Instantiate returned NULL"))
         elif status not in (OK, WARNING, DISCARD, ERROR):

@@ -11,6 +11,10 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
+import pytest
+
+pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
+
 HERE = Path(__file__).resolve().parent
 
 

@@ -1,10 +1,8 @@
 """The step integrator against closed forms and against solve_ivp on the plant's rhs."""
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
-from scipy.linalg import expm, solve_discrete_are
+from scipy.linalg import expm
 
-from plant import Payload, Plant, PlantInputs, PlantParameters
 from plant.integrator import ExponentialQuadrature
 from plant.reference import closed_loop_errors
 

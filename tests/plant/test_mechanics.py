@@ -64,10 +64,10 @@ def test_offcentre_payload_loads_the_magnets_as_statics_predicts() -> None:
     empty = plant.reset()
     loaded = plant.reset(payload=payload)
     delta_f = np.array([loaded[f"F_mag[{i}]"] - empty[f"F_mag[{i}]"] for i in range(1, 5)])
-    l, b = P.magnet_spacing_longitudinal, P.magnet_spacing_lateral
+    length, b = P.magnet_spacing_longitudinal, P.magnet_spacing_lateral
     sx = np.array([1, 1, -1, -1])
     sy = np.array([-1, 1, 1, -1])
-    weights = (0.5 + sx * payload.x / l) * (0.5 + sy * payload.y / b)
+    weights = (0.5 + sx * payload.x / length) * (0.5 + sy * payload.y / b)
     np.testing.assert_allclose(delta_f, payload.mass * P.gravity * weights, rtol=1e-9)
     assert delta_f.sum() == pytest.approx(payload.mass * P.gravity)
 

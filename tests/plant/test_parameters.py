@@ -16,7 +16,8 @@ def test_every_field_has_unit_and_source() -> None:
 
 def test_derived_magnet_constants_match_the_design_estimates() -> None:
     p = PlantParameters()
-    assert p.k_d == pytest.approx(-1.066e5, rel=1e-3)  # src/plant/README.md: k_d = -2 F0/(d0 + d_pm) = -1.07e5 N/m
+    # src/plant/README.md: k_d = -2 F0/(d0 + d_pm) = -1.07e5 N/m
+    assert p.k_d == pytest.approx(-1.066e5, rel=1e-3)
     assert p.pm_mmf == pytest.approx(2 * 245.25 / 0.16)
     assert 4 * p.magnet_force_nominal == pytest.approx(p.vehicle_mass * p.gravity)
     assert p.position_resolution == pytest.approx(0.01)
