@@ -46,6 +46,11 @@ lint: $(INSTALLED)
 	$(BIN)/ruff check src cosim fmus tests benchmarks
 	$(BIN)/mypy
 
+# rewrite the READMEs' generated blocks from the code (cosim/docs.py; the metrics table
+# runs the report's experiments, about a minute)
+docs: $(INSTALLED) fmus
+	$(BIN)/python -m cosim.docs
+
 # the hostile-host matrix: every Real input and parameter x nan/inf/-inf/+-1e300/-1 x
 # before/during initialization and stepping, each case in its own process (not in CI)
 fuzz: $(INSTALLED) fmus

@@ -354,15 +354,12 @@ def table(metrics: list[Metric]) -> str:
     return "\n".join(rows)
 
 
-def make_report(out: Path, quiet: bool = False,
-                runner: Callable[[str, str], RunResult] = run_experiment) -> int:
-    """Run the experiments, write the report; 0 if every run completed, else 1."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+def run_all(quiet: bool = True, runner: Callable[[str, str], RunResult] = run_experiment
+            ) -> tuple[dict[str, dict[str, RunResult]], list[str]]:
+    """Every experiment with both magnet models: the results by model and experiment, and
+    what did not complete."""
     from tqdm import tqdm
 
-    out.mkdir(parents=True, exist_ok=True)
     jobs = [(name, model) for model in MODELS for name in EXPERIMENTS]
     results: dict[str, dict[str, RunResult]] = {m: {} for m in MODELS}
     failed = []
@@ -371,6 +368,26 @@ def make_report(out: Path, quiet: bool = False,
         results[model][name] = r
         if not r.completed:
             failed.append(f"{name} ({model}): {r.message}")
+    return results, failed
+
+
+def run_metrics() -> list[Metric]:
+    """The metrics of every experiment (runs them all, about a minute)."""
+    results, failed = run_all()
+    if failed:
+        raise RuntimeError("experiments did not complete: " + "; ".join(failed))
+    return [m for model in MODELS for m in metrics_of(results[model], model)]
+
+
+def make_report(out: Path, quiet: bool = False,
+                runner: Callable[[str, str], RunResult] = run_experiment) -> int:
+    """Run the experiments, write the report; 0 if every run completed, else 1."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    out.mkdir(parents=True, exist_ok=True)
+    results, failed = run_all(quiet, runner)
     if failed:
         (out / "FAILED.txt").write_text("\n".join(failed) + "\n")
         print("\n".join(failed))

@@ -210,39 +210,20 @@ def warm(fmu: Path) -> float:
     return time.perf_counter() - started
 
 
-def variable_table(name: str) -> str:
-    """Markdown list of an FMU's inputs and outputs (the README's interface section);
-    the four corners of a quantity share a row."""
-    interface = COMPONENTS[name][2]
-    rows = [f"| {name} | causality | type | unit | description |", "|---|---|---|---|---|"]
-    for v in interface.INPUTS + interface.OUTPUTS:
-        stem, bracket, index = v.name.partition("[")
-        if bracket and index != "1]":
-            continue
-        shown = f"{stem}[1..4]" if bracket else v.name
-        text = v.description.split(", corner")[0]
-        rows.append(f"| `{shown}` | {v.causality} | {v.type} | {v.unit or '-'} | {text} |")
-    return "\n".join(rows)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=FMUS, help="output folder")
-    parser.add_argument("--doc", action="store_true", help="print the variable tables")
     parser.add_argument("--no-warm", action="store_true",
                         help="do not run the new FMUs once to compile their kernels")
     parser.add_argument("names", nargs="*", default=list(COMPONENTS), help="FMUs to build")
     args = parser.parse_args()
     for name in args.names:
-        if args.doc:
-            print(variable_table(name) + "\n")
+        built = build(name, args.out)
+        if args.no_warm:
+            print(f"built {built}")
         else:
-            built = build(name, args.out)
-            if args.no_warm:
-                print(f"built {built}")
-            else:
-                print(f"built {built} (first instance, compiling into the cache: "
-                      f"{warm(built):.1f} s)")
+            print(f"built {built} (first instance, compiling into the cache: "
+                  f"{warm(built):.1f} s)")
 
 
 if __name__ == "__main__":

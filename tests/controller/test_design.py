@@ -82,11 +82,3 @@ def test_sampled_loops_are_stable_with_estimator(ts: float, delay: int) -> None:
 def test_weights_that_split_a_complex_pair_are_refused() -> None:
     with pytest.raises(DesignError, match="do not split into 2 slow and 2 fast"):
         fine_adjust(np.array([-1.0, -50 + 10j, -50 - 10j, -900.0]), dominant_pair(10, 0.5), "x")
-
-
-def test_readme_gain_table_is_the_code_table() -> None:
-    from pathlib import Path
-
-    from controller.design import gain_table
-    readme = Path(__file__).parents[2] / "src" / "controller" / "README.md"
-    assert gain_table(ControllerParameters()) in readme.read_text()

@@ -76,11 +76,11 @@ def test_report_has_the_figures(report: dict) -> None:
 
 
 def test_readme_shows_the_current_table(report: dict) -> None:
-    from pathlib import Path
+    from cosim import docs
     page = (report["out"] / "README.md").read_text()
     table = page[page.index("| quantity |"):page.index("## Figures")].strip()
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    assert table in readme, "run `maglev report` and copy its table into README.md"
+    readme = (docs.ROOT / "README.md").read_text()
+    assert docs.block(readme, "report-metrics") == table, "run `make docs`"
 
 
 def test_z_overshoot_comes_from_the_design_not_the_unbalanced_mass() -> None:

@@ -136,17 +136,3 @@ def test_runs_in_libcosim_with_the_same_outputs(plant_fmu, tmp_path) -> None:
     np.testing.assert_allclose(np.array(theirs["rows"]), np.array(ours["rows"]), rtol=0,
                                atol=1e-15)
     assert np.ptp(np.array(ours["rows"])[:, 2]) > 0  # the drives moved it
-
-
-def test_readme_lists_the_interfaces() -> None:
-    import sys
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[2]
-    sys.path.insert(0, str(root / "fmus"))
-    try:
-        import build_fmu as build
-    finally:
-        sys.path.remove(str(root / "fmus"))
-    readme = (root / "README.md").read_text()
-    for name in ("MaglevPlant", "MaglevController"):
-        assert build.variable_table(name) in readme

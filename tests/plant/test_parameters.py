@@ -49,11 +49,3 @@ def test_replace_rejects_unknown_names() -> None:
 def test_record_is_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         PlantParameters().body_mass = 3.0  # type: ignore[misc]
-
-
-def test_readme_table_is_the_code_table() -> None:
-    from pathlib import Path
-
-    from plant.parameters import parameter_table
-    readme = Path(__file__).parents[2] / "src" / "plant" / "README.md"
-    assert parameter_table() in readme.read_text()
