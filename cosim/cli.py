@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 # only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
 # handled
-from .scenario import ALGORITHMS, Scenario, ScenarioError, list_scenarios, load_scenario
+from .errors import UsageError
+from .scenario import ALGORITHMS, Scenario, list_scenarios, load_scenario
 
 if TYPE_CHECKING:
     from .master import RunResult
@@ -41,7 +42,7 @@ EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a closed pipe
 RESULTS = Path("results")
 
 
-class BadInput(Exception):
+class BadInput(UsageError):
     """Reported as one line on stderr with exit code 2."""
 
 
@@ -348,13 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
-    from .master import ConfigurationError
-    from .study import StudyError
-    from .system import SystemFileError
-
     try:
         return args.func(args)
-    except (BadInput, ScenarioError, StudyError, SystemFileError, ConfigurationError) as error:
+    except UsageError as error:  # bad arguments, files, names or values: one line
         print(f"maglev: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
 

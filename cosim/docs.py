@@ -17,6 +17,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Callable
 
+from .errors import UsageError
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the generated blocks of each file (paths relative to the project root)
 GENERATED = {
@@ -27,7 +29,7 @@ GENERATED = {
 SLOW = ("report-metrics",)  # blocks that need simulation runs
 
 
-class DocsError(ValueError):
+class DocsError(UsageError):
     """A README lacks a block's markers, or has them more than once or out of order."""
 
 

@@ -20,6 +20,8 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy import calloc, free
 from fmpy.logging import addLoggerProxy
 
+from .errors import CosimError
+
 STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
 #: fmpy's native printf proxy keeps one Python logger per process, so all instances share
@@ -37,7 +39,7 @@ def _route(component: Any, instance: bytes, status: int, category: bytes,
 _LOGGER = fmi2CallbackLoggerTYPE(_route)
 
 
-class FmuError(RuntimeError):
+class FmuError(CosimError, RuntimeError):
     """An FMI call returned discard, error or fatal (or the FMU could not be loaded)."""
 
     def __init__(self, instance: str, function: str, status: str, time: float | None,

@@ -20,6 +20,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from .errors import UsageError
+
 GAPS = tuple(f"plant.d[{i}]" for i in range(1, 5))
 COIL_CURRENTS = tuple(f"plant.i_meas[{i}]" for i in range(1, 5))
 
@@ -77,7 +79,7 @@ def settling(time: np.ndarray, value: np.ndarray, start: float, target: float,
 
 
 # ----- run metrics -----
-class MetricError(ValueError):
+class MetricError(UsageError):
     """A metric is unknown, has bad options, or needs a variable the run did not record."""
 
 

@@ -19,13 +19,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .errors import UsageError
 from .interrupts import held_interrupts
 from .master import RunResult
 
 KINDS = ("csv", "json", "png")
 
 
-class ResultFolderError(ValueError):
+class ResultFolderError(UsageError):
     """Results cannot be written into the folder."""
 
 

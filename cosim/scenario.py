@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from .errors import UsageError
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -44,7 +46,7 @@ SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 ALGORITHMS = ("gauss-seidel", "jacobi")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UsageError):
     """A scenario is unknown or its file is malformed."""
 
 

@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import UsageError
 from .metrics import METRICS, MetricError, check_options
 from .scenario import (SCENARIOS, Scenario, ScenarioError, described, load_scenario,
                        read_toml)
@@ -59,7 +60,7 @@ DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                  "truncnorm": ("mean", "std", "low", "high")}
 
 
-class StudyError(ValueError):
+class StudyError(UsageError):
     """A study is unknown or its file is malformed."""
 
 

@@ -15,12 +15,13 @@ from typing import Any
 
 from fmpy.ssp.ssd import read_ssd
 
+from .errors import UsageError
 from .fmu import Component
 
 PRODUCT_SYSTEM = Path(__file__).resolve().parent / "system"
 
 
-class SystemFileError(ValueError):
+class SystemFileError(UsageError):
     """The system file is missing, malformed, or its connections do not fit the FMUs."""
 
 

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import UsageError
 from .scenario import Scenario
 from .system import SystemSpec
 
@@ -14,7 +15,7 @@ NUMERIC = ("Real", "Integer", "Boolean")
 CAST = {"Real": float, "Integer": int, "Boolean": bool}
 
 
-class ConfigurationError(ValueError):
+class ConfigurationError(UsageError):
     """The run cannot start: bad step, unknown variable, unparsable value, bad FMU."""
 
 

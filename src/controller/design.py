@@ -38,10 +38,11 @@ from typing import Any
 
 import numpy as np
 
+from .errors import ControllerError
 from .parameters import DOFS, ControllerParameters
 
 
-class DesignError(ValueError):
+class DesignError(ControllerError):
     """The design weights do not give the pole structure the fine adjustment needs."""
 
 

@@ -11,8 +11,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .errors import ControllerError
 
-class ControllerParameterError(ValueError):
+
+class ControllerParameterError(ControllerError):
     """A controller parameter is not finite or outside its range."""
 
 

@@ -16,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import PlantError
 from .losses import iron_drag_coefficient
 from .parameters import PlantParameters
 from .transforms import N_DOF, body_jacobian, corner_jacobians, point_jacobian, skew
 
 
-class PayloadError(ValueError):
+class PayloadError(PlantError):
     """A payload is not finite, negative or off the loading platform."""
 
 

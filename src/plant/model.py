@@ -19,6 +19,7 @@ import numpy as np
 from . import limits, losses
 from .compiled import kernel
 from .drives import DriveModel, drive_thrust, sector
+from .errors import PlantError
 from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature, corrected, node_states
 from .interface import INITIAL_CONDITIONS, REAL_OUTPUTS
 from .limits import contact_forces
@@ -47,11 +48,11 @@ REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
 REAL_OUTPUT_INDEX = {name: i for i, name in enumerate(REAL_OUTPUT_NAMES)}
 
 
-class InputError(ValueError):
+class InputError(PlantError):
     """A plant input or step size is not finite or out of range."""
 
 
-class StepRefused(ValueError):
+class StepRefused(PlantError):
     """A step the model cannot take within its work budget; the plant is unchanged."""
 
 

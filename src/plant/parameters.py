@@ -14,10 +14,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from .errors import PlantError
+
 GRAVITY = 9.81  # m/s^2, standard gravity
 
 
-class ParameterError(ValueError):
+class ParameterError(PlantError):
     """A plant parameter is missing, not finite or outside its physical range."""
 
 

@@ -1,0 +1,47 @@
+"""One error hierarchy per layer: every exception class the tools define derives from
+`cosim.errors.CosimError`, the plant's from `PlantError`, the controller's from
+`ControllerError`; input errors are ValueErrors."""
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+
+import pytest
+
+import controller
+import cosim
+import plant
+from controller.errors import ControllerError
+from cosim.errors import CosimError, UsageError
+from cosim.fmu import FmuError
+from plant.errors import PlantError
+
+
+def defined_exceptions(package: object) -> list[type]:
+    """Exception classes defined in the package's modules (not imported ones)."""
+    found = []
+    for info in pkgutil.iter_modules(package.__path__):  # type: ignore[attr-defined]
+        module = importlib.import_module(f"{package.__name__}.{info.name}")
+        for _, value in inspect.getmembers(module, inspect.isclass):
+            if issubclass(value, BaseException) and value.__module__ == module.__name__:
+                found.append(value)
+    return found
+
+
+@pytest.mark.parametrize("package, base", [(cosim, CosimError), (plant, PlantError),
+                                           (controller, ControllerError)])
+def test_every_error_a_package_defines_derives_from_its_base(package: object,
+                                                             base: type) -> None:
+    classes = defined_exceptions(package)
+    assert len(classes) >= 3
+    # the command line's Ctrl-C signal is flow control, not an error
+    strays = [c.__qualname__ for c in classes if not issubclass(c, base)
+              and c.__qualname__ != "Interrupted"]
+    assert strays == []
+
+
+def test_input_errors_are_value_errors_and_fmu_errors_runtime_errors() -> None:
+    assert issubclass(UsageError, ValueError) and issubclass(PlantError, ValueError)
+    assert issubclass(ControllerError, ValueError)
+    assert issubclass(FmuError, RuntimeError) and not issubclass(FmuError, UsageError)
