@@ -8,12 +8,14 @@ reference the FMUs are checked against and the cost floor of the models.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
+from controller import interface as controller_interface
 from plant import Payload, Plant, PlantInputs, PlantOutputs, PlantParameters
+from plant import interface as plant_interface
 from plant.model import REAL_OUTPUT_INDEX
 
 #: a schedule maps time (s) to the external inputs at that time: controller references
@@ -23,17 +25,42 @@ Schedule = Callable[[float], dict]
 RECORDED = ("z", "alpha", "beta", "delta", "x", "v_x", "d[1]", "d[2]", "d[3]", "d[4]",
             "d_meas[1]", "i_meas[1]", "i_meas[2]", "i_meas[3]", "i_meas[4]", "x_meas",
             "F_prop", "F_prop_avg", "P_lev", "P_cu_lev", "P_cu_prop", "P_fe_lev", "P_fe_prop", "P_total")
-CONTROL_FIELDS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on", "prop_on",
-                  "zero_power")
+
+
+def _quantities(variables: list) -> dict[str, int]:
+    """Quantity (name without [i]) -> number of variables, in table order."""
+    out: dict[str, int] = {}
+    for v in variables:
+        stem = v.name.partition("[")[0]
+        out[stem] = out.get(stem, 0) + 1
+    return out
+
+
+# the wiring of the product system, from the interface tables: an input is fed by the
+# other side's output of the same name (the system file connects exactly these)
+_PLANT_OUTPUTS = _quantities(plant_interface.REAL_OUTPUTS)
+_CONTROLLER_OUTPUTS = _quantities(controller_interface.OUTPUTS)
+#: controller inputs fed by the plant: (name, first index in the Real outputs, count)
+FROM_PLANT = tuple((stem, REAL_OUTPUT_INDEX[stem + ("[1]" if n > 1 else "")], n)
+                   for stem, n in _quantities(controller_interface.INPUTS).items()
+                   if stem in _PLANT_OUTPUTS)
+#: plant inputs fed by the controller
+FROM_CONTROLLER = tuple(stem for stem in _quantities(plant_interface.INPUTS)
+                        if stem in _CONTROLLER_OUTPUTS)
+#: the controller's other inputs (references and switches), set by the schedule
+CONTROL_FIELDS = tuple(stem for stem in _quantities(controller_interface.INPUTS)
+                       if stem not in _PLANT_OUTPUTS)
+#: the plant's other inputs (the payload), set by the schedule
+PAYLOAD_FIELDS = tuple(stem for stem in _quantities(plant_interface.INPUTS)
+                       if stem not in _CONTROLLER_OUTPUTS)
 
 
 def controller_inputs(out: PlantOutputs, external: dict) -> ControllerInputs:
     """Plant outputs and the schedule's references -> controller inputs."""
-    r, idx = out.real, REAL_OUTPUT_INDEX
-    inputs = ControllerInputs(d_meas=r[idx["d_meas[1]"]:idx["d_meas[1]"] + 4].copy(),
-                              i_meas=r[idx["i_meas[1]"]:idx["i_meas[1]"] + 4].copy(),
-                              x_meas=float(r[idx["x_meas"]]),
-                              x_edge_age=float(r[idx["x_edge_age"]]))
+    r = out.real
+    fed: dict[str, Any] = {stem: r[i:i + n].copy() if n > 1 else float(r[i])
+                           for stem, i, n in FROM_PLANT}
+    inputs = ControllerInputs(**fed)
     for name in CONTROL_FIELDS:
         if name in external:
             setattr(inputs, name, external[name])
@@ -48,9 +75,9 @@ def payload(external: dict) -> Payload:
 
 def plant_inputs(out: ControllerOutputs, external: dict) -> PlantInputs:
     """Controller outputs and the schedule's payload -> plant inputs."""
-    load = payload(external)
-    return PlantInputs(u_lev=out.u_lev, u_prop=out.u_prop, comm=out.comm,
-                       payload_mass=load.mass, payload_x=load.x, payload_y=load.y)
+    fed: dict[str, Any] = {stem: getattr(out, stem) for stem in FROM_CONTROLLER}
+    fed.update({stem: float(external.get(stem, 0.0)) for stem in PAYLOAD_FIELDS})
+    return PlantInputs(**fed)
 
 
 def run(stop_time: float, schedule: Schedule | None = None, *,

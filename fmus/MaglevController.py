@@ -77,11 +77,7 @@ class MaglevController(TableSlave):
         return bool(np.isfinite(self.real_outputs).all())
 
     def _inputs(self) -> ControllerInputs:
-        v = self.values
-        return ControllerInputs(
-            d_meas=np.array([v[n] for n in D_MEAS], dtype=float),
-            i_meas=np.array([v[n] for n in I_MEAS], dtype=float),
-            **{name: v[name] for name in SCALARS})
+        return self.input_record(ControllerInputs)
 
     def create(self) -> Controller:
         v = self.values

@@ -14,8 +14,6 @@ from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
-U_LEV, U_PROP, COMM = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("u_lev", "u_prop",
-                                                                            "comm"))
 #: the layout of Plant.snapshot, for an instance that has no model yet
 EMPTY_SNAPSHOT = {"state": np.zeros(N_STATE), "time": 0.0, "comm": np.zeros(4, dtype=np.int64),
                   "payload": np.zeros(3), "noise": np.zeros(10, dtype=np.int64),
@@ -51,12 +49,7 @@ class MaglevPlant(TableSlave):
         return bool(np.isfinite(self.out.real).all())
 
     def _inputs(self) -> PlantInputs:
-        v = self.values
-        return PlantInputs(u_lev=np.array([v[n] for n in U_LEV], dtype=float),
-                           u_prop=np.array([v[n] for n in U_PROP], dtype=float),
-                           comm=np.array([v[n] for n in COMM]),
-                           payload_mass=v["payload_mass"], payload_x=v["payload_x"],
-                           payload_y=v["payload_y"])
+        return self.input_record(PlantInputs)
 
     def create(self) -> Plant:
         v = {**self.values, **{name: names[self.values[name]] for name, names in CHOICES.items()}}

@@ -238,6 +238,13 @@ class TableSlave(Fmi2Slave):
         self.changed = True  # values changed since the model was built
         self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
         self.getters: dict[str, Callable[[], Any]] = {}
+        #: the inputs by quantity, in table order: (stem, names, array dtype or None)
+        groups: dict[str, list] = {}
+        for v in self.inputs:
+            groups.setdefault(v.name.partition("[")[0], []).append(v)
+        self.input_groups = [(stem, [v.name for v in vs], None if "[" not in vs[0].name
+                              else np.float64 if vs[0].type == "Real" else np.int64)
+                             for stem, vs in groups.items()]
         real_outputs = [v.name for v in self.outputs if v.type == "Real"]
         self.real_output_positions = (dict(zip(real_outputs, range(len(real_outputs))))
                                       if self.real_output_vector() is not None else {})
@@ -252,6 +259,13 @@ class TableSlave(Fmi2Slave):
                 v.name, causality=Fmi2Causality.output,
                 variability=_variability("output", v.type), description=v.description,
                 getter=self.getters[v.name]))
+
+    def input_record(self, record: Callable[..., Any]) -> Any:
+        """``record`` (the model's input dataclass, one field per input of the table: a
+        quantity with corners [1..4] as one array) filled from the values."""
+        v = self.values
+        return record(**{stem: np.array([v[n] for n in names], dtype) if dtype else v[names[0]]
+                         for stem, names, dtype in self.input_groups})
 
     def build(self) -> str:
         """Build the model from the values; '' or why the values are invalid."""
