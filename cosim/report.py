@@ -18,6 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from plant import PlantParameters
+from plant.transforms import corner_positions
 
 from .master import RunResult, simulate
 from . import metrics as metric
@@ -42,8 +43,6 @@ RECORD = {
 }
 LOSS_PARTS = ("P_periphery", "P_fe_lev", "P_fe_prop", "P_cu_prop", "P_electronics", "P_cu_lev")
 HOLD = (13.0, 16.0)  # s: the 10 m/s cruise window
-JOINTS = (0.25, 0.5)  # m: first rail joint, joint pitch (plant defaults)
-SENSORS = (0.6, -0.6)  # m: x of the front and rear gap sensors relative to the vehicle
 
 
 @dataclass
@@ -80,10 +79,12 @@ def _gaps(r: RunResult) -> np.ndarray:
 
 
 def _near_joint(x: np.ndarray, within: float = 0.02) -> np.ndarray:
-    """Some gap sensor is within `within` of a rail joint."""
-    first, pitch = JOINTS
+    """Some gap sensor is within `within` of a rail joint (the plant's default joints and
+    sensor positions, as in the experiments)."""
+    p = PlantParameters()
+    first, pitch = p.rail_joint_offset, p.rail_joint_pitch
     near = np.zeros(len(x), dtype=bool)
-    for offset in SENSORS:
+    for offset in np.unique(corner_positions(p)[:, 0]):  # x of the sensors on the vehicle
         phase = np.mod(x + offset - first, pitch)
         near |= np.minimum(phase, pitch - phase) < within
     return near
