@@ -177,6 +177,9 @@ class Shared:
     def __init__(self, slave: "TableSlave") -> None:
         self.layout = _SharedLayout()
         by_type: dict[str, dict[int, Spec]] = {t: {} for t in _Column.DTYPE}
+        # pythonfmu's Fmi2Slave.vars (value reference -> registered variable) is what its
+        # builder writes into the modelDescription; pythonfmu is pinned below 0.8 and
+        # tests/cosim/test_library_internals.py checks that the two agree
         for vr, var in slave.vars.items():
             if type(var).__name__ in by_type:
                 by_type[type(var).__name__][vr] = slave.table[var.name]
