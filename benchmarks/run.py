@@ -124,7 +124,7 @@ def fmpy_ssp(repeat: int) -> dict:
 
 
 def twin(repeat: int) -> dict:
-    from cosim.twin import run
+    from verification.twin import run
     stop = load_scenario(SCENARIO).stop_time
 
     def go() -> None:
@@ -153,7 +153,7 @@ def breakdown(stop: float = 4.0) -> dict:
 
 def plant_step_cost(repeat: int) -> dict:
     """Plant.step at dt = 1 ms in a levitating closed loop, microseconds per step."""
-    from cosim.twin import controller_inputs, plant_inputs
+    from verification.twin import controller_inputs, plant_inputs
     from controller import Controller
     from plant import Plant
 
@@ -175,7 +175,7 @@ def plant_step_cost(repeat: int) -> dict:
 
 
 def accuracy() -> dict:
-    from plant.reference import closed_loop_errors
+    from verification.reference import closed_loop_errors
     out = {}
     for model in ("linear", "nonlinear"):
         gap, x = closed_loop_errors(model, 10.0, 1e-3)

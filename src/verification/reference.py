@@ -6,9 +6,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm, solve_discrete_are
 
-from .model import Plant, PlantInputs
-from .mechanics import Payload
-from .parameters import PlantParameters
+from plant.model import Plant, PlantInputs
+from plant.mechanics import Payload
+from plant.parameters import PlantParameters
 
 
 def closed_loop_errors(model: str, speed: float, h: float, horizon: float = 0.2

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controller import Controller, ControllerInputs, ControllerParameters
-from cosim.twin import run
+from verification.twin import run
 
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 

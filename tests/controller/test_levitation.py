@@ -4,7 +4,7 @@ import pytest
 
 from controller import ControllerParameters
 from cosim.metrics import first_reach, first_within, overshoot
-from cosim.twin import run
+from verification.twin import run
 from plant import PlantParameters
 
 NO_FEED = {"prop_on": False}

@@ -6,7 +6,7 @@ import pytest
 
 from controller import ControllerParameters
 from controller.propulsion import PropulsionControl
-from cosim.twin import run
+from verification.twin import run
 from plant import Plant, PlantInputs
 
 

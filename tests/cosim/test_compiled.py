@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 RUN = """
 import json, sys
 import numpy as np
-from cosim.twin import run
+from verification.twin import run
 import controller.compiled, plant.compiled
 from plant import PlantParameters
 out = {"compiled": [plant.compiled.COMPILED, controller.compiled.COMPILED]}

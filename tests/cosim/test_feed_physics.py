@@ -10,7 +10,7 @@ from cosim import metrics
 from cosim.master import simulate
 from cosim.scenario import load_scenario
 from cosim.system import PRODUCT_SYSTEM, load_system
-from cosim.twin import run
+from verification.twin import run
 from plant import PlantParameters
 from plant.losses import iron_drag
 from tests.cosim.conftest import ideal_drive_copper

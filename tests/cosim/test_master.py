@@ -6,7 +6,7 @@ import pytest
 from cosim.master import ConfigurationError, simulate
 from cosim.scenario import load_scenario
 from cosim.system import load_system
-from cosim.twin import run
+from verification.twin import run
 from tests.cosim.conftest import write_scenario
 
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations

@@ -89,7 +89,7 @@ def test_z_overshoot_comes_from_the_design_not_the_unbalanced_mass() -> None:
     import math
 
     from cosim.metrics import overshoot
-    from cosim.twin import run
+    from verification.twin import run
     from plant import PlantParameters
 
     def z_overshoot(params: PlantParameters) -> float:

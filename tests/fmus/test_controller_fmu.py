@@ -12,7 +12,7 @@ import pytest
 
 from controller import Controller, ControllerInputs, ControllerParameters
 from controller.interface import OUTPUTS
-from cosim.twin import controller_inputs, plant_inputs
+from verification.twin import controller_inputs, plant_inputs
 from plant import Plant, PlantParameters
 from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller import Controller
-from cosim.twin import controller_inputs
+from verification.twin import controller_inputs
 from plant import Plant, PlantInputs, PlantParameters
 from plant.interface import OUTPUTS
 from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive

@@ -4,7 +4,7 @@ import pytest
 from scipy.linalg import expm
 
 from plant.integrator import ExponentialQuadrature
-from plant.reference import closed_loop_errors
+from verification.reference import closed_loop_errors
 
 
 def test_linear_part_is_exact_and_the_quadrature_converges() -> None:
