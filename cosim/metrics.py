@@ -205,6 +205,70 @@ def coil_current_mean(result: Columns, *, start: float = 0.0, stop: float = math
     return float(max(abs(_in(result, c, start, stop).mean()) for c in COIL_CURRENTS))
 
 
+def gap_change(result: Columns) -> float:
+    """Mean over the four gaps of |d(end) - d(start)|, m (a torsion step moves each
+    gap by a/4 per rad, paper eq. 13)."""
+    gaps = np.stack([_column(result, g) for g in GAPS], axis=1)
+    return float(np.abs(gaps[-1] - gaps[0]).mean())
+
+
+def gaps_settled_after(result: Columns, *, start: float, target: float,
+                       tolerance: float) -> float:
+    """Time after ``start`` from which every gap stays within ``tolerance`` of
+    ``target`` to the end of the run (inf if they are not all within at the end), s."""
+    time = _column(result, "time")
+    gaps = np.stack([_column(result, g) for g in GAPS], axis=1)
+    unsettled = np.flatnonzero(~np.all(np.abs(gaps - target) < tolerance, axis=1))
+    if not len(unsettled):
+        return 0.0
+    if unsettled[-1] + 1 >= len(time):
+        return math.inf
+    return float(time[unsettled[-1] + 1] - start)
+
+
+def _moving(result: Columns, speed: float) -> np.ndarray:
+    return np.abs(_column(result, "plant.v_x")) > speed
+
+
+def moving_mean(result: Columns, *, variable: str, speed: float = 0.05) -> float:
+    """Mean of ``variable`` over the samples where the vehicle moves faster than
+    ``speed`` (m/s)."""
+    return float(_column(result, variable)[_moving(result, speed)].mean())
+
+
+def moving_peak(result: Columns, *, variable: str, speed: float = 0.05) -> float:
+    """Largest ``variable`` over the samples where the vehicle moves faster than
+    ``speed`` (m/s)."""
+    return float(_column(result, variable)[_moving(result, speed)].max())
+
+
+def joint_peak_ratio(result: Columns, *, variable: str, first_joint: float,
+                     joint_pitch: float, sensors: tuple[float, ...] | list[float],
+                     within: float = 0.02, speed: float = 0.05) -> float:
+    """Largest |variable| while moving with some gap sensor within ``within`` (m) of a
+    rail joint, over the largest |variable| while moving elsewhere. The joints lie at
+    ``first_joint`` + k ``joint_pitch`` (m), the sensors at ``sensors`` (m, x relative
+    to the vehicle)."""
+    x = _column(result, "plant.x")
+    near = np.zeros(len(x), dtype=bool)
+    for offset in sensors:
+        phase = np.mod(x + offset - first_joint, joint_pitch)
+        near |= np.minimum(phase, joint_pitch - phase) < within
+    value, moving = np.abs(_column(result, variable)), _moving(result, speed)
+    return float(value[moving & near].max() / max(value[moving & ~near].max(), 1e-12))
+
+
+def corner_offset_peak(result: Columns, *, start: float, stop: float, lateral: float,
+                       longitudinal: float) -> float:
+    """Largest gap offset (m) one of z, alpha, beta, delta alone gives at a corner, over
+    the window: |z|, |alpha| a/2, |beta| l/2, |delta| a/4 (a, l the magnet spacings,
+    eq. 13)."""
+    scales = (("z", 1.0), ("alpha", lateral / 2), ("beta", longitudinal / 2),
+              ("delta", lateral / 4))
+    return max(peak_deviation(result, variable=f"plant.{dof}", start=start, stop=stop) * scale
+               for dof, scale in scales)
+
+
 @dataclass(frozen=True)
 class RunMetric:
     """A run metric by name: its function, its unit, which direction is worse, and the
@@ -242,6 +306,13 @@ METRICS: dict[str, RunMetric] = {
                                 ("plant.F_prop_avg", "plant.v_x")),
     "peak_coil_current": RunMetric(peak_coil_current, "A", "higher", COIL_CURRENTS),
     "coil_current_mean": RunMetric(coil_current_mean, "A", "higher", COIL_CURRENTS),
+    "gap_change": RunMetric(gap_change, "m", "higher", GAPS),
+    "gaps_settled_after": RunMetric(gaps_settled_after, "s", "higher", GAPS),
+    "moving_mean": RunMetric(moving_mean, "", "higher", ("plant.v_x",)),
+    "moving_peak": RunMetric(moving_peak, "", "higher", ("plant.v_x",)),
+    "joint_peak_ratio": RunMetric(joint_peak_ratio, "1", "higher", ("plant.x", "plant.v_x")),
+    "corner_offset_peak": RunMetric(corner_offset_peak, "m", "higher",
+                                    ("plant.z", "plant.alpha", "plant.beta", "plant.delta")),
 }
 
 

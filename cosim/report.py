@@ -74,22 +74,6 @@ def run_experiment(name: str, model: str) -> RunResult:
     return simulate(load_system(PRODUCT_SYSTEM), scenario, record=RECORD[name])
 
 
-def _gaps(r: RunResult) -> np.ndarray:
-    return np.stack([r.column(g) for g in GAPS], axis=1)
-
-
-def _near_joint(x: np.ndarray, within: float = 0.02) -> np.ndarray:
-    """Some gap sensor is within `within` of a rail joint (the plant's default joints and
-    sensor positions, as in the experiments)."""
-    p = PlantParameters()
-    first, pitch = p.rail_joint_offset, p.rail_joint_pitch
-    near = np.zeros(len(x), dtype=bool)
-    for offset in np.unique(corner_positions(p)[:, 0]):  # x of the sensors on the vehicle
-        phase = np.mod(x + offset - first, pitch)
-        near |= np.minimum(phase, pitch - phase) < within
-    return near
-
-
 def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     """All metrics of one magnet model's runs, experiment by experiment."""
     out: list[Metric] = []
@@ -116,19 +100,15 @@ def _steps(results: dict[str, RunResult], add: Add) -> None:
     add("delta step: within 2 % of 1 mrad after", "s", "about 0.5 s", (0.3, 0.8),
         metric.time_to_within(r, variable="plant.delta", start=0.2, target=1e-3,
                               tolerance=0.02e-3))
-    change = np.abs(_gaps(r)[-1] - _gaps(r)[0]).mean()
-    add("delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42), 1e3 * change)
+    add("delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42),
+        1e3 * metric.gap_change(r))
 
 
 def _liftoff(results: dict[str, RunResult], add: Add) -> None:
     """Lift-off from the skids (VI.A)."""
     r = results["liftoff"]
-    t, g = r.column("time"), _gaps(r)
-    settled = np.all(np.abs(g - 3e-3) < 5e-5, axis=1)
-    after = np.flatnonzero(~settled)
-    settle_time = t[after[-1] + 1] - 0.1 if len(after) and after[-1] + 1 < len(t) else math.inf
     add("lift-off: at 3 mm (+-0.05 mm) after lev_on", "s", "stable levitation reached",
-        (0.0, 1.0), settle_time)
+        (0.0, 1.0), metric.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=5e-5))
     add("lift-off: smallest gap after lev_on", "mm", "no rail contact", (1.0, math.inf),
         1e3 * metric.min_gap(r, start=0.1))
 
@@ -136,7 +116,6 @@ def _liftoff(results: dict[str, RunResult], add: Add) -> None:
 def _feed(results: dict[str, RunResult], add: Add) -> None:
     """The 2 m move with rail joints (VI.A, Fig. 8; VI.B, Fig. 9)."""
     r = results["feed-2m"]
-    x = r.column("plant.x")
     target = r.column("controller.x_target")[-1]
     add("2 m move: final position (mean of the last second) - nearest 6 cm rest position", "cm",
         "x follows as desired", (-1.0, 1.0), 100 * metric.final_position_error(r))
@@ -144,21 +123,19 @@ def _feed(results: dict[str, RunResult], add: Add) -> None:
         (1.98 - 1e-9, 1.98 + 1e-9), target)
     add("2 m move: peak deviation of z from z_ref", "mm", "deviations well inside the 3 mm gap",
         (0.0, 0.5), 1e3 * metric.peak_deviation(r, variable="plant.z"))
-    z = np.abs(r.column("plant.z"))
-    moving = np.abs(r.column("plant.v_x")) > 0.05
-    near = _near_joint(x)
-    ratio = z[moving & near].max() / max(z[moving & ~near].max(), 1e-12)
+    p = PlantParameters()  # the experiments run the plant's defaults
     add("2 m move: peak z deviation near rail joints / elsewhere", "1", "z deviations at rail joints",
-        (2.0, math.inf), ratio)
+        (2.0, math.inf), metric.joint_peak_ratio(
+            r, variable="plant.z", first_joint=p.rail_joint_offset, joint_pitch=p.rail_joint_pitch,
+            sensors=tuple(np.unique(corner_positions(p)[:, 0]))))
     add("2 m move: samples in rail or skid contact", "1", "operation not affected", (0, 0),
         metric.contact_samples(r))
-    p = r.column("plant.P_lev")
     add("levitation power at standstill", "W", "~30 W", (27.0, 33.0),
         metric.levitation_power_mean(r, stop=0.2))
-    average = p[moving].mean()
+    average = metric.moving_mean(r, variable="plant.P_lev")
     add("levitation power: average during the move", "W", "43 W", (35.0, 55.0), average)
     add("levitation power: peak during the move", "W", "> 100 W, above the average",
-        (average, math.inf), p[moving].max())
+        (average, math.inf), metric.moving_peak(r, variable="plant.P_lev"))
 
 
 def _cruise(results: dict[str, RunResult], add: Add) -> None:
@@ -183,9 +160,9 @@ def _suitcase(results: dict[str, RunResult], add: Add) -> None:
     r = results["suitcase"]
     add("suitcase: samples in rail or skid contact", "1", "stable under load", (0, 0),
         metric.contact_samples(r))
-    residual = max(metric.peak_deviation(r, variable=f"plant.{dof}", start=2.5, stop=3.0)
-                   * scale for dof, scale in (("z", 1.0), ("alpha", 0.8), ("beta", 0.6),
-                                              ("delta", 0.4)))
+    p = PlantParameters()
+    residual = metric.corner_offset_peak(r, start=2.5, stop=3.0, lateral=p.magnet_spacing_lateral,
+                                         longitudinal=p.magnet_spacing_longitudinal)
     add("suitcase: largest corner offset of z, alpha, beta, delta 2 s after loading", "mm",
         "DOFs back to their references", (0.0, 0.02), 1e3 * residual)
     add("suitcase: coil current while holding the gap (largest mean)", "A",

@@ -79,3 +79,56 @@ def test_every_metric_has_a_unit_and_a_direction() -> None:
     assert check_options("min_gap", {"start": 0.1}) is METRICS["min_gap"]
     with pytest.raises(MetricError, match="unknown metric 'x'"):
         check_options("x", {})
+
+
+def _gap_columns(gaps: np.ndarray) -> dict[str, np.ndarray]:
+    return {g: gaps[:, i] for i, g in enumerate(metrics.GAPS)}
+
+
+def test_gap_change_and_when_the_gaps_settle() -> None:
+    t = np.linspace(0.0, 1.0, 101)
+    # each gap approaches 3 mm as 3 mm + e^(-10 (t - 0.1)) 0.1 mm after 0.1 s, one 0.2 mm off
+    approach = 3e-3 + 1e-4 * np.exp(-10.0 * np.maximum(t - 0.1, 0.0))
+    gaps = np.stack([approach, approach, approach, approach + 2e-4 * (1 - t)], axis=1)
+    r = Fake(time=t, **_gap_columns(gaps))
+    assert metrics.gap_change(r) == pytest.approx(
+        (3 * abs(approach[-1] - approach[0]) + abs(gaps[-1, 3] - gaps[0, 3])) / 4)
+    # the first three are within 0.05 mm from 0.17 s on, the fourth (its decay plus
+    # 0.2 (1 - t) mm) from about 0.76 s on; sampled every 10 ms
+    settled = metrics.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=5e-5)
+    expected = next(tk for tk in t if np.all(np.abs(gaps[t >= tk] - 3e-3) < 5e-5)) - 0.1
+    assert settled == pytest.approx(expected) and 0.6 < settled < 0.75
+    assert metrics.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=1e-9) == math.inf
+    assert metrics.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=1.0) == 0.0
+
+
+def test_moving_means_and_peaks_leave_out_the_standstill() -> None:
+    v = np.array([0.0, 0.0, 1.0, 2.0, 1.0, 0.01])
+    p = np.array([30.0, 30.0, 40.0, 100.0, 50.0, 30.0])
+    r = Fake(**{"plant.v_x": v, "plant.P_lev": p})
+    assert metrics.moving_mean(r, variable="plant.P_lev") == pytest.approx(190.0 / 3)
+    assert metrics.moving_peak(r, variable="plant.P_lev") == 100.0
+
+
+def test_joint_peak_ratio_compares_near_joints_with_elsewhere() -> None:
+    x = np.linspace(0.0, 2.0, 2001)  # 1 mm per sample, moving at 1 m/s
+    # z peaks 0.3 mm where the front sensor (x + 0.6) passes the joints at 0.25 + k 0.5 m
+    # and 0.1 mm at x = 0.5 m, where no sensor is near a joint
+    phase = np.mod(x + 0.6 - 0.25, 0.5)
+    near_front = np.minimum(phase, 0.5 - phase) < 0.005
+    z = np.where(near_front, 3e-4, 0.0) + np.where(np.abs(x - 0.5) < 1e-4, 1e-4, 0.0)
+    r = Fake(**{"plant.x": x, "plant.v_x": np.ones_like(x), "plant.z": z})
+    ratio = metrics.joint_peak_ratio(r, variable="plant.z", first_joint=0.25, joint_pitch=0.5,
+                                     sensors=(0.6,))
+    assert ratio == pytest.approx(3.0)
+
+
+def test_corner_offset_peak_weighs_each_dof_by_its_lever() -> None:
+    t = np.linspace(0.0, 1.0, 11)
+    columns = {"time": t, "plant.z": np.full(11, 1e-6), "plant.alpha": np.full(11, 2e-6),
+               "plant.beta": np.full(11, -4e-6), "plant.delta": np.full(11, 1e-6)}
+    columns["plant.beta"][0] = -1.0  # outside the window
+    r = Fake(**columns)
+    # levers: alpha a/2 = 0.8 m, beta l/2 = 0.6 m, delta a/4 = 0.4 m
+    assert metrics.corner_offset_peak(r, start=0.05, stop=1.0, lateral=1.6,
+                                      longitudinal=1.2) == pytest.approx(2.4e-6)
