@@ -46,8 +46,8 @@ lint: $(INSTALLED)
 	$(BIN)/ruff check src cosim fmus tests benchmarks
 	$(BIN)/mypy
 
-# rewrite the READMEs' generated blocks from the code (cosim/docs.py; the metrics table
-# runs the report's experiments, about a minute)
+# rewrite the READMEs' generated blocks from the code (cosim/docs.py); the metrics table
+# comes from the report's experiments, which rewrite report/ too (about half a minute)
 docs: $(INSTALLED) fmus
 	$(BIN)/python -m cosim.docs
 

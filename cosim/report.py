@@ -13,7 +13,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from plant import PlantParameters
 from plant.transforms import corner_positions
 
 from .master import RunResult, simulate
+from . import figures
 from . import metrics as metric
 from .scenario import load_scenario
 from .system import PRODUCT_SYSTEM, load_system
@@ -41,7 +42,6 @@ RECORD = {
                   "plant.P_cu_prop", "plant.P_periphery", "plant.P_total", "plant.contact",
                   "plant.z"],
 }
-LOSS_PARTS = ("P_periphery", "P_fe_lev", "P_fe_prop", "P_cu_prop", "P_electronics", "P_cu_lev")
 HOLD = (13.0, 16.0)  # s: the 10 m/s cruise window
 
 
@@ -74,103 +74,97 @@ def run_experiment(name: str, model: str) -> RunResult:
     return simulate(load_system(PRODUCT_SYSTEM), scenario, record=RECORD[name])
 
 
+@dataclass(frozen=True)
+class Band:
+    """One quantity of the paper's experiments: the run it is measured on, its name and
+    unit, the paper's statement, the band it must lie in (an edge given as text is the
+    value of that other quantity) and how it is computed from the run."""
+
+    experiment: str
+    name: str
+    unit: str
+    paper: str
+    band: tuple[float | str, float | str]
+    value: Callable[[RunResult], float]
+
+
+P = PlantParameters()  # the experiments run the plant's defaults
+HOLD_WINDOW = {"start": HOLD[0], "stop": HOLD[1]}
+SENSOR_X = tuple(float(x) for x in np.unique(corner_positions(P)[:, 0]))  # m, on the vehicle
+
+#: every quantity of the report, in its order (VI.A, Figs. 7-8; VI.B, Fig. 9)
+BANDS: tuple[Band, ...] = (
+    Band("z-step", "z step: first reaches 1 mm after", "s", "about 0.1 s", (0.05, 0.15),
+         lambda r: metric.time_to_reach(r, variable="plant.z", start=0.2, target=1e-3)),
+    Band("z-step", "z step: overshoot", "%", "~15 %", (5.0, 25.0),
+         lambda r: 100 * metric.step_overshoot(r, variable="plant.z", start=0.2, target=1e-3)),
+    Band("delta-step", "delta step: within 2 % of 1 mrad after", "s", "about 0.5 s", (0.3, 0.8),
+         lambda r: metric.time_to_within(r, variable="plant.delta", start=0.2, target=1e-3,
+                                         tolerance=0.02e-3)),
+    Band("delta-step", "delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42),
+         lambda r: 1e3 * metric.gap_change(r)),
+    Band("liftoff", "lift-off: at 3 mm (+-0.05 mm) after lev_on", "s",
+         "stable levitation reached", (0.0, 1.0),
+         lambda r: metric.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=5e-5)),
+    Band("liftoff", "lift-off: smallest gap after lev_on", "mm", "no rail contact",
+         (1.0, math.inf), lambda r: 1e3 * metric.min_gap(r, start=0.1)),
+    Band("feed-2m", "2 m move: final position (mean of the last second) - nearest 6 cm rest "
+         "position", "cm", "x follows as desired", (-1.0, 1.0),
+         lambda r: 100 * metric.final_position_error(r)),
+    Band("feed-2m", "2 m move: target (nearest rest position to 2 m)", "m", "6 cm quantization",
+         (1.98 - 1e-9, 1.98 + 1e-9), lambda r: r.column("controller.x_target")[-1]),
+    Band("feed-2m", "2 m move: peak deviation of z from z_ref", "mm",
+         "deviations well inside the 3 mm gap", (0.0, 0.5),
+         lambda r: 1e3 * metric.peak_deviation(r, variable="plant.z")),
+    Band("feed-2m", "2 m move: peak z deviation near rail joints / elsewhere", "1",
+         "z deviations at rail joints", (2.0, math.inf),
+         lambda r: metric.joint_peak_ratio(r, variable="plant.z", first_joint=P.rail_joint_offset,
+                                           joint_pitch=P.rail_joint_pitch, sensors=SENSOR_X)),
+    Band("feed-2m", "2 m move: samples in rail or skid contact", "1", "operation not affected",
+         (0, 0), metric.contact_samples),
+    Band("feed-2m", "levitation power at standstill", "W", "~30 W", (27.0, 33.0),
+         lambda r: metric.levitation_power_mean(r, stop=0.2)),
+    Band("feed-2m", "levitation power: average during the move", "W", "43 W", (35.0, 55.0),
+         lambda r: metric.moving_mean(r, variable="plant.P_lev")),
+    Band("feed-2m", "levitation power: peak during the move", "W", "> 100 W, above the average",
+         ("levitation power: average during the move", math.inf),
+         lambda r: metric.moving_peak(r, variable="plant.P_lev")),
+    Band("cruise-10", "10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s",
+         (9.8, 10.2), lambda r: metric.mean(r, variable="plant.v_x", **HOLD_WINDOW)),
+    Band("cruise-10", "10 m/s cruise: thrust to hold the speed", "N", "50 N (eq. 24)",
+         (45.0, 55.0), lambda r: metric.holding_thrust(r, mass=P.vehicle_mass, **HOLD_WINDOW)),
+    Band("cruise-10", "10 m/s cruise: iron losses", "W", "200 + 300 W", (475.0, 525.0),
+         lambda r: (metric.mean(r, variable="plant.P_fe_lev", **HOLD_WINDOW)
+                    + metric.mean(r, variable="plant.P_fe_prop", **HOLD_WINDOW))),
+    Band("cruise-10", "10 m/s cruise: drive copper losses", "W", "~20 W", (10.0, 30.0),
+         lambda r: metric.drive_copper_loss(r, **HOLD_WINDOW)),
+    Band("cruise-10", "10 m/s cruise: total power", "W", "approx. 800 W", (700.0, 900.0),
+         lambda r: metric.mean(r, variable="plant.P_total", **HOLD_WINDOW)),
+    Band("suitcase", "suitcase: samples in rail or skid contact", "1", "stable under load",
+         (0, 0), metric.contact_samples),
+    Band("suitcase", "suitcase: largest corner offset of z, alpha, beta, delta 2 s after "
+         "loading", "mm", "DOFs back to their references", (0.0, 0.02),
+         lambda r: 1e3 * metric.corner_offset_peak(
+             r, start=2.5, stop=3.0, lateral=P.magnet_spacing_lateral,
+             longitudinal=P.magnet_spacing_longitudinal)),
+    Band("suitcase", "suitcase: coil current while holding the gap (largest mean)", "A",
+         "the coils carry the load", (0.5, math.inf),
+         lambda r: metric.coil_current_mean(r, start=2.5, stop=3.0)),
+    Band("suitcase", "suitcase, zero-power mode: largest mean coil current", "A",
+         "coil current kept near zero at any load", (0.0, 0.05),
+         lambda r: metric.coil_current_mean(r, start=5.0)),
+)
+
+
 def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
-    """All metrics of one magnet model's runs, experiment by experiment."""
-    out: list[Metric] = []
-
-    def add(name: str, unit: str, paper: str, band: tuple[float, float], value: float) -> None:
-        out.append(Metric(name, unit, paper, band, float(value), model))
-    for experiment in (_steps, _liftoff, _feed, _cruise, _suitcase):
-        experiment(results, add)
+    """Every quantity of `BANDS` on one magnet model's runs."""
+    values: dict[str, float] = {}
+    out = []
+    for b in BANDS:
+        values[b.name] = float(b.value(results[b.experiment]))
+        band = tuple(values[e] if isinstance(e, str) else e for e in b.band)
+        out.append(Metric(b.name, b.unit, b.paper, (band[0], band[1]), values[b.name], model))
     return out
-
-
-Add = Callable[[str, str, str, tuple[float, float], float], None]
-
-
-def _steps(results: dict[str, RunResult], add: Add) -> None:
-    """The z and torsion steps (VI.A, Fig. 7)."""
-    r = results["z-step"]
-    add("z step: first reaches 1 mm after", "s", "about 0.1 s", (0.05, 0.15),
-        metric.time_to_reach(r, variable="plant.z", start=0.2, target=1e-3))
-    add("z step: overshoot", "%", "~15 %", (5.0, 25.0),
-        100 * metric.step_overshoot(r, variable="plant.z", start=0.2, target=1e-3))
-
-    r = results["delta-step"]
-    add("delta step: within 2 % of 1 mrad after", "s", "about 0.5 s", (0.3, 0.8),
-        metric.time_to_within(r, variable="plant.delta", start=0.2, target=1e-3,
-                              tolerance=0.02e-3))
-    add("delta step: gap change per gap", "mm", "0.4 mm", (0.38, 0.42),
-        1e3 * metric.gap_change(r))
-
-
-def _liftoff(results: dict[str, RunResult], add: Add) -> None:
-    """Lift-off from the skids (VI.A)."""
-    r = results["liftoff"]
-    add("lift-off: at 3 mm (+-0.05 mm) after lev_on", "s", "stable levitation reached",
-        (0.0, 1.0), metric.gaps_settled_after(r, start=0.1, target=3e-3, tolerance=5e-5))
-    add("lift-off: smallest gap after lev_on", "mm", "no rail contact", (1.0, math.inf),
-        1e3 * metric.min_gap(r, start=0.1))
-
-
-def _feed(results: dict[str, RunResult], add: Add) -> None:
-    """The 2 m move with rail joints (VI.A, Fig. 8; VI.B, Fig. 9)."""
-    r = results["feed-2m"]
-    target = r.column("controller.x_target")[-1]
-    add("2 m move: final position (mean of the last second) - nearest 6 cm rest position", "cm",
-        "x follows as desired", (-1.0, 1.0), 100 * metric.final_position_error(r))
-    add("2 m move: target (nearest rest position to 2 m)", "m", "6 cm quantization",
-        (1.98 - 1e-9, 1.98 + 1e-9), target)
-    add("2 m move: peak deviation of z from z_ref", "mm", "deviations well inside the 3 mm gap",
-        (0.0, 0.5), 1e3 * metric.peak_deviation(r, variable="plant.z"))
-    p = PlantParameters()  # the experiments run the plant's defaults
-    add("2 m move: peak z deviation near rail joints / elsewhere", "1", "z deviations at rail joints",
-        (2.0, math.inf), metric.joint_peak_ratio(
-            r, variable="plant.z", first_joint=p.rail_joint_offset, joint_pitch=p.rail_joint_pitch,
-            sensors=tuple(np.unique(corner_positions(p)[:, 0]))))
-    add("2 m move: samples in rail or skid contact", "1", "operation not affected", (0, 0),
-        metric.contact_samples(r))
-    add("levitation power at standstill", "W", "~30 W", (27.0, 33.0),
-        metric.levitation_power_mean(r, stop=0.2))
-    average = metric.moving_mean(r, variable="plant.P_lev")
-    add("levitation power: average during the move", "W", "43 W", (35.0, 55.0), average)
-    add("levitation power: peak during the move", "W", "> 100 W, above the average",
-        (average, math.inf), metric.moving_peak(r, variable="plant.P_lev"))
-
-
-def _cruise(results: dict[str, RunResult], add: Add) -> None:
-    """The 10 m/s cruise: thrust and losses (VI.B)."""
-    r = results["cruise-10"]
-    hold = dict(zip(("start", "stop"), HOLD))
-    add("10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s", (9.8, 10.2),
-        metric.mean(r, variable="plant.v_x", **hold))
-    add("10 m/s cruise: thrust to hold the speed", "N", "50 N (eq. 24)", (45.0, 55.0),
-        metric.holding_thrust(r, mass=PlantParameters().vehicle_mass, **hold))
-    iron = (metric.mean(r, variable="plant.P_fe_lev", **hold)
-            + metric.mean(r, variable="plant.P_fe_prop", **hold))
-    add("10 m/s cruise: iron losses", "W", "200 + 300 W", (475.0, 525.0), iron)
-    add("10 m/s cruise: drive copper losses", "W", "~20 W", (10.0, 30.0),
-        metric.drive_copper_loss(r, **hold))
-    add("10 m/s cruise: total power", "W", "approx. 800 W", (700.0, 900.0),
-        metric.mean(r, variable="plant.P_total", **hold))
-
-
-def _suitcase(results: dict[str, RunResult], add: Add) -> None:
-    """A 20 kg suitcase placed off-centre, then zero-power mode (VI.A, VI.B)."""
-    r = results["suitcase"]
-    add("suitcase: samples in rail or skid contact", "1", "stable under load", (0, 0),
-        metric.contact_samples(r))
-    p = PlantParameters()
-    residual = metric.corner_offset_peak(r, start=2.5, stop=3.0, lateral=p.magnet_spacing_lateral,
-                                         longitudinal=p.magnet_spacing_longitudinal)
-    add("suitcase: largest corner offset of z, alpha, beta, delta 2 s after loading", "mm",
-        "DOFs back to their references", (0.0, 0.02), 1e3 * residual)
-    add("suitcase: coil current while holding the gap (largest mean)", "A",
-        "the coils carry the load", (0.5, math.inf),
-        metric.coil_current_mean(r, start=2.5, stop=3.0))
-    add("suitcase, zero-power mode: largest mean coil current", "A",
-        "coil current kept near zero at any load", (0.0, 0.05),
-        metric.coil_current_mean(r, start=5.0))
 
 
 NOTES = """
@@ -210,108 +204,6 @@ NOTES = """
 """
 
 
-def figure_steps(results: dict[str, dict[str, RunResult]], path: Path) -> None:
-    """Fig. 7 analogue: z and delta steps."""
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for model, style in zip(MODELS, ("-", "--")):
-        r = results[model]["z-step"]
-        axes[0].plot(r.column("time"), 1e3 * r.column("plant.z"), style, label=f"z ({model})")
-        r = results[model]["delta-step"]
-        axes[1].plot(r.column("time"), 1e3 * r.column("plant.delta"), style,
-                     label=f"delta ({model})")
-    axes[0].set_ylabel("z [mm]")
-    axes[1].set_ylabel("delta [mrad]")
-    for ax, title in zip(axes, ("z step 0 -> 1 mm at 0.2 s", "delta step 0 -> 1 mrad at 0.2 s")):
-        ax.set_xlabel("time [s]")
-        ax.set_title(title)
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-    _save(fig, path)
-
-
-def figure_move(r: RunResult, path_x: Path, path_power: Path) -> None:
-    """Fig. 8 (x and z during the 2 m move) and Fig. 9 (levitation power) analogues."""
-    import matplotlib.pyplot as plt
-
-    t = r.column("time")
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
-    axes[0].plot(t, r.column("plant.x"), label="x")
-    axes[0].plot(t, r.column("controller.x_target"), "--", label="target (6 cm grid)")
-    axes[0].set_ylabel("x [m]")
-    axes[1].plot(t, 1e3 * r.column("plant.z"), label="z (true)")
-    axes[1].plot(t, 1e3 * r.column("controller.z_est"), alpha=0.7, label="z estimated")
-    axes[1].set_ylabel("z [mm]")
-    axes[1].set_xlabel("time [s]")
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-    axes[0].set_title("2 m feed move: (a) feed x, (b) z with rail-joint sensor errors")
-    _save(fig, path_x)
-    fig, ax = plt.subplots(figsize=(9, 3.2))
-    p = r.column("plant.P_lev")
-    moving = np.abs(r.column("plant.v_x")) > 0.05
-    ax.plot(t, p, label="levitation input power")
-    ax.axhline(p[moving].mean(), color="k", linestyle="--", label="average while moving")
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("P_lev [W]")
-    ax.set_title("levitation power during the 2 m move (electronics + coils)")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    _save(fig, path_power)
-
-
-def figure_losses(r: RunResult, path: Path) -> None:
-    """Loss breakdown at 10 m/s next to the paper's figures."""
-    import matplotlib.pyplot as plt
-
-    values = [metric.mean(r, variable=f"plant.{n}", start=HOLD[0], stop=HOLD[1])
-              for n in LOSS_PARTS]
-    paper = [130.0, 200.0, 300.0, 20.0, 30.0, 13.0]
-    labels = ["periphery", "iron, magnets", "iron, drives", "copper, drives",
-              "lev. electronics", "copper, coils"]
-    fig, ax = plt.subplots(figsize=(8, 3.6))
-    x = np.arange(len(labels))
-    ax.bar(x - 0.2, values, 0.4, label=f"simulated (total {sum(values):.0f} W)")
-    ax.bar(x + 0.2, paper, 0.4, label="paper (total ~800 W)", alpha=0.7)
-    ax.set_xticks(x, labels, rotation=20)
-    ax.set_ylabel("W")
-    ax.set_title("power at 10 m/s")
-    ax.legend()
-    ax.grid(True, axis="y", alpha=0.3)
-    _save(fig, path)
-
-
-def figure_liftoff_suitcase(results: dict[str, RunResult], path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    r = results["liftoff"]
-    for g in GAPS:
-        axes[0].plot(r.column("time"), 1e3 * r.column(g), label=g.split(".")[1])
-    axes[0].set_title("lift-off from the skids (lev_on at 0.1 s)")
-    axes[0].set_ylabel("gap [mm]")
-    r = results["suitcase"]
-    for c in CURRENTS:
-        axes[1].plot(r.column("time"), r.column(c), label=c.split(".")[1])
-    axes[1].set_title("20 kg off-centre at 0.5 s, zero-power from 3 s")
-    axes[1].set_ylabel("coil current [A]")
-    for ax in axes:
-        ax.set_xlabel("time [s]")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    _save(fig, path)
-
-
-def _save(fig: Any, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def table(metrics: list[Metric]) -> str:
     """Markdown table: quantity, paper, band, linear and nonlinear values."""
     rows = ["| quantity | paper | band | linear magnets | nonlinear magnets |",
@@ -349,32 +241,22 @@ def run_all(quiet: bool = True, runner: Callable[[str, str], RunResult] = run_ex
     return results, failed
 
 
-def run_metrics() -> list[Metric]:
-    """The metrics of every experiment (runs them all, about a minute)."""
-    results, failed = run_all()
-    if failed:
-        raise RuntimeError("experiments did not complete: " + "; ".join(failed))
+def metrics_of_all(results: dict[str, dict[str, RunResult]]) -> list[Metric]:
     return [m for model in MODELS for m in metrics_of(results[model], model)]
 
 
-def make_report(out: Path, quiet: bool = False,
-                runner: Callable[[str, str], RunResult] = run_experiment) -> int:
-    """Run the experiments, write the report; 0 if every run completed, else 1."""
+def write_report(out: Path, results: dict[str, dict[str, RunResult]]) -> list[Metric]:
+    """Write the report of completed runs into ``out``: metrics.json, the figures and the
+    page; the metrics."""
     import matplotlib
 
     matplotlib.use("Agg")
-
     out.mkdir(parents=True, exist_ok=True)
-    results, failed = run_all(quiet, runner)
-    if failed:
-        (out / "FAILED.txt").write_text("\n".join(failed) + "\n")
-        print("\n".join(failed))
-        return 1
-    metrics = [m for model in MODELS for m in metrics_of(results[model], model)]
-    figure_steps(results, out / "fig7_steps.png")
-    figure_move(results["linear"]["feed-2m"], out / "fig8_feed.png", out / "fig9_power.png")
-    figure_losses(results["linear"]["cruise-10"], out / "losses_10ms.png")
-    figure_liftoff_suitcase(results["linear"], out / "liftoff_suitcase.png")
+    metrics = metrics_of_all(results)
+    figures.steps(results, out / "fig7_steps.png")
+    figures.move(results["linear"]["feed-2m"], out / "fig8_feed.png", out / "fig9_power.png")
+    figures.losses(results["linear"]["cruise-10"], HOLD, out / "losses_10ms.png")
+    figures.liftoff_suitcase(results["linear"], out / "liftoff_suitcase.png")
     (out / "metrics.json").write_text(json.dumps([m.as_dict() for m in metrics], indent=2))
     passed = sum(m.passed for m in metrics)
     page = f"""# The paper's experiments, reproduced by co-simulation
@@ -401,6 +283,19 @@ values lie within their bands.
 ## Where the model and the paper differ
 {NOTES}"""
     (out / "README.md").write_text(page)
+    return metrics
+
+
+def make_report(out: Path, quiet: bool = False,
+                runner: Callable[[str, str], RunResult] = run_experiment) -> int:
+    """Run the experiments, write the report; 0 if every run completed, else 1."""
+    out.mkdir(parents=True, exist_ok=True)
+    results, failed = run_all(quiet, runner)
+    if failed:
+        (out / "FAILED.txt").write_text("\n".join(failed) + "\n")
+        print("\n".join(failed))
+        return 1
+    write_report(out, results)
     if not quiet:
         print(f"report  {out / 'README.md'}\nmetrics {out / 'metrics.json'}")
     return 0
