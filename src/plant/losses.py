@@ -15,9 +15,6 @@ import numpy as np
 from .compiled import kernel
 from .parameters import PlantParameters
 
-LOSS_NAMES = ("P_cu_lev", "P_electronics", "P_fe_lev", "P_cu_prop", "P_fe_prop",
-              "P_periphery")
-
 
 def iron_drag_coefficient(reference_loss: float, reference_speed: float) -> float:
     """Viscous coefficient c of the iron-loss drag F = P_fe(v)/v = c v, N s/m."""
@@ -35,7 +32,8 @@ def loss_powers(coil_current: np.ndarray, drive_current: np.ndarray, speed: floa
                 coil_resistance: float, electronics_power: float, iron_loss_magnets_ref: float,
                 drive_phase_resistance: float, iron_loss_drives_ref: float,
                 periphery_power: float, iron_loss_ref_speed: float) -> np.ndarray:
-    """Losses in the order of LOSS_NAMES, W (`power_breakdown` with the numbers)."""
+    """Losses, W: levitation coil copper, electronics, magnet iron, drive copper, drive
+    iron, periphery (`power_breakdown` with the numbers)."""
     v2 = speed * speed / iron_loss_ref_speed ** 2
     return np.array([coil_resistance * np.dot(coil_current, coil_current), electronics_power,
                      iron_loss_magnets_ref * v2,
@@ -52,7 +50,7 @@ def loss_constants(p: PlantParameters) -> tuple[float, ...]:
 
 def power_breakdown(p: PlantParameters, coil_current: np.ndarray, drive_current: np.ndarray,
                     speed: float) -> tuple[float, ...]:
-    """Losses in the order of LOSS_NAMES, W.
+    """Losses in the order of `loss_powers`, W.
 
     Drive copper counts two conducting phases per drive (six-step commutation).
     """

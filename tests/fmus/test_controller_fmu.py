@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from controller import Controller, ControllerInputs, ControllerParameters
-from controller.interface import OUTPUTS
+from controller.interface import INPUTS, OUTPUTS
 from verification.twin import controller_inputs, plant_inputs
 from plant import Plant, PlantParameters
 from tests.fmus.conftest import assert_same_rows, assert_standard_clean, drive
@@ -20,8 +20,6 @@ pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 RECORD = [v.name for v in OUTPUTS]
 H = 1e-3
-SCALARS = ("x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "lev_on",
-           "prop_on", "zero_power")
 
 
 def test_validates_with_units_and_descriptions(controller_fmu) -> None:
@@ -29,11 +27,12 @@ def test_validates_with_units_and_descriptions(controller_fmu) -> None:
 
 
 def as_fmi(inputs: ControllerInputs) -> dict:
-    values = {name: getattr(inputs, name) for name in SCALARS}
-    values = {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in values.items()}
-    for i in range(4):
-        values[f"d_meas[{i + 1}]"] = float(inputs.d_meas[i])
-        values[f"i_meas[{i + 1}]"] = float(inputs.i_meas[i])
+    """The FMU's input values (by the interface table's names) of a controller's inputs."""
+    values = {}
+    for v in INPUTS:
+        stem, bracket, index = v.name.partition("[")
+        value = getattr(inputs, stem)[int(index[:-1]) - 1] if bracket else getattr(inputs, stem)
+        values[v.name] = bool(value) if v.type == "Boolean" else float(value)
     return values
 
 
