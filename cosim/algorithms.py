@@ -35,24 +35,38 @@ class Exchange:
         self.values: dict[str, dict[str, list]] = {c: {t: [] for t in NUMERIC}
                                                    for c in plan.order}
 
-        def hooked(comp: str, call: str, function: Callable) -> Callable:
-            for observer in observers:
-                function = observer.wrap(comp, call, function)
-            return function
-        self.readers = {c: [(t, hooked(c, "get", components[c].reader(t, refs)))
-                            for t, refs in plan.out_refs[c].items() if refs]
-                        for c in plan.order}
-        # between recorded points: only what the connections need (a prefix of the list)
-        self.link_readers = {c: [(t, hooked(c, "get", components[c].reader(
-            t, refs[:plan.linked[c][t]]))) for t, refs in plan.out_refs[c].items()
-            if plan.linked[c][t]] for c in plan.order}
-        self.steppers = {c: hooked(c, "doStep", components[c].stepper()) for c in plan.order}
+        self.observers = observers
+        #: per component and type: a reader of all outputs read, and one of those the
+        #: connections need (a prefix of the list, read between recorded points)
+        self.readers: dict[str, list] = {c: [] for c in plan.order}
+        self.link_readers: dict[str, list] = {c: [] for c in plan.order}
         #: per component, the types it has inputs of: (type, writer, links, tables, cast)
-        self.fed = {c: [(t, hooked(c, "set", components[c].writer(
-            t, [ref for ref, _, _ in plan.inputs[c][t]] + [ref for ref, _ in plan.tables[c][t]])),
-            [(src, i) for _, src, i in plan.inputs[c][t]],
-            [table for _, table in plan.tables[c][t]], CAST[t])
-            for t in NUMERIC if plan.inputs[c][t] or plan.tables[c][t]] for c in plan.order}
+        self.fed: dict[str, list] = {c: [] for c in plan.order}
+        for c in plan.order:
+            component = components[c]
+            for t, refs in plan.out_refs[c].items():
+                if refs:
+                    self.readers[c].append((t, self._hooked(c, "get", component.reader(t, refs))))
+                linked = plan.linked[c][t]
+                if linked:
+                    self.link_readers[c].append(
+                        (t, self._hooked(c, "get", component.reader(t, refs[:linked]))))
+            for t in NUMERIC:
+                links, tables = plan.inputs[c][t], plan.tables[c][t]
+                if links or tables:
+                    write = component.writer(t, [ref for ref, _, _ in links]
+                                             + [ref for ref, _ in tables])
+                    self.fed[c].append((t, self._hooked(c, "set", write),
+                                        [(src, i) for _, src, i in links],
+                                        [table for _, table in tables], CAST[t]))
+        self.steppers = {c: self._hooked(c, "doStep", components[c].stepper())
+                         for c in plan.order}
+
+    def _hooked(self, comp: str, call: str, function: Callable) -> Callable:
+        """``function`` as the observers wrap it."""
+        for observer in self.observers:
+            function = observer.wrap(comp, call, function)
+        return function
 
     def reader(self, comp: str, everything: bool = True) -> Callable[[], None]:
         """Read comp's outputs: all of them, or only those connections need."""
