@@ -205,10 +205,15 @@ def coil_current_mean(result: Columns, *, start: float = 0.0, stop: float = math
     return float(max(abs(_in(result, c, start, stop).mean()) for c in COIL_CURRENTS))
 
 
+def _gaps(result: Columns) -> np.ndarray:
+    """The four true air gaps, samples x corners, m."""
+    return np.stack([_column(result, g) for g in GAPS], axis=1)
+
+
 def gap_change(result: Columns) -> float:
     """Mean over the four gaps of |d(end) - d(start)|, m (a torsion step moves each
     gap by a/4 per rad, paper eq. 13)."""
-    gaps = np.stack([_column(result, g) for g in GAPS], axis=1)
+    gaps = _gaps(result)
     return float(np.abs(gaps[-1] - gaps[0]).mean())
 
 
@@ -217,7 +222,7 @@ def gaps_settled_after(result: Columns, *, start: float, target: float,
     """Time after ``start`` from which every gap stays within ``tolerance`` of
     ``target`` to the end of the run (inf if they are not all within at the end), s."""
     time = _column(result, "time")
-    gaps = np.stack([_column(result, g) for g in GAPS], axis=1)
+    gaps = _gaps(result)
     unsettled = np.flatnonzero(~np.all(np.abs(gaps - target) < tolerance, axis=1))
     if not len(unsettled):
         return 0.0

@@ -13,10 +13,7 @@ from controller import store
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
-D_MEAS, I_MEAS = ([f"{stem}[{i}]" for i in (1, 2, 3, 4)] for stem in ("d_meas", "i_meas"))
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
-SCALARS = ("z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref", "x_meas", "x_edge_age",
-           "lev_on", "prop_on", "zero_power")
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
 #: final 1e-13 s remainder), not a step: the controller holds its outputs
 REMAINDER = 1e-6
