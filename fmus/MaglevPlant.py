@@ -16,7 +16,7 @@ FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 #: the layout of Plant.snapshot, for an instance that has no model yet
 EMPTY_SNAPSHOT = {"state": np.zeros(N_STATE), "time": 0.0, "comm": np.zeros(4, dtype=np.int64),
-                  "payload": np.zeros(3), "noise": np.zeros(10, dtype=np.int64),
+                  "payload": np.zeros(3), "noise": np.zeros(11, dtype=np.int64),
                   "thrust_average": 0.0, "edge_age": 0.0,
                   "outputs": np.zeros(len(REAL_OUTPUT_INDEX)),
                   "sectors": np.zeros(4, dtype=np.int64), "contact": False,

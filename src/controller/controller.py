@@ -20,7 +20,7 @@ from . import store
 from .compiled import kernel
 from .levitation import LevitationControl
 from .parameters import ControllerParameters
-from .propulsion import PropulsionControl
+from .propulsion import NO_ADVANCE, PropulsionControl
 
 GAP_RANGE = (-1e-3, 20e-3)  # m: beyond this a gap reading is absurd (skids at 6 mm)
 CURRENT_LIMIT = 100.0  # A: absurd coil current reading
@@ -197,8 +197,38 @@ class Controller:
             problems.append(f"x_ref = {float(inputs.x_ref)} is not finite; the last valid one is kept")
 
         lev = self.levitation
-        lev.estimate(None if lev_problem else lev.measure(np.asarray(inputs.d_meas, dtype=float),
-                                                          np.asarray(inputs.i_meas, dtype=float)))
+        gaps, currents = np.asarray(d, dtype=float), np.asarray(i, dtype=float)
+        u_lev = (lev.running_sample(gaps, currents, self.references, bool(inputs.zero_power))
+                 if not lev_problem and inputs.lev_on and not self.landed else None)
+        if u_lev is not None:  # the usual sample, in one compiled call
+            self.bad_samples = 0
+        else:
+            u_lev = self._levitation_sample(inputs, gaps, currents, lev_problem, problems)
+
+        prop = self.propulsion
+        prop_on = bool(inputs.prop_on) and not self.landed
+        load = float(lev.x_hat[0, 3])
+        u_prop = (None if prop_problem else
+                  prop.running_sample(x_meas, edge_age, load, self.x_ref, prop_on))
+        comm = NO_ADVANCE
+        if u_prop is None:
+            prop.estimate(None if prop_problem else x_meas, edge_age, load)
+            if prop_problem:
+                problems.append(prop_problem + "; drives off")
+                u_prop, comm = np.zeros(4), np.zeros(4, dtype=np.int64)
+            else:
+                u_prop, comm = prop.step(self.x_ref, prop_on)
+        return ControllerOutputs(u_lev, u_prop, comm, lev.estimates, float(prop.x_hat[0]),
+                                 float(prop.x_hat[1]), prop.target, bool(problems),
+                                 "; ".join(problems))
+
+    def _levitation_sample(self, inputs: ControllerInputs, gaps: np.ndarray,
+                           currents: np.ndarray, lev_problem: str, problems: list[str]
+                           ) -> np.ndarray:
+        """A levitation sample in steps: a bad measurement, lift-off, a mode switch,
+        lev_on off, landing."""
+        lev = self.levitation
+        lev.estimate(None if lev_problem else lev.measure(gaps, currents))
         self.bad_samples = self.bad_samples + 1 if lev_problem else 0
         if not inputs.lev_on:
             self.landed = False
@@ -208,20 +238,8 @@ class Controller:
             problems.insert(0, lev_problem + ("; landing on the skids" if self.landed else
                                               "; bridged by the estimator"))
         if self.landed:
-            u_lev = lev.land()
             if not lev_problem:
                 problems.append("landed after a persistent sensor fault; switch lev_on off "
                                 "and on to lift off again")
-        else:
-            u_lev = lev.step(self.references, bool(inputs.lev_on), bool(inputs.zero_power))
-
-        prop = self.propulsion
-        prop.estimate(None if prop_problem else x_meas, edge_age, float(lev.x_hat[0, 3]))
-        if prop_problem:
-            problems.append(prop_problem + "; drives off")
-            u_prop, comm = np.zeros(4), np.zeros(4, dtype=np.int64)
-        else:
-            u_prop, comm = prop.step(self.x_ref, bool(inputs.prop_on) and not self.landed)
-        return ControllerOutputs(u_lev, u_prop, comm, lev.estimates, float(prop.x_hat[0]),
-                                 float(prop.x_hat[1]), prop.target, bool(problems),
-                                 "; ".join(problems))
+            return lev.land()
+        return lev.step(self.references, bool(inputs.lev_on), bool(inputs.zero_power))

@@ -74,6 +74,56 @@ def magnet_commands(jba: np.ndarray, u_dof: np.ndarray, limit: float
     return np.minimum(np.maximum(u_local, -limit), limit), np.abs(u_local).max() > limit
 
 
+#: the numbers `levitation_sample` needs: one record (a structured array of one element,
+#: which compiled code takes without unpacking fields); fields: name, shape
+LAW_FIELDS = (
+    ("jab", (4, 4)), ("jba", (4, 4)),  # eq. 17 and eq. 23
+    ("nominal_gap", ()), ("coil_turns", ()),
+    ("ad", (4, 4, 4)), ("bd", (4, 4)), ("m", (4, 4, 2)),  # the Kalman filters per DOF
+    ("kx_gap", (4, 3)), ("ki_gap", (4,)), ("ku_gap", (4,)),  # PI-state gains per mode
+    ("kx_zero_power", (4, 3)), ("ki_zero_power", (4,)), ("ku_zero_power", (4,)),
+    ("ramp_step", (4,)), ("voltage_limit", ()), ("ts", ()), ("delay", ()),
+)
+LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
+
+
+@kernel
+def levitation_sample(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_prev: np.ndarray,
+                      u_applied: np.ndarray, reference: np.ndarray, ramping: bool,
+                      gaps: np.ndarray, currents: np.ndarray, references: np.ndarray,
+                      gap_mode: bool, new_x_hat: np.ndarray, new_xi: np.ndarray,
+                      new_u_prev: np.ndarray, new_u_applied: np.ndarray,
+                      new_reference: np.ndarray, u_local: np.ndarray) -> bool:
+    """One sample of running levitation (started, lev_on, no mode switch) in one call:
+    steps 1-5 of the module docstring, the same functions `LevitationControl.estimate`
+    and `LevitationControl.step` call. The new state goes into ``new_*``, the magnets'
+    commands (V) into ``u_local``; returns whether the references still ramp."""
+    law = laws[0]
+    y = measured_dofs(law["jab"], gaps, currents, law["nominal_gap"], law["coil_turns"])
+    x = corrected(law["m"], predicted(law["ad"], law["bd"], x_hat, u_applied), y, MEASURED_T)
+    if ramping:
+        step = law["ramp_step"]
+        r = reference + np.minimum(np.maximum(references - reference, -step), step)
+        ramping = not (np.abs(r - references) <= 1e-12).all()  # np.allclose, atol only
+    else:
+        r = references.copy()
+    if gap_mode:
+        kx, ki, ku = law["kx_gap"], law["ki_gap"], law["ku_gap"]
+    else:
+        kx, ki, ku = law["kx_zero_power"], law["ki_zero_power"], law["ku_zero_power"]
+    u, saturated = magnet_commands(law["jba"], pi_state_command(kx, ki, ku, x, xi, u_prev),
+                                   law["voltage_limit"])  # eq. 23
+    if saturated:  # conditional integration
+        new_xi[:] = xi
+    else:
+        new_xi[:] = xi + law["ts"] * (r - x[:, 0] if gap_mode else -x[:, 2])
+    held = law["jab"] @ u  # as `LevitationControl._hold`
+    new_u_applied[:] = u_prev if law["delay"] else held
+    new_u_prev[:] = held
+    new_x_hat[:], new_reference[:], u_local[:] = x, r, u
+    return ramping
+
+
 class _Gains:
     """The four DOFs' gains of one mode, stacked for vectorized use."""
 
@@ -99,6 +149,15 @@ class LevitationControl:
         self.gains = {"gap": _Gains(design.gap), "zero_power": _Gains(design.zero_power)}
         corner = np.sqrt(geometry_factors(p) / 4.0)  # gap motion per unit DOF
         self.ramp_rates = p.liftoff_rate / corner
+        self.laws = np.zeros(1, LAW_DTYPE)
+        fields = dict(jab=self.jab, jba=self.jba, nominal_gap=p.nominal_gap,
+                      coil_turns=p.coil_turns, ad=self.ad, bd=self.bd, m=self.m,
+                      ramp_step=self.ramp_rates * p.Ts, voltage_limit=p.voltage_limit, ts=p.Ts,
+                      delay=float(p.delay_steps))
+        for mode, g in self.gains.items():
+            fields.update({f"kx_{mode}": g.kx, f"ki_{mode}": g.ki, f"ku_{mode}": g.ku})
+        for name, value in fields.items():
+            self.laws[0][name] = value
         self.reset()
 
     def reset(self) -> None:
@@ -128,6 +187,24 @@ class LevitationControl:
                 self.x_hat = np.stack([y[:, 0], np.zeros(4), y[:, 1], disturbance], axis=1)
             self.x_hat = corrected(self.m, self.x_hat, y, MEASURED_T)
         self.started = True
+
+    def running_sample(self, gaps: np.ndarray, currents: np.ndarray, references: np.ndarray,
+                       zero_power: bool) -> np.ndarray | None:
+        """`estimate` with valid measurements and `step` with lev_on in one compiled call
+        (`levitation_sample`) while levitation runs in the asked mode; None (nothing done)
+        otherwise: then the caller takes the two steps."""
+        gap_mode = not zero_power
+        if not (self.started and self.active and self.mode == ("gap" if gap_mode else "zero_power")):
+            return None
+        x_hat, xi, u_prev, u_applied, reference, u_local = (
+            np.empty((4, 4)), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4))
+        self.ramping = levitation_sample(self.laws, self.x_hat, self.xi, self.u_prev,
+                                         self.u_applied, self.reference, self.ramping, gaps,
+                                         currents, references, gap_mode, x_hat, xi, u_prev,
+                                         u_applied, reference, u_local)
+        self.x_hat, self.xi, self.u_prev, self.u_applied, self.reference = (
+            x_hat, xi, u_prev, u_applied, reference)
+        return u_local
 
     def _bumpless(self, u_dof: np.ndarray) -> None:
         """Set xi so that the law gives u_dof now (start, lev_on, mode switch)."""

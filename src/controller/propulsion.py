@@ -132,6 +132,7 @@ def known_acceleration(x: float, v: float, thrust: float, mass: float, drives: n
     return (shaped - cog1 * np.sin(phi) - cog2 * np.sin(2.0 * phi) - drag * v) / mass
 
 
+@kernel
 def cogging_well_omega(drives: np.ndarray, mass: float) -> float:
     """Natural angular frequency (rad/s) of the vehicle in a rest position's cogging well:
     stiffness (A1 + 2 A2) k of the net cogging at phi = 0 on the mass (kg)."""
@@ -177,6 +178,53 @@ def feed_estimate(x_hat: np.ndarray, cov: np.ndarray, thrust: float, count: floa
     return x, ikc @ p @ ikc.T + r * np.outer(k, k)
 
 
+#: the numbers `propulsion_sample` needs: one record (see `levitation.LAW_FIELDS`)
+LAW_FIELDS = (
+    ("a", (3, 3)), ("b", (3,)), ("process", (3, 3)), ("drives", (5,)),  # `feed_model`
+    ("resolution", ()), ("edge_variance", ()), ("ts", ()), ("mass", ()),
+    ("electrical_period", ()), ("rest_offset", ()), ("rest_tolerance", ()),
+    ("speed_limit", ()), ("braking", ()), ("position_gain", ()), ("speed_gain", ()),
+    ("speed_integral_time", ()), ("thrust_feedforward", ()), ("thrust_limit", ()),
+    ("volts_per_newton", ()),
+)
+LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
+
+
+@kernel
+def quantized_target(x_ref: float, period: float, offset: float) -> float:
+    """The rest position (every ``period`` m from ``offset``) nearest to x_ref, m."""
+    return offset + period * math.floor((x_ref - offset) / period + 0.5)
+
+
+@kernel
+def propulsion_sample(laws: np.ndarray, x_hat: np.ndarray, cov: np.ndarray, thrust: float,
+                      count: float, integral: float, target: float, holding: bool,
+                      x_meas: float, edge_age: float, load: float, x_ref: float,
+                      prop_on: bool, new_x_hat: np.ndarray, new_cov: np.ndarray,
+                      u: np.ndarray) -> tuple[float, float, float, float, bool]:
+    """One sample of the started feed with a valid count in one call: what
+    `PropulsionControl.estimate` and `PropulsionControl.step` do. The new estimate and
+    covariance go into ``new_x_hat`` and ``new_cov``, the drive commands (V) into ``u``;
+    returns (mass, commanded thrust, speed integral, target, holding)."""
+    law = laws[0]
+    vehicle = law["mass"]
+    mass = min(max(vehicle + load / GRAVITY, MASS_RANGE[0] * vehicle), MASS_RANGE[1] * vehicle)
+    x, p = feed_estimate(x_hat, cov, thrust, x_meas, count, edge_age, law["a"], law["b"],
+                         law["process"], mass, law["drives"], law["resolution"],
+                         law["edge_variance"], law["ts"])
+    new_target = quantized_target(x_ref, law["electrical_period"], law["rest_offset"])
+    if new_target != target:
+        target, holding = new_target, False
+    commands, integral, holding = feed_commands(
+        x[0], x[1], integral, target, holding, prop_on, law["resolution"],
+        law["rest_tolerance"], cogging_well_omega(law["drives"], mass), law["speed_limit"],
+        law["braking"], law["position_gain"], law["speed_gain"] * mass / vehicle,
+        law["speed_integral_time"], law["thrust_feedforward"], law["thrust_limit"], law["ts"],
+        law["volts_per_newton"])
+    new_x_hat[:], new_cov[:], u[:] = x, p, commands
+    return mass, commands[0] / law["volts_per_newton"], integral, target, holding
+
+
 class PropulsionControl:
     """State and control law of the feed x."""
 
@@ -189,6 +237,17 @@ class PropulsionControl:
                                     INITIAL_DISTURBANCE_STD ** 2])
         thrust_constant = 3.0 / math.pi * p.thrust_constant * (2.0 + 2.0 * p.rear_drive_ratio)
         self.volts_per_newton = 1.0 / (thrust_constant * p.drive_turns * p.drive_converter_gain)
+        self.laws = np.zeros(1, LAW_DTYPE)
+        for name, value in dict(
+                a=self.a, b=self.b, process=self.process, drives=self.drives,
+                resolution=self.resolution, edge_variance=p.edge_position_noise ** 2, ts=p.Ts,
+                mass=p.mass, electrical_period=p.electrical_period, rest_offset=p.rest_offset,
+                rest_tolerance=p.rest_tolerance, speed_limit=p.speed_limit, braking=p.braking,
+                position_gain=p.position_gain, speed_gain=p.speed_gain,
+                speed_integral_time=p.speed_integral_time,
+                thrust_feedforward=p.thrust_feedforward, thrust_limit=p.thrust_limit,
+                volts_per_newton=self.volts_per_newton).items():
+            self.laws[0][name] = value
         self.reset()
 
     def reset(self) -> None:
@@ -230,8 +289,20 @@ class PropulsionControl:
 
     def quantize(self, x_ref: float) -> float:
         """The 6 cm rest position nearest to x_ref."""
-        period, offset = self.p.electrical_period, self.p.rest_offset
-        return offset + period * math.floor((x_ref - offset) / period + 0.5)
+        return quantized_target(x_ref, self.p.electrical_period, self.p.rest_offset)
+
+    def running_sample(self, x_meas: float, edge_age: float, load: float, x_ref: float,
+                       prop_on: bool) -> np.ndarray | None:
+        """`estimate` with a valid count and `step` in one compiled call
+        (`propulsion_sample`) once started; None (nothing done) before."""
+        if not self.started:
+            return None
+        x_hat, cov, u = np.empty(3), np.empty((3, 3)), np.empty(4)
+        self.mass, self.thrust, self.integral, self.target, self.holding = propulsion_sample(
+            self.laws, self.x_hat, self.cov, self.thrust, self.count, self.integral,
+            self.target, self.holding, x_meas, edge_age, load, x_ref, prop_on, x_hat, cov, u)
+        self.x_hat, self.cov, self.count = x_hat, cov, x_meas
+        return u
 
     def step(self, x_ref: float, prop_on: bool) -> tuple[np.ndarray, np.ndarray]:
         """Drive commands (V) and commutation advances (0) for this sample

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import limits, losses
 from .compiled import kernel
-from .drives import DriveModel, drive_thrust, sector
+from .drives import PEAK_COS, PEAK_SIN, DriveModel, drive_thrust, sector
 from .errors import PlantError
 from .integrator import GAUSS_WEIGHTS, ExponentialQuadrature, corrected, node_states
 from .interface import INITIAL_CONDITIONS, REAL_OUTPUTS
@@ -45,6 +45,7 @@ CONTACT_OMEGA_STEP = 0.5  # omega_contact * substep: stability of the explicit q
 MAX_SUBSTEPS = 1000
 
 REAL_OUTPUT_NAMES = tuple(v.name for v in REAL_OUTPUTS)
+N_REAL_OUTPUTS = len(REAL_OUTPUT_NAMES)
 REAL_OUTPUT_INDEX = {name: i for i, name in enumerate(REAL_OUTPUT_NAMES)}
 
 
@@ -152,6 +153,7 @@ LAW_FIELDS = (
     ("k_rel", ()), ("pm_mmf", ()), ("d_pm", ()),
     ("contact_stiffness", ()), ("skid_gap", ()),  # rail and skids (limits)
     ("coil_turns", ()), ("drive_turns", ()),
+    ("lev_limit", ()), ("prop_limit", ()),  # the converters' command limits, V
     ("track_offset", (4,)), ("joint_offset", ()), ("joint_pitch", ()),  # gap sensors
     ("joint_amplitude", ()), ("joint_width", ()), ("resolution", ()),
     ("drag_coefficient", ()),  # iron-loss drag per speed, N s/m
@@ -249,26 +251,41 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
     return real, reading, sector(angle), end_force, extremes
 
 
+#: `advance`'s status: the step was taken, or the state would not be finite (nothing taken)
+TAKEN, NOT_FINITE = 0, 1
+
+
 @kernel
-def advance(state: np.ndarray, u: np.ndarray, start_force: np.ndarray, reuse: bool,
-            predictor: np.ndarray, corrector: np.ndarray, n_sub: int, laws: np.ndarray,
-            cos_c: np.ndarray, sin_c: np.ndarray, contacts: bool, contact_damping: float,
-            dt: float, edge_age: float) -> tuple:
-    """One communication step of ``dt`` s in one call: `integrate`, the count's
-    `sensors.last_edge_age` along drive 1 and `output_vector` at the end without sensor
-    noise (the gap readings before noise returned apart, for the caller to add it once
-    the step is accepted). Returns (state, thrust average, edge age, Real outputs,
-    readings, sectors, end force, extremes)."""
+def advance(state: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.ndarray,
+            last_comm: np.ndarray, noise: np.ndarray, start_force: np.ndarray,
+            start_force_valid: bool, predictor: np.ndarray, corrector: np.ndarray, n_sub: int,
+            laws: np.ndarray, contacts: bool, contact_damping: float, dt: float,
+            edge_age: float, new_state: np.ndarray, real: np.ndarray, sectors: np.ndarray,
+            end_force: np.ndarray, extremes: np.ndarray) -> tuple[int, float, float]:
+    """One communication step of ``dt`` s in one call, on checked inputs: the converters'
+    `held_inputs`, `integrate`, the count's `sensors.last_edge_age` along drive 1 and
+    `output_vector` at the end (gap readings with ``noise``), written into the arrays
+    ``new_state`` ... ``extremes`` (`output_vector`'s results) when the step is taken.
+    ``start_force`` is the generalized force at ``state`` for the commutation
+    ``last_comm`` when ``start_force_valid``. Returns (`TAKEN` or `NOT_FINITE`, thrust
+    average, edge age)."""
     law = laws[0]
+    reuse = start_force_valid and (comm == last_comm).all()
+    u = held_inputs(u_lev, u_prop, law["lev_limit"], law["prop_limit"])
+    cos_c, sin_c = PEAK_COS[comm], PEAK_SIN[comm]
     s, thrust_average = integrate(state, u, start_force, reuse, predictor, corrector, n_sub,
                                   laws, cos_c, sin_c, contacts, contact_damping)
+    if not np.isfinite(s.sum()):  # a NaN or inf anywhere
+        return NOT_FINITE, 0.0, 0.0
     drive_x = np.ascontiguousarray(law["to_local"][:, 0])  # the count follows drive 1
     age = last_edge_age(np.dot(state[:7], drive_x), np.dot(state[7:14], drive_x),
                         np.dot(s[:7], drive_x), np.dot(s[7:14], drive_x), dt, law["resolution"],
                         edge_age)
-    real, reading, sectors, end_force, extremes = output_vector(s, laws, cos_c, sin_c,
-                                                                np.zeros(4), thrust_average, age)
-    return s, thrust_average, age, real, reading, sectors, end_force, extremes
+    outputs, _, sectors_at, force_at, extremes_at = output_vector(s, laws, cos_c, sin_c, noise,
+                                                                  thrust_average, age)
+    new_state[:], real[:], sectors[:], end_force[:], extremes[:] = (
+        s, outputs, sectors_at, force_at, extremes_at)
+    return TAKEN, thrust_average, age
 
 
 class LinearPart:
@@ -347,6 +364,7 @@ class Plant:
                 k_rel=m.k_rel, pm_mmf=m.pm_mmf, d_pm=m.d_pm,
                 contact_stiffness=p.contact_stiffness, skid_gap=p.skid_gap,
                 coil_turns=p.coil_turns, drive_turns=p.drive_turns,
+                lev_limit=p.converter_command_limit, prop_limit=p.drive_command_limit,
                 track_offset=self.sensors.track_offset, joint_offset=p.rail_joint_offset,
                 joint_pitch=p.rail_joint_pitch, joint_amplitude=p.joint_error_amplitude,
                 joint_width=p.joint_error_width, resolution=p.position_resolution,
@@ -410,6 +428,8 @@ class Plant:
                 raise InputError(f"{name} must be finite, got {value!r}")
         lin = self.linear_part(payload)
         self.payload = payload
+        #: the payload inputs of the last step, as Payload, and its linear part
+        self._last_payload: tuple[tuple, Payload, LinearPart] | None = None
         self.time = 0.0
         self.sensors.reset()
         s = np.zeros(N_STATE)
@@ -455,27 +475,32 @@ class Plant:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise InputError(f"step size must be a finite positive number of seconds, got {dt!r}")
         inputs.check()
-        payload = inputs.payload
-        lin = self.linear_part(payload)
+        key = (inputs.payload_mass, inputs.payload_x, inputs.payload_y)
+        if self._last_payload is None or key != self._last_payload[0]:  # a new payload
+            payload = Payload(*key)
+            self._last_payload = (key, payload, self.linear_part(payload))
+        _, payload, lin = self._last_payload
         comm = np.asarray(inputs.comm, dtype=np.int64)
-        commutation = self.drives.commutation(comm)
         s = self.state
         contacts = self._near_limits(dt, lin)
         n_sub = self._substeps(dt, abs(float(s[7])), lin.contact_omega if contacts else 0.0)
         stepper = lin.stepper(dt / n_sub)
-        # the outputs of the last step hold the force at this state for the same comm
-        reuse = (not contacts and self._end_state is s and bool((comm == self.comm).all()))
-        s, thrust_average, edge_age, real, reading, sectors, end_force, extremes = advance(
-            s, self._input_vector(inputs), self._end_force, reuse, stepper.predictor,
-            stepper.corrector, n_sub, self.laws, commutation[0], commutation[1], contacts,
-            lin.contact_damping, dt, self.edge_age)
-        if not math.isfinite(s.sum()):  # a NaN or inf anywhere
+        # the outputs of the last step hold the force at this state (for the same comm)
+        reuse = not contacts and self._end_state is s
+        new_state, real, end_force = np.empty(N_STATE), np.empty(N_REAL_OUTPUTS), np.empty(7)
+        sectors, extremes = np.empty(4, dtype=np.int64), np.empty(3)
+        status, thrust_average, edge_age = advance(
+            s, np.asarray(inputs.u_lev, dtype=float), np.asarray(inputs.u_prop, dtype=float),
+            comm, self.comm, self.sensors.upcoming(), self._end_force, reuse, stepper.predictor,
+            stepper.corrector, n_sub, self.laws, contacts, lin.contact_damping, dt, self.edge_age,
+            new_state, real, sectors, end_force, extremes)
+        if status == NOT_FINITE:
             raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
-        real[:4] = np.maximum(reading + self.sensors.noise(), 0.0)
-        self._thrust_average = float(thrust_average)
-        self.edge_age = float(edge_age)
+        self.sensors.consume()
+        self._thrust_average = thrust_average
+        self.edge_age = edge_age
         self.payload = payload
-        self.state = s
+        self.state = new_state
         self.comm = comm
         self.time += dt
         self.outputs = self._take_outputs(real, sectors, end_force, extremes)
@@ -513,6 +538,7 @@ class Plant:
         self.time = float(items["time"])
         self.comm = np.array(items["comm"], dtype=np.int64)
         self.payload = Payload(*(float(v) for v in items["payload"]))
+        self._last_payload = None
         self.sensors.set_noise_state(items["noise"])
         self._thrust_average = float(items["thrust_average"])
         self.edge_age = float(items["edge_age"])

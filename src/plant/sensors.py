@@ -75,6 +75,11 @@ def last_edge_age(x0: float, v0: float, x1: float, v1: float, dt: float, resolut
     return (1.0 - high) * dt
 
 
+#: noise samples drawn from the generator at a time (one call per this many steps instead
+#: of one per step); the samples, and so the readings, are the same as one draw per step
+NOISE_BLOCK = 256
+
+
 class GapSensors:
     """The four gap sensors; ``read`` draws one noise sample per sensor."""
 
@@ -86,23 +91,40 @@ class GapSensors:
     def reset(self) -> None:
         """Restart the noise sequence from ``sensor_seed``."""
         self.rng = np.random.default_rng(self.p.sensor_seed)
+        self._block = np.zeros((0, 4))  # samples drawn ahead, the next at row `_used`
+        self._block_start = self.rng.bit_generator.state  # the generator before the block
+        self._used = 0
 
     def noise_state(self) -> np.ndarray:
-        """The noise generator's state (PCG64: 128-bit state and increment) as ten
-        integers, each below 2**32."""
-        st = self.rng.bit_generator.state
+        """Where the noise sequence stands, as eleven integers: the generator's state
+        (PCG64: 128-bit state and increment, buffered word) before the samples drawn
+        ahead, each below 2**32, and how many of those samples were used."""
+        st = self._block_start if self._used < len(self._block) else self.rng.bit_generator.state
+        used = self._used if self._used < len(self._block) else 0
         words = [(st["state"][key] >> (32 * k)) & 0xFFFFFFFF
                  for key in ("state", "inc") for k in range(4)]
-        return np.array(words + [st["has_uint32"], st["uinteger"]], dtype=np.int64)
+        return np.array(words + [st["has_uint32"], st["uinteger"], used], dtype=np.int64)
 
     def set_noise_state(self, words: np.ndarray) -> None:
-        """Continue the noise sequence from `noise_state`."""
-        w = [int(v) & 0xFFFFFFFF for v in words]
+        """Continue the noise sequence from `noise_state` (any integers are taken: each
+        generator word modulo 2**32, the count of used samples clipped to the block)."""
+        w = [int(v) & 0xFFFFFFFF for v in words[:10]]
         state = sum(w[k] << (32 * k) for k in range(4))
         inc = sum(w[4 + k] << (32 * k) for k in range(4))
         self.rng.bit_generator.state = {"bit_generator": "PCG64",
                                         "state": {"state": state, "inc": inc},
                                         "has_uint32": w[8] & 1, "uinteger": w[9]}
+        self._block, self._used = np.zeros((0, 4)), 0
+        self._block_start = self.rng.bit_generator.state
+        used = min(max(int(words[10]), 0), NOISE_BLOCK)
+        if used and self.p.gap_noise_std > 0.0:
+            self._draw()
+            self._used = used
+
+    def _draw(self) -> None:
+        self._block_start = self.rng.bit_generator.state
+        self._block = self.p.gap_noise_std * self.rng.standard_normal((NOISE_BLOCK, 4))
+        self._used = 0
 
     def joint_error(self, track_position: np.ndarray) -> np.ndarray:
         """Reading error at rail-track positions (m) from the nearest rail joint, m."""
@@ -110,11 +132,24 @@ class GapSensors:
         return joint_error_at(np.asarray(track_position, dtype=float), p.rail_joint_offset,
                               p.rail_joint_pitch, p.joint_error_amplitude, p.joint_error_width)
 
+    def upcoming(self) -> np.ndarray:
+        """The next noise sample per sensor without using it up, m (zeros without noise)."""
+        if not self.p.gap_noise_std > 0.0:
+            return np.zeros(4)
+        if self._used == len(self._block):
+            self._draw()
+        return self._block[self._used]
+
+    def consume(self) -> None:
+        """Use up the `upcoming` sample."""
+        if self._used < len(self._block):
+            self._used += 1
+
     def noise(self) -> np.ndarray:
         """One noise sample per sensor, m (zeros without noise)."""
-        if self.p.gap_noise_std > 0.0:
-            return self.p.gap_noise_std * self.rng.standard_normal(4)
-        return np.zeros(4)
+        sample = self.upcoming()
+        self.consume()
+        return sample
 
     def read(self, gap: np.ndarray, x_displacement: np.ndarray) -> np.ndarray:
         """Readings (m, never negative) for true gaps and the magnets' x displacements."""

@@ -4,7 +4,7 @@ import pytest
 
 from plant import Plant, PlantParameters
 from plant.drives import DriveModel, sector
-from plant.sensors import GapSensors, incremental_position
+from plant.sensors import NOISE_BLOCK, GapSensors, incremental_position
 
 P = PlantParameters()
 
@@ -68,6 +68,27 @@ def test_noise_is_reproducible_by_seed() -> None:
     assert error.std() == pytest.approx(P.gap_noise_std, rel=0.05)
     a.reset()
     np.testing.assert_array_equal(a.read(gap, x), ra[0])
+
+
+def test_noise_drawn_ahead_is_the_sequence_of_one_draw_per_sample_and_resumes() -> None:
+    """The sensors draw `NOISE_BLOCK` samples at a time: the samples are those of one
+    generator call per sample, and a noise state taken anywhere in a block (or at its
+    end) continues the sequence exactly, on a new sensor object too."""
+    sensors = GapSensors(P)
+    one_by_one = np.random.default_rng(P.sensor_seed)
+    n = 2 * NOISE_BLOCK + 3
+    expected = np.array([P.gap_noise_std * one_by_one.standard_normal(4) for _ in range(n)])
+    drawn, states = [], []
+    for _ in range(n):
+        states.append(sensors.noise_state())
+        assert np.array_equal(sensors.upcoming(), sensors.upcoming())  # peeking uses nothing
+        drawn.append(sensors.noise())
+    np.testing.assert_array_equal(drawn, expected)
+    for k in (0, 1, NOISE_BLOCK - 1, NOISE_BLOCK, NOISE_BLOCK + 5, n - 1):
+        resumed = GapSensors(P)
+        resumed.set_noise_state(states[k])
+        np.testing.assert_array_equal([resumed.noise() for _ in range(n - k)], expected[k:])
+    assert states[5][10] == 5 and states[NOISE_BLOCK][10] == 0  # samples used of the block
 
 
 def test_edge_age_is_the_time_since_the_newest_count_edge_at_any_step_size() -> None:
