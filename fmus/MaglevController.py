@@ -14,6 +14,7 @@ from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
+N_REAL_OUTPUTS = sum(v.type == "Real" for v in OUTPUTS)
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
 #: final 1e-13 s remainder), not a step: the controller holds its outputs
 REMAINDER = 1e-6
@@ -64,14 +65,12 @@ class MaglevController(TableSlave):
     def _take(self, out: ControllerOutputs) -> None:
         """Hold ``out`` as the outputs, with its Real outputs as one vector."""
         self.out = out
-        self.real_outputs = np.concatenate((out.u_lev, out.u_prop, out.estimates,
-                                            (out.x_est, out.v_x_est, out.x_target)))
+        real = self.real_outputs = np.empty(N_REAL_OUTPUTS)
+        real[0:4], real[4:8], real[8:12] = out.u_lev, out.u_prop, out.estimates
+        real[12], real[13], real[14] = out.x_est, out.v_x_est, out.x_target
 
     def real_output_vector(self) -> np.ndarray:
         return self.real_outputs
-
-    def outputs_finite(self) -> bool:
-        return bool(np.isfinite(self.real_outputs).all())
 
     def _inputs(self) -> ControllerInputs:
         return self.input_record(ControllerInputs)

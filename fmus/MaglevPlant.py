@@ -45,9 +45,6 @@ class MaglevPlant(TableSlave):
     def real_output_vector(self) -> np.ndarray:
         return self.out.real
 
-    def outputs_finite(self) -> bool:
-        return bool(np.isfinite(self.out.real).all())
-
     def _inputs(self) -> PlantInputs:
         return self.input_record(PlantInputs)
 

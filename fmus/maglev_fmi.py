@@ -49,6 +49,7 @@ from __future__ import annotations
 import ctypes
 import inspect
 import math
+import operator
 import sys
 import traceback
 from pathlib import Path
@@ -69,6 +70,20 @@ INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED = (
     "instantiated", "initialization mode", "stepping", "a discarded step", "terminated",
     "the error state")
 PHASES = (INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED)
+
+
+def all_finite(values: np.ndarray) -> bool:
+    """Are all values finite? The sum is finite exactly when they are, unless it
+    overflows; only then are they checked one by one."""
+    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
+
+
+def _picker(names: list[str], indexed: bool) -> Callable[[dict], Any]:
+    """values -> the tuple of the values of ``names`` (an ``indexed`` quantity), or the
+    value of the one name of a scalar."""
+    if indexed and len(names) == 1:
+        return lambda values: (values[names[0]],)
+    return operator.itemgetter(*names)
 
 
 def _variability(causality: str, type_: str) -> Fmi2Variability:
@@ -143,6 +158,7 @@ class _Column:
 
     def __init__(self, type_: str, specs: dict[int, Spec], table: _SharedTable) -> None:
         dtype = self.DTYPE[type_]
+        self.boolean = type_ == "Boolean"
         n = max(specs, default=-1) + 1
         self.value, self.access = np.zeros(n, dtype), np.zeros(n, np.uint8)
         self.low, self.high = np.zeros(n, dtype), np.zeros(n, dtype)
@@ -185,6 +201,8 @@ class Shared:
                 by_type[type(var).__name__][vr] = slave.table[var.name]
         self.columns = [_Column(t, specs, getattr(self.layout, t.lower()))
                         for t, specs in by_type.items()]
+        self.input_columns = [column for column in self.columns if column.input_names]
+        self._output_getters: tuple[Any, list] = (None, [])  # (slave, per column after Real)
         real = self.columns[0]
         positions = slave.real_output_positions
         #: the Real outputs' positions in `real_output_vector`, when the slave has one
@@ -198,11 +216,10 @@ class Shared:
     def take_inputs(self, slave: "TableSlave") -> None:
         """Copy the inputs the binary was given into the slave's values."""
         self.layout.dirty = 0
-        real, integer, boolean = self.columns
         values = slave.values
-        values.update(zip(real.input_names, real.value[real.input_refs].tolist()))
-        values.update(zip(integer.input_names, integer.value[integer.input_refs].tolist()))
-        values.update(zip(boolean.input_names, map(bool, boolean.value[boolean.input_refs])))
+        for column in self.input_columns:
+            taken = column.value[column.input_refs].tolist()
+            values.update(zip(column.input_names, map(bool, taken) if column.boolean else taken))
 
     def publish(self, slave: "TableSlave", stepping: bool, inputs: bool) -> None:
         """Write the outputs (and with ``inputs`` the inputs) here; serve them while
@@ -215,9 +232,11 @@ class Shared:
             real.value[real.output_refs] = slave.real_output_vector()[self.real_positions]
         else:
             real.value[real.output_refs] = [slave.getters[n]() for n in real.output_names]
-        for column in self.columns[1:]:
-            column.value[column.output_refs] = [int(slave.getters[n]())
-                                                for n in column.output_names]
+        if self._output_getters[0] is not slave:  # a new slave (after reset)
+            self._output_getters = (slave, [[slave.getters[n] for n in column.output_names]
+                                            for column in self.columns[1:]])
+        for column, getters in zip(self.columns[1:], self._output_getters[1]):
+            column.value[column.output_refs] = [int(get()) for get in getters]
         if inputs:
             for column in self.columns:
                 column.value[column.input_refs] = [slave.values[n] for n in column.input_names]
@@ -241,11 +260,13 @@ class TableSlave(Fmi2Slave):
         self.changed = True  # values changed since the model was built
         self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
         self.getters: dict[str, Callable[[], Any]] = {}
-        #: the inputs by quantity, in table order: (stem, names, array dtype or None)
+        #: the inputs by quantity, in table order: (stem, picker of its values from `values`,
+        #: array dtype or None)
         groups: dict[str, list] = {}
         for v in self.inputs:
             groups.setdefault(v.name.partition("[")[0], []).append(v)
-        self.input_groups = [(stem, [v.name for v in vs], None if "[" not in vs[0].name
+        self.input_groups = [(stem, _picker([v.name for v in vs], "[" in vs[0].name),
+                              None if "[" not in vs[0].name
                               else np.float64 if vs[0].type == "Real" else np.int64)
                              for stem, vs in groups.items()]
         real_outputs = [v.name for v in self.outputs if v.type == "Real"]
@@ -267,8 +288,8 @@ class TableSlave(Fmi2Slave):
         """``record`` (the model's input dataclass, one field per input of the table: a
         quantity with corners [1..4] as one array) filled from the values."""
         v = self.values
-        return record(**{stem: np.array([v[n] for n in names], dtype) if dtype else v[names[0]]
-                         for stem, names, dtype in self.input_groups})
+        return record(**{stem: np.array(take(v), dtype) if dtype else take(v)
+                         for stem, take, dtype in self.input_groups})
 
     def build(self) -> str:
         """Build the model from the values; '' or why the values are invalid."""
@@ -304,8 +325,10 @@ class TableSlave(Fmi2Slave):
         return None
 
     def outputs_finite(self) -> bool:
-        """Are all Real outputs finite? Called after every step: override with one
-        vector check where the outputs are held in arrays."""
+        """Are all Real outputs finite? Called after every step."""
+        vector = self.real_output_vector()
+        if vector is not None:
+            return all_finite(vector)
         return all(math.isfinite(self.getters[v.name]()) for v in self.outputs
                    if v.type == "Real")
 

@@ -138,7 +138,7 @@ class Controller:
     def undo_point(self) -> list[tuple[Any, dict[str, Any]]]:
         """What `undo` needs to return to now: each part's attributes (a sample rebinds
         them, never changes them in place), cheaper than a `snapshot`."""
-        return [(part, dict(vars(part))) for part in self._parts().values()]
+        return [(part, vars(part).copy()) for part in (self, self.levitation, self.propulsion)]
 
     @staticmethod
     def undo(point: list[tuple[Any, dict[str, Any]]]) -> None:
