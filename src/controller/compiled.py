@@ -3,9 +3,9 @@ where it is not (or with NUMBA_DISABLE_JIT=1, where numba returns the function i
 
 The kernels are the implementation either way: functions of float64 arrays and plain
 numbers, written in the part of numpy that numba compiles, called by the model classes.
-Each part of a sample (measurement transform, Kalman filter, PI-state law, output
-transform) is one call into compiled code instead of several numpy calls on 4-element
-arrays. (The plant has the same module: each FMU bundles only its own package.)
+The usual sample is two calls into compiled code (levitation and feed) instead of
+tens of numpy calls on 4-element arrays. (The plant has the same module: each FMU
+bundles only its own package.)
 
 Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
 source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
