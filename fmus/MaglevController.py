@@ -69,8 +69,9 @@ class MaglevController(TableSlave):
         real[0:4], real[4:8], real[8:12] = out.u_lev, out.u_prop, out.estimates
         real[12], real[13], real[14] = out.x_est, out.v_x_est, out.x_target
 
-    def real_output_vector(self) -> np.ndarray:
-        return self.real_outputs
+    def output_vector(self, type_: str) -> np.ndarray:
+        return (self.real_outputs if type_ == "Real" else self.out.comm if type_ == "Integer"
+                else np.array([self.out.fault]))
 
     def _inputs(self) -> ControllerInputs:
         return self.input_record(ControllerInputs)

@@ -42,8 +42,10 @@ class MaglevPlant(TableSlave):
         position = int(name[len("sector["):-1]) - 1
         return lambda: self.out.sector[position]
 
-    def real_output_vector(self) -> np.ndarray:
-        return self.out.real
+    def output_vector(self, type_: str) -> np.ndarray:
+        out = self.out
+        return (out.real if type_ == "Real" else out.sector if type_ == "Integer"
+                else np.array([out.contact]))
 
     def _inputs(self) -> PlantInputs:
         return self.input_record(PlantInputs)

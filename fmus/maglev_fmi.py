@@ -73,9 +73,9 @@ PHASES = (INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED)
 
 
 def all_finite(values: np.ndarray) -> bool:
-    """Are all values finite? The sum is finite exactly when they are, unless it
-    overflows; only then are they checked one by one."""
-    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
+    """Are all values finite? Their squares' sum times 0 is 0 exactly when they are,
+    unless the sum overflows; only then are they checked one by one."""
+    return not math.isnan(values.dot(values) * 0.0) or bool(np.isfinite(values).all())
 
 
 def _picker(names: list[str], indexed: bool) -> Callable[[dict], Any]:
@@ -131,8 +131,8 @@ class Access:
         self.reads = [(slave.getters[v.name] if v.causality == "output" else None, v.name)
                       for v in specs]
         self.writes = [(v.low, v.high, v.name) for v in specs]
-        positions = slave.real_output_positions
-        #: Real outputs only: their positions in the slave's `real_output_vector`
+        positions = slave.output_positions.get(specs[0].type, {}) if specs else {}
+        #: outputs of one type: their positions in the slave's `output_vector` of the type
         self.vector_index = (np.array([positions[v.name] for v in specs], dtype=np.intp)
                              if specs and all(v.name in positions for v in specs) else None)
 
@@ -158,7 +158,7 @@ class _Column:
 
     def __init__(self, type_: str, specs: dict[int, Spec], table: _SharedTable) -> None:
         dtype = self.DTYPE[type_]
-        self.boolean = type_ == "Boolean"
+        self.type, self.boolean = type_, type_ == "Boolean"
         n = max(specs, default=-1) + 1
         self.value, self.access = np.zeros(n, dtype), np.zeros(n, np.uint8)
         self.low, self.high = np.zeros(n, dtype), np.zeros(n, dtype)
@@ -202,12 +202,15 @@ class Shared:
         self.columns = [_Column(t, specs, getattr(self.layout, t.lower()))
                         for t, specs in by_type.items()]
         self.input_columns = [column for column in self.columns if column.input_names]
-        self._output_getters: tuple[Any, list] = (None, [])  # (slave, per column after Real)
-        real = self.columns[0]
-        positions = slave.real_output_positions
-        #: the Real outputs' positions in `real_output_vector`, when the slave has one
-        self.real_positions = (np.array([positions[n] for n in real.output_names], np.intp)
-                               if all(n in positions for n in real.output_names) else None)
+        #: per column with outputs: its type, and the outputs' positions in the slave's
+        #: `output_vector` of that type (None: read through the getters)
+        self.output_columns = []
+        for column in self.columns:
+            positions = slave.output_positions.get(column.type, {})
+            if column.output_names:
+                self.output_columns.append((column, np.array(
+                    [positions[n] for n in column.output_names], np.intp)
+                    if all(n in positions for n in column.output_names) else None))
 
     @property
     def address(self) -> int:
@@ -227,16 +230,12 @@ class Shared:
         self.layout.fast = 0
         if not stepping:
             return
-        real = self.columns[0]
-        if self.real_positions is not None:
-            real.value[real.output_refs] = slave.real_output_vector()[self.real_positions]
-        else:
-            real.value[real.output_refs] = [slave.getters[n]() for n in real.output_names]
-        if self._output_getters[0] is not slave:  # a new slave (after reset)
-            self._output_getters = (slave, [[slave.getters[n] for n in column.output_names]
-                                            for column in self.columns[1:]])
-        for column, getters in zip(self.columns[1:], self._output_getters[1]):
-            column.value[column.output_refs] = [int(get()) for get in getters]
+        for column, positions in self.output_columns:
+            if positions is not None:
+                column.value[column.output_refs] = slave.output_vector(column.type)[positions]
+            else:
+                column.value[column.output_refs] = [slave.getters[n]()
+                                                    for n in column.output_names]
         if inputs:
             for column in self.columns:
                 column.value[column.input_refs] = [slave.values[n] for n in column.input_names]
@@ -269,9 +268,12 @@ class TableSlave(Fmi2Slave):
                               None if "[" not in vs[0].name
                               else np.float64 if vs[0].type == "Real" else np.int64)
                              for stem, vs in groups.items()]
-        real_outputs = [v.name for v in self.outputs if v.type == "Real"]
-        self.real_output_positions = (dict(zip(real_outputs, range(len(real_outputs))))
-                                      if self.real_output_vector() is not None else {})
+        #: per type with an `output_vector`: output name -> position in it
+        self.output_positions: dict[str, dict[str, int]] = {}
+        for type_ in ("Real", "Integer", "Boolean"):
+            if self.output_vector(type_) is not None:
+                names = [v.name for v in self.outputs if v.type == type_]
+                self.output_positions[type_] = dict(zip(names, range(len(names))))
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
@@ -319,14 +321,15 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
-    def real_output_vector(self) -> Any:
-        """The Real outputs in table order as one float array, or None (then each is read
-        through its getter). Override where the model holds them in an array."""
+    def output_vector(self, type_: str) -> Any:
+        """The outputs of type ``type_`` ("Real", "Integer" or "Boolean") in table order as
+        one array, or None (then each is read through its getter). Override where the
+        model holds them in arrays."""
         return None
 
     def outputs_finite(self) -> bool:
         """Are all Real outputs finite? Called after every step."""
-        vector = self.real_output_vector()
+        vector = self.output_vector("Real")
         if vector is not None:
             return all_finite(vector)
         return all(math.isfinite(self.getters[v.name]()) for v in self.outputs
@@ -535,7 +538,7 @@ class Instance:
             if problem:
                 raise FmiError(f"outputs are undefined: {problem}")
         if plan.vector_index is not None:
-            return slave.real_output_vector()[plan.vector_index].tolist()
+            return slave.output_vector(plan.specs[0].type)[plan.vector_index].tolist()
         values = slave.values
         return [get() if get is not None else values[name] for get, name in plan.reads]
 

@@ -93,6 +93,13 @@ def _levitation_problem(d: np.ndarray, i: np.ndarray) -> str:
     return ""
 
 
+def _reference_problem(refs: tuple[float, float, float, float]) -> str:
+    for (name, limit), value in zip(REFERENCE_LIMITS.items(), np.asarray(refs, dtype=float).tolist()):
+        if not abs(value) <= limit:  # also catches NaN
+            return f"{name} = {value} is outside +-{limit}; the last valid references are kept"
+    return ""
+
+
 def _propulsion_problem(x: float, edge_age: float) -> str:
     if not abs(x) <= POSITION_LIMIT:
         return f"x_meas = {x} m is not a valid position"
@@ -182,15 +189,13 @@ class Controller:
         else:
             lev_problem = _levitation_problem(d, i)
             prop_problem = _propulsion_problem(x_meas, edge_age)
-        refs = np.array([inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref],
-                        dtype=float)
-        for name, value in zip(REFERENCE_LIMITS, refs.tolist()):
-            if not abs(value) <= REFERENCE_LIMITS[name]:
-                problems.append(f"{name} = {value} is outside +-{REFERENCE_LIMITS[name]}; "
-                                f"the last valid references are kept")
-                break
+        refs = (inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref)
+        z_limit, alpha_limit, beta_limit, delta_limit = REFERENCE_LIMITS.values()
+        if (abs(refs[0]) <= z_limit and abs(refs[1]) <= alpha_limit  # the fast path
+                and abs(refs[2]) <= beta_limit and abs(refs[3]) <= delta_limit):
+            self.references = np.array(refs, dtype=float)
         else:
-            self.references = refs
+            problems.append(_reference_problem(refs))
         if math.isfinite(inputs.x_ref):
             self.x_ref = float(inputs.x_ref)
         else:

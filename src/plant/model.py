@@ -88,14 +88,16 @@ class PlantInputs:
 
     def check(self) -> None:
         """Raise `InputError` naming the first bad input (fast when all is well)."""
-        u_lev, u_prop, comm = self.u_lev, self.u_prop, self.comm
-        if (type(u_lev) is np.ndarray and type(u_prop) is np.ndarray  # the fast path
-                and type(comm) is np.ndarray and u_lev.dtype == u_prop.dtype == np.float64
-                and comm.dtype == np.int64 and u_lev.ndim == u_prop.ndim == comm.ndim == 1
-                and commands_valid(u_lev, u_prop, comm)
+        if not (self.kernel_typed() and commands_valid(self.u_lev, self.u_prop, self.comm)
                 and math.isfinite(self.payload_mass + self.payload_x + self.payload_y)):
-            return
-        self._check_each()
+            self._check_each()
+
+    def kernel_typed(self) -> bool:
+        """Are the commands vectors of the types the kernels take (float64, int64)?"""
+        u_lev, u_prop, comm = self.u_lev, self.u_prop, self.comm
+        return (type(u_lev) is np.ndarray and type(u_prop) is np.ndarray
+                and type(comm) is np.ndarray and u_lev.dtype == u_prop.dtype == np.float64
+                and comm.dtype == np.int64 and u_lev.ndim == u_prop.ndim == comm.ndim == 1)
 
     def _check_each(self) -> None:
         """Check input by input, naming the first bad one (any sequences of numbers;
@@ -251,8 +253,9 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
     return real, reading, sector(angle), end_force, extremes
 
 
-#: `advance`'s status: the step was taken, or the state would not be finite (nothing taken)
-TAKEN, NOT_FINITE = 0, 1
+#: `advance`'s status: the step was taken; a command is not finite or a commutation state
+#: not 0..5; the state would not be finite (nothing taken in the last two)
+TAKEN, BAD_INPUT, NOT_FINITE = 0, 1, 2
 
 
 @kernel
@@ -262,13 +265,15 @@ def advance(state: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.n
             laws: np.ndarray, contacts: bool, contact_damping: float, dt: float,
             edge_age: float, new_state: np.ndarray, real: np.ndarray, sectors: np.ndarray,
             end_force: np.ndarray, extremes: np.ndarray) -> tuple[int, float, float]:
-    """One communication step of ``dt`` s in one call, on checked inputs: the converters'
+    """One communication step of ``dt`` s in one call: `commands_valid`, the converters'
     `held_inputs`, `integrate`, the count's `sensors.last_edge_age` along drive 1 and
     `output_vector` at the end (gap readings with ``noise``), written into the arrays
     ``new_state`` ... ``extremes`` (`output_vector`'s results) when the step is taken.
     ``start_force`` is the generalized force at ``state`` for the commutation
-    ``last_comm`` when ``start_force_valid``. Returns (`TAKEN` or `NOT_FINITE`, thrust
-    average, edge age)."""
+    ``last_comm`` when ``start_force_valid``. Returns (`TAKEN`, `BAD_INPUT` or
+    `NOT_FINITE`, thrust average, edge age)."""
+    if not commands_valid(u_lev, u_prop, comm):
+        return BAD_INPUT, 0.0, 0.0
     law = laws[0]
     reuse = start_force_valid and (comm == last_comm).all()
     u = held_inputs(u_lev, u_prop, law["lev_limit"], law["prop_limit"])
@@ -474,12 +479,14 @@ class Plant:
         """
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
             raise InputError(f"step size must be a finite positive number of seconds, got {dt!r}")
-        inputs.check()
         key = (inputs.payload_mass, inputs.payload_x, inputs.payload_y)
-        if self._last_payload is None or key != self._last_payload[0]:  # a new payload
+        last = self._last_payload
+        if last is None or key != last[0] or not inputs.kernel_typed():
+            inputs.check()  # other sequences, or a new payload (the kernel checks commands)
+        if last is None or key != last[0]:
             payload = Payload(*key)
-            self._last_payload = (key, payload, self.linear_part(payload))
-        _, payload, lin = self._last_payload
+            last = self._last_payload = (key, payload, self.linear_part(payload))
+        _, payload, lin = last
         comm = np.asarray(inputs.comm, dtype=np.int64)
         s = self.state
         contacts = self._near_limits(dt, lin)
@@ -494,6 +501,9 @@ class Plant:
             comm, self.comm, self.sensors.upcoming(), self._end_force, reuse, stepper.predictor,
             stepper.corrector, n_sub, self.laws, contacts, lin.contact_damping, dt, self.edge_age,
             new_state, real, sectors, end_force, extremes)
+        if status == BAD_INPUT:
+            inputs.check()  # raises, naming the input
+            raise InputError("a command is not finite or a commutation state is not 0..5")
         if status == NOT_FINITE:
             raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
         self.sensors.consume()
@@ -515,8 +525,7 @@ class Plant:
             raise StepRefused(
                 f"a step of {dt:g} s at {speed:g} m/s needs {needed:.3g} substeps, more than "
                 f"the budget of {MAX_SUBSTEPS}: use a smaller communication step")
-        return max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9), math.ceil(speed * dt / MAX_TRAVEL - 1e-9),
-                   math.ceil(dt * contact_omega / CONTACT_OMEGA_STEP) if contact_omega else 1)
+        return math.ceil(needed)  # the largest of the three counts (ceil is monotonic)
 
     # ----- state as plain numbers (the FMU state) -----
     def snapshot(self) -> dict[str, Any]:

@@ -91,10 +91,11 @@ def test_every_controller_output_is_the_quantity_its_name_says() -> None:
     assert set(expected) == {v.name for v in controller_interface.OUTPUTS}
     for name, value in expected.items():
         assert slave.getters[name]() == pytest.approx(value, abs=1e-12), name
-    # what the binary serves: the Real outputs as one vector, in table order
-    reals = [v.name for v in controller_interface.OUTPUTS if v.type == "Real"]
-    np.testing.assert_allclose(slave.real_output_vector(), [expected[n] for n in reals],
-                               rtol=0, atol=1e-12)
+    # what the binary serves: the outputs of each type as one vector, in table order
+    for type_ in ("Real", "Integer", "Boolean"):
+        names = [v.name for v in controller_interface.OUTPUTS if v.type == type_]
+        np.testing.assert_allclose(slave.output_vector(type_), [expected[n] for n in names],
+                                   rtol=0, atol=1e-12, err_msg=type_)
 
 
 def test_every_plant_output_is_the_quantity_its_name_says() -> None:
