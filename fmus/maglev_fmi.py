@@ -78,6 +78,15 @@ def all_finite(values: np.ndarray) -> bool:
     return not math.isnan(values.dot(values) * 0.0) or bool(np.isfinite(values).all())
 
 
+def _index(positions: list[int]) -> slice | np.ndarray:
+    """An index of these positions: a slice where they are consecutive (cheaper to take
+    and to assign through than an index array)."""
+    first = positions[0] if positions else 0
+    if positions == list(range(first, first + len(positions))):
+        return slice(first, first + len(positions))
+    return np.array(positions, dtype=np.intp)
+
+
 def _picker(names: list[str], indexed: bool) -> Callable[[dict], Any]:
     """values -> the tuple of the values of ``names`` (an ``indexed`` quantity), or the
     value of the one name of a scalar."""
@@ -173,9 +182,9 @@ class _Column:
                 self.high[vr] = max(INT32_RANGE[0], min(INT32_RANGE[1], math.floor(v.high)))
         for vr in outputs:
             self.access[vr] = SERVE_GET
-        self.input_refs = np.array(list(inputs), dtype=np.intp)
+        self.input_refs = _index(list(inputs))
         self.input_names = [v.name for v in inputs.values()]
-        self.output_refs = np.array(list(outputs), dtype=np.intp)
+        self.output_refs = _index(list(outputs))
         self.output_names = [v.name for v in outputs.values()]
         table.n, table.value, table.access = n, self.value.ctypes.data, self.access.ctypes.data
         if type_ != "Boolean":  # Booleans have no range: the binary stores x != 0
@@ -208,8 +217,8 @@ class Shared:
         for column in self.columns:
             positions = slave.output_positions.get(column.type, {})
             if column.output_names:
-                self.output_columns.append((column, np.array(
-                    [positions[n] for n in column.output_names], np.intp)
+                self.output_columns.append((column, _index(
+                    [positions[n] for n in column.output_names])
                     if all(n in positions for n in column.output_names) else None))
 
     @property
