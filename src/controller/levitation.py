@@ -88,19 +88,17 @@ LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
 
 
 @kernel
-def levitation_sample(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_prev: np.ndarray,
-                      u_applied: np.ndarray, reference: np.ndarray, ramping: bool,
-                      gaps: np.ndarray, currents: np.ndarray, references: np.ndarray,
-                      gap_mode: bool, new_x_hat: np.ndarray, new_xi: np.ndarray,
-                      new_u_prev: np.ndarray, new_u_applied: np.ndarray,
-                      new_reference: np.ndarray, u_local: np.ndarray) -> bool:
-    """One sample of running levitation (started, lev_on, no mode switch) in one call:
-    steps 1-5 of the module docstring, the same functions `LevitationControl.estimate`
-    and `LevitationControl.step` call. The new state goes into ``new_*``, the magnets'
-    commands (V) into ``u_local``; returns whether the references still ramp."""
+def levitation_law(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_prev: np.ndarray,
+                   reference: np.ndarray, ramping: bool, references: np.ndarray,
+                   gap_mode: bool, new_xi: np.ndarray, new_u_prev: np.ndarray,
+                   new_u_applied: np.ndarray, new_reference: np.ndarray, u_local: np.ndarray
+                   ) -> bool:
+    """Steps 3-5 of the module docstring on the estimate ``x_hat``: the references (ramping
+    at `liftoff_rate` while ``ramping``), the PI-state law of the mode, eq. 23 with the
+    converter limit, conditional integration, and the command held for the estimator and
+    the delay state. The new state goes into ``new_*``, the magnets' commands (V) into
+    ``u_local``; returns whether the references still ramp."""
     law = laws[0]
-    y = measured_dofs(law["jab"], gaps, currents, law["nominal_gap"], law["coil_turns"])
-    x = corrected(law["m"], predicted(law["ad"], law["bd"], x_hat, u_applied), y, MEASURED_T)
     if ramping:
         step = law["ramp_step"]
         r = reference + np.minimum(np.maximum(references - reference, -step), step)
@@ -111,17 +109,36 @@ def levitation_sample(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_pre
         kx, ki, ku = law["kx_gap"], law["ki_gap"], law["ku_gap"]
     else:
         kx, ki, ku = law["kx_zero_power"], law["ki_zero_power"], law["ku_zero_power"]
-    u, saturated = magnet_commands(law["jba"], pi_state_command(kx, ki, ku, x, xi, u_prev),
+    u, saturated = magnet_commands(law["jba"], pi_state_command(kx, ki, ku, x_hat, xi, u_prev),
                                    law["voltage_limit"])  # eq. 23
     if saturated:  # conditional integration
         new_xi[:] = xi
     else:
-        new_xi[:] = xi + law["ts"] * (r - x[:, 0] if gap_mode else -x[:, 2])
-    held = law["jab"] @ u  # as `LevitationControl._hold`
+        new_xi[:] = xi + law["ts"] * (r - x_hat[:, 0] if gap_mode else -x_hat[:, 2])
+    held = law["jab"] @ u
     new_u_applied[:] = u_prev if law["delay"] else held
     new_u_prev[:] = held
-    new_x_hat[:], new_reference[:], u_local[:] = x, r, u
+    new_reference[:], u_local[:] = r, u
     return ramping
+
+
+@kernel
+def levitation_sample(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_prev: np.ndarray,
+                      u_applied: np.ndarray, reference: np.ndarray, ramping: bool,
+                      gaps: np.ndarray, currents: np.ndarray, references: np.ndarray,
+                      gap_mode: bool, new_x_hat: np.ndarray, new_xi: np.ndarray,
+                      new_u_prev: np.ndarray, new_u_applied: np.ndarray,
+                      new_reference: np.ndarray, u_local: np.ndarray) -> bool:
+    """One sample of running levitation (started, lev_on, no mode switch) in one call:
+    steps 1-2 (`measured_dofs`, `predicted`, `corrected`: what `LevitationControl.estimate`
+    does with valid measurements), then `levitation_law`. The new state goes into
+    ``new_*``; returns whether the references still ramp."""
+    law = laws[0]
+    y = measured_dofs(law["jab"], gaps, currents, law["nominal_gap"], law["coil_turns"])
+    x = corrected(law["m"], predicted(law["ad"], law["bd"], x_hat, u_applied), y, MEASURED_T)
+    new_x_hat[:] = x
+    return levitation_law(laws, x, xi, u_prev, reference, ramping, references, gap_mode,
+                          new_xi, new_u_prev, new_u_applied, new_reference, u_local)
 
 
 class _Gains:
@@ -148,11 +165,11 @@ class LevitationControl:
                                   for mod in models])
         self.gains = {"gap": _Gains(design.gap), "zero_power": _Gains(design.zero_power)}
         corner = np.sqrt(geometry_factors(p) / 4.0)  # gap motion per unit DOF
-        self.ramp_rates = p.liftoff_rate / corner
+        ramp_rates = p.liftoff_rate / corner
         self.laws = np.zeros(1, LAW_DTYPE)
         fields = dict(jab=self.jab, jba=self.jba, nominal_gap=p.nominal_gap,
                       coil_turns=p.coil_turns, ad=self.ad, bd=self.bd, m=self.m,
-                      ramp_step=self.ramp_rates * p.Ts, voltage_limit=p.voltage_limit, ts=p.Ts,
+                      ramp_step=ramp_rates * p.Ts, voltage_limit=p.voltage_limit, ts=p.Ts,
                       delay=float(p.delay_steps))
         for mode, g in self.gains.items():
             fields.update({f"kx_{mode}": g.kx, f"ki_{mode}": g.ki, f"ku_{mode}": g.ku})
@@ -228,20 +245,13 @@ class LevitationControl:
         elif mode != self.mode:
             self.mode = mode
             self._bumpless(self.u_prev)
-        if self.ramping:
-            step = self.ramp_rates * p.Ts
-            self.reference = self.reference + np.clip(references - self.reference, -step, step)
-            self.ramping = not np.allclose(self.reference, references, rtol=0, atol=1e-12)
-        else:
-            self.reference = references.copy()
-        g = self.gains[self.mode]
-        u_dof = pi_state_command(g.kx, g.ki, g.ku, self.x_hat, self.xi, self.u_prev)
-        u_local, saturated = magnet_commands(self.jba, u_dof, p.voltage_limit)  # eq. 23
-        if not saturated:
-            error = (self.reference - self.x_hat[:, 0] if self.mode == "gap"
-                     else -self.x_hat[:, 2])
-            self.xi = self.xi + p.Ts * error
-        return self._hold(u_local)
+        xi, u_prev, u_applied, reference, u_local = (np.empty(4) for _ in range(5))
+        self.ramping = levitation_law(self.laws, self.x_hat, self.xi, self.u_prev,
+                                      self.reference, self.ramping, references,
+                                      self.mode == "gap", xi, u_prev, u_applied, reference,
+                                      u_local)
+        self.xi, self.u_prev, self.u_applied, self.reference = xi, u_prev, u_applied, reference
+        return u_local
 
     def land(self) -> np.ndarray:
         """Safe output after a persistent sensor fault: weaken all magnets."""

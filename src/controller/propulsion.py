@@ -197,32 +197,54 @@ def quantized_target(x_ref: float, period: float, offset: float) -> float:
 
 
 @kernel
+def feed_mass(laws: np.ndarray, load: float) -> float:
+    """The feed's mass (kg): the vehicle's plus the load (N) the levitation carries beyond
+    its weight, kept within `MASS_RANGE` of the vehicle's."""
+    vehicle = laws[0]["mass"]
+    return min(max(vehicle + load / GRAVITY, MASS_RANGE[0] * vehicle), MASS_RANGE[1] * vehicle)
+
+
+@kernel
+def propulsion_command(laws: np.ndarray, position: float, speed: float, mass: float,
+                       integral: float, target: float, holding: bool, x_ref: float,
+                       prop_on: bool, u: np.ndarray) -> tuple[float, float, float, bool]:
+    """The drive commands (V, into ``u``) of this sample from the estimated position and
+    speed: the rest position nearest to x_ref as the target (a new one switches the drives
+    on), then `feed_commands` with the speed gain scaled to the mass (the same speed-loop
+    bandwidth with a load). Returns (commanded thrust, speed integral, target, holding)."""
+    law = laws[0]
+    new_target = quantized_target(x_ref, law["electrical_period"], law["rest_offset"])
+    if new_target != target:
+        target, holding = new_target, False
+    commands, integral, holding = feed_commands(
+        position, speed, integral, target, holding, prop_on, law["resolution"],
+        law["rest_tolerance"], cogging_well_omega(law["drives"], mass), law["speed_limit"],
+        law["braking"], law["position_gain"], law["speed_gain"] * mass / law["mass"],
+        law["speed_integral_time"], law["thrust_feedforward"], law["thrust_limit"], law["ts"],
+        law["volts_per_newton"])
+    u[:] = commands
+    return commands[0] / law["volts_per_newton"], integral, target, holding
+
+
+@kernel
 def propulsion_sample(laws: np.ndarray, x_hat: np.ndarray, cov: np.ndarray, thrust: float,
                       count: float, integral: float, target: float, holding: bool,
                       x_meas: float, edge_age: float, load: float, x_ref: float,
                       prop_on: bool, new_x_hat: np.ndarray, new_cov: np.ndarray,
                       u: np.ndarray) -> tuple[float, float, float, float, bool]:
-    """One sample of the started feed with a valid count in one call: what
-    `PropulsionControl.estimate` and `PropulsionControl.step` do. The new estimate and
-    covariance go into ``new_x_hat`` and ``new_cov``, the drive commands (V) into ``u``;
-    returns (mass, commanded thrust, speed integral, target, holding)."""
+    """One sample of the started feed with a valid count in one call: `feed_mass` and
+    `feed_estimate` (what `PropulsionControl.estimate` does), then `propulsion_command`.
+    The new estimate and covariance go into ``new_x_hat`` and ``new_cov``; returns (mass,
+    commanded thrust, speed integral, target, holding)."""
     law = laws[0]
-    vehicle = law["mass"]
-    mass = min(max(vehicle + load / GRAVITY, MASS_RANGE[0] * vehicle), MASS_RANGE[1] * vehicle)
+    mass = feed_mass(laws, load)
     x, p = feed_estimate(x_hat, cov, thrust, x_meas, count, edge_age, law["a"], law["b"],
                          law["process"], mass, law["drives"], law["resolution"],
                          law["edge_variance"], law["ts"])
-    new_target = quantized_target(x_ref, law["electrical_period"], law["rest_offset"])
-    if new_target != target:
-        target, holding = new_target, False
-    commands, integral, holding = feed_commands(
-        x[0], x[1], integral, target, holding, prop_on, law["resolution"],
-        law["rest_tolerance"], cogging_well_omega(law["drives"], mass), law["speed_limit"],
-        law["braking"], law["position_gain"], law["speed_gain"] * mass / vehicle,
-        law["speed_integral_time"], law["thrust_feedforward"], law["thrust_limit"], law["ts"],
-        law["volts_per_newton"])
-    new_x_hat[:], new_cov[:], u[:] = x, p, commands
-    return mass, commands[0] / law["volts_per_newton"], integral, target, holding
+    new_x_hat[:], new_cov[:] = x, p
+    thrust, integral, target, holding = propulsion_command(
+        laws, x[0], x[1], mass, integral, target, holding, x_ref, prop_on, u)
+    return mass, thrust, integral, target, holding
 
 
 class PropulsionControl:
@@ -273,8 +295,7 @@ class PropulsionControl:
         force its estimator finds: the feed moves the payload too. The mass is kept within
         `MASS_RANGE` of the vehicle's, which bounds what a bad estimate can do."""
         p = self.p
-        low, high = MASS_RANGE
-        self.mass = min(max(p.mass + load / GRAVITY, low * p.mass), high * p.mass)
+        self.mass = feed_mass(self.laws, load)
         if not self.started:
             if x_meas is not None:
                 self.x_hat, self.cov = np.array([x_meas, 0.0, 0.0]), self.initial_cov
@@ -306,17 +327,10 @@ class PropulsionControl:
 
     def step(self, x_ref: float, prop_on: bool) -> tuple[np.ndarray, np.ndarray]:
         """Drive commands (V) and commutation advances (0) for this sample
-        (`feed_commands`)."""
-        p = self.p
-        target = self.quantize(x_ref)
-        if target != self.target:
-            self.target, self.holding = target, False
-        u, self.integral, self.holding = feed_commands(
-            float(self.x_hat[0]), float(self.x_hat[1]), float(self.integral), self.target,
-            bool(self.holding), bool(prop_on), self.resolution, p.rest_tolerance,
-            self.well_omega, p.speed_limit, p.braking, p.position_gain,
-            p.speed_gain * self.mass / p.mass,  # the same speed-loop bandwidth with a load
-            p.speed_integral_time, p.thrust_feedforward, p.thrust_limit, p.Ts,
-            self.volts_per_newton)
-        self.thrust = float(u[0]) / self.volts_per_newton
+        (`propulsion_command`)."""
+        u = np.empty(4)
+        self.thrust, self.integral, self.target, self.holding = propulsion_command(
+            self.laws, float(self.x_hat[0]), float(self.x_hat[1]), self.mass,
+            float(self.integral), self.target, bool(self.holding), float(x_ref),
+            bool(prop_on), u)
         return u, NO_ADVANCE
