@@ -211,6 +211,16 @@ class Shared:
         self.columns = [_Column(t, specs, getattr(self.layout, t.lower()))
                         for t, specs in by_type.items()]
         self.input_columns = [column for column in self.columns if column.input_names]
+        #: per input quantity of the slave: (stem, column values, index, array dtype, cast)
+        column_of = {column.type: column for column in self.columns}
+        reference_of = {var.name: vr for vr, var in slave.vars.items()}
+        self.input_plan = [
+            (stem, column_of[slave.table[names[0]].type].value,
+             _index([reference_of[n] for n in names]) if dtype else reference_of[names[0]],
+             dtype, slave.table[names[0]].cast)
+            for stem, names, dtype in slave.input_groups
+            if slave.table[names[0]].type in column_of]
+        self.inputs_in_table = len(self.input_plan) == len(slave.input_groups)
         #: per column with outputs: its type, and the outputs' positions in the slave's
         #: `output_vector` of that type (None: read through the getters)
         self.output_columns = []
@@ -232,6 +242,13 @@ class Shared:
         for column in self.input_columns:
             taken = column.value[column.input_refs].tolist()
             values.update(zip(column.input_names, map(bool, taken) if column.boolean else taken))
+
+    def input_fields(self) -> dict[str, Any]:
+        """The fields of the slave's input record (as `TableSlave.input_record` makes them
+        from its values), from the table. Valid in stepping mode, where the table holds the
+        inputs: the values published and those the binary took since."""
+        return {stem: values[index].astype(dtype) if dtype else cast(values[index])
+                for stem, values, index, dtype, cast in self.input_plan}
 
     def publish(self, slave: "TableSlave", stepping: bool, inputs: bool) -> None:
         """Write the outputs (and with ``inputs`` the inputs) here; serve them while
@@ -268,15 +285,18 @@ class TableSlave(Fmi2Slave):
         self.changed = True  # values changed since the model was built
         self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
         self.getters: dict[str, Callable[[], Any]] = {}
-        #: the inputs by quantity, in table order: (stem, picker of its values from `values`,
-        #: array dtype or None)
+        #: the inputs by quantity, in table order: (stem, names, array dtype or None)
         groups: dict[str, list] = {}
         for v in self.inputs:
             groups.setdefault(v.name.partition("[")[0], []).append(v)
-        self.input_groups = [(stem, _picker([v.name for v in vs], "[" in vs[0].name),
-                              None if "[" not in vs[0].name
+        self.input_groups = [(stem, [v.name for v in vs], None if "[" not in vs[0].name
                               else np.float64 if vs[0].type == "Real" else np.int64)
                              for stem, vs in groups.items()]
+        self._pickers = [(stem, _picker(names, dtype is not None), dtype)
+                         for stem, names, dtype in self.input_groups]
+        #: while a step runs: the input record's fields from the value table
+        #: (`Shared.input_fields`), else None (from `values`)
+        self.table_inputs: Callable[[], dict[str, Any]] | None = None
         #: per type with an `output_vector`: output name -> position in it
         self.output_positions: dict[str, dict[str, int]] = {}
         for type_ in ("Real", "Integer", "Boolean"):
@@ -298,9 +318,11 @@ class TableSlave(Fmi2Slave):
     def input_record(self, record: Callable[..., Any]) -> Any:
         """``record`` (the model's input dataclass, one field per input of the table: a
         quantity with corners [1..4] as one array) filled from the values."""
+        if self.table_inputs is not None:
+            return record(**self.table_inputs())
         v = self.values
         return record(**{stem: np.array(take(v), dtype) if dtype else take(v)
-                         for stem, take, dtype in self.input_groups})
+                         for stem, take, dtype in self._pickers})
 
     def build(self) -> str:
         """Build the model from the values; '' or why the values are invalid."""
@@ -371,11 +393,12 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
         name = FMI_NAMES.get(method.__name__) or "fmi2" + "".join(
             p.capitalize() for p in method.__name__.split("_"))
 
-        outputs_only = method.__name__ == "do_step"  # what it may change of the values
+        # what it may change of the values; doStep takes its inputs from the table
+        outputs_only = method.__name__ == "do_step"
 
         def call(self: "Instance", *args: Any) -> int:
             shared = self.shared
-            if shared.layout.dirty:
+            if shared.layout.dirty and not outputs_only:
                 shared.take_inputs(self.slave)
             if self.phase not in allowed:
                 return self.refuse(f"{name} is not allowed in {self.phase}"
@@ -388,6 +411,8 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
                 self.log(f"{name}: {error}", error.status)
                 if error.poison:
                     self.fail(str(error))
+                if shared.layout.dirty:  # a refused doStep did not take them
+                    shared.take_inputs(self.slave)
                 shared.publish(self.slave, self.phase == STEPPING, inputs=True)
                 return error.status
             except Exception as error:  # a bug: say where, keep the host alive
@@ -499,11 +524,18 @@ class Instance:
                 <= TIME_TOLERANCE * max(1.0, abs(self.time))):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
+        slave = self.slave
+        if self.shared.inputs_in_table:  # the table holds the inputs (stepping mode)
+            slave.table_inputs = self.shared.input_fields
+        elif self.shared.layout.dirty:
+            self.shared.take_inputs(slave)
         try:
-            self.slave.advance(t, h)
+            slave.advance(t, h)
         except (ValueError, ArithmeticError) as error:  # the model refused; it is unchanged
             self.phase = STEP_FAILED
             raise FmiError(f"step at t={t} s discarded: {error}", DISCARD) from None
+        finally:
+            slave.table_inputs = None
         bad = self._non_finite_outputs()
         if bad:  # cannot happen by construction; never hand out such a value
             raise FmiError(f"step at t={t} s gave non-finite outputs ({bad})", poison=True)

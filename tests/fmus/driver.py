@@ -6,6 +6,7 @@ runs (this process never imports `plant` or `controller`). Prints one JSON objec
 from __future__ import annotations
 
 import json
+import math
 import resource
 import sys
 from typing import Any
@@ -252,6 +253,22 @@ def served(spec: dict) -> dict:
     c.set({name: spec["other_good"]})
     c.set_state(state)
     answers["after set_state"] = c.get([name])[name]
+    # a doStep takes the inputs the binary was given: also after a refused doStep, and a
+    # state taken after the step holds them
+    other = spec["other"]
+    c.set({other: spec["other_good"]})
+    try:
+        c.do_step(1e-3, math.nan)
+        answers["step of nan s"] = "ok"
+    except FmuError as error:
+        answers["step of nan s"] = error.status
+    c.dead = ""
+    answers["served set after a refused step"] = c.get([other])[other]
+    c.do_step(1e-3, 1e-3)
+    stepped = c.get_state()
+    c.set({other: type(spec["other_good"])(0)})
+    c.set_state(stepped)
+    answers["served set in the state after a step"] = c.get([other])[other]
     if "boolean" in spec:
         flag = c.variable(spec["boolean"]).valueReference
         c._call("setBoolean", [flag], [2])  # any non-zero fmi2Boolean is true

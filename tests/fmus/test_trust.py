@@ -162,7 +162,9 @@ def test_values_served_by_the_binary_are_checked_like_any_other(case, plant_fmu,
     """In stepping mode the binary answers gets and sets of inputs and outputs without a
     Python call (fmus/README.md). A value the Python side would refuse still gets
     fmi2Error with its message and changes nothing, also as the bad second value of a
-    pair; a state taken after such a set holds it; an fmi2Boolean 2 reads back true."""
+    pair; a state taken after such a set holds it; a doStep takes what the binary was given
+    (also after a refused doStep, and a state after the step holds it); an fmi2Boolean 2
+    reads back true."""
     which, name, good, bad, other, other_good, other_bad, output = SERVED[case]
     spec = {"fmu": plant_fmu if which == "plant" else controller_fmu, "input": name,
             "good": good, "bad": bad, "other": other, "other_good": other_good,
@@ -178,6 +180,9 @@ def test_values_served_by_the_binary_are_checked_like_any_other(case, plant_fmu,
         assert answers.pop(f"{label}: answered by Python") == [setter], label  # its message
         assert answers.pop(f"{label}: value after") == good, label
     assert answers.pop("after set_state") == good
+    assert answers.pop("step of nan s") == "error"
+    assert answers.pop("served set after a refused step") == other_good
+    assert answers.pop("served set in the state after a step") == other_good
     assert answers.pop("output after terminate equals before") is True
     if which == "controller":
         assert answers.pop("boolean set to 2") is True
