@@ -135,19 +135,24 @@ def twin(repeat: int) -> dict:
             "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
 
 
-def breakdown(stop: float = 4.0) -> dict:
+def breakdown(repeat: int, stop: float = 4.0) -> dict:
     """Where the wall time of one of our runs goes: each component's doStep (its Python
     model behind its FMU binary), the get/set calls, and the master's own bookkeeping,
-    timed by a `CallTimer` observer."""
-    timer = CallTimer()
-    result = simulate(load_system(PRODUCT_SYSTEM), load_scenario(SCENARIO), stop_time=stop,
-                      observers=[timer])
-    parts = {"plant.doStep": 0.0, "controller.doStep": 0.0, "get/set": 0.0}
-    for (component, call), seconds in timer.seconds.items():
-        parts[f"{component}.doStep" if call == "doStep" else "get/set"] += seconds
-    total = result.metadata["wall_seconds"]
-    parts["master (init, bookkeeping, recording)"] = total - sum(parts.values())
-    return {"simulated_s": stop, "wall_s": total,
+    timed by a `CallTimer` observer; of ``repeat`` runs, the one of median wall time (so
+    that its parts add up to it)."""
+    runs = []
+    for _ in range(repeat):
+        timer = CallTimer()
+        result = simulate(load_system(PRODUCT_SYSTEM), load_scenario(SCENARIO), stop_time=stop,
+                          observers=[timer])
+        parts = {"plant.doStep": 0.0, "controller.doStep": 0.0, "get/set": 0.0}
+        for (component, call), seconds in timer.seconds.items():
+            parts[f"{component}.doStep" if call == "doStep" else "get/set"] += seconds
+        total = result.metadata["wall_seconds"]
+        parts["master (init, bookkeeping, recording)"] = total - sum(parts.values())
+        runs.append((total, parts))
+    total, parts = sorted(runs, key=lambda run: run[0])[len(runs) // 2]
+    return {"simulated_s": stop, "wall_s": total, "runs": [run[0] for run in runs],
             "seconds": parts, "share": {k: v / total for k, v in parts.items()}}
 
 
@@ -320,7 +325,7 @@ def main() -> None:
              ("libcosim, h = 1 ms", lambda: libcosim(r)),
              ("fmpy simulate_ssp, h = 1 ms", lambda: fmpy_ssp(r)),
              ("pure Python twin, h = 1 ms", lambda: twin(r)),
-             ("breakdown of ours, h = 1 ms", breakdown),
+             ("breakdown of ours, h = 1 ms", lambda: breakdown(r)),
              ("plant step cost (us)", lambda: plant_step_cost(r)),
              ("plant accuracy vs solve_ivp", accuracy),
              ("memory", memory),
