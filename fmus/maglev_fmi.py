@@ -195,8 +195,9 @@ class Shared:
     """The inputs and outputs the FMU's binary answers gets and sets of without calling
     Python (fmi2_python.c), in memory this object owns. `Instance` keeps them current:
     after every call that ends in stepping mode it writes the outputs (and the inputs)
-    here and allows the binary to serve them (``fast``); before every call it takes the
-    inputs the binary was given (``dirty``). Sets the binary serves are exactly those
+    here and allows the binary to serve them (``fast``); before every call but doStep it
+    takes the inputs the binary was given (``dirty``), while a doStep reads the model's
+    inputs from here (`input_fields`). Sets the binary serves are exactly those
     `Instance` would accept: inputs, each value within its declared range (not NaN)."""
 
     def __init__(self, slave: "TableSlave") -> None:
