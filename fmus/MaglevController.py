@@ -68,10 +68,11 @@ class MaglevController(TableSlave):
         real = self.real_outputs = np.empty(N_REAL_OUTPUTS)
         real[0:4], real[4:8], real[8:12] = out.u_lev, out.u_prop, out.estimates
         real[12], real[13], real[14] = out.x_est, out.v_x_est, out.x_target
+        self.boolean_outputs = np.array([out.fault])
 
     def output_vector(self, type_: str) -> np.ndarray:
         return (self.real_outputs if type_ == "Real" else self.out.comm if type_ == "Integer"
-                else np.array([self.out.fault]))
+                else self.boolean_outputs)
 
     def _inputs(self) -> ControllerInputs:
         return self.input_record(ControllerInputs)

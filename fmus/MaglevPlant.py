@@ -31,7 +31,7 @@ class MaglevPlant(TableSlave):
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
 
     def __init__(self, **kwargs: Any) -> None:
-        self.out = PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False)
+        self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))
         super().__init__(**kwargs)
 
     def output_getter(self, name: str) -> Callable[[], Any]:
@@ -42,10 +42,14 @@ class MaglevPlant(TableSlave):
         position = int(name[len("sector["):-1]) - 1
         return lambda: self.out.sector[position]
 
+    def _take(self, out: PlantOutputs) -> None:
+        """Hold ``out`` as the outputs, with the Boolean one as an array."""
+        self.out, self.boolean_outputs = out, np.array([out.contact])
+
     def output_vector(self, type_: str) -> np.ndarray:
         out = self.out
         return (out.real if type_ == "Real" else out.sector if type_ == "Integer"
-                else np.array([out.contact]))
+                else self.boolean_outputs)
 
     def _inputs(self) -> PlantInputs:
         return self.input_record(PlantInputs)
@@ -56,17 +60,17 @@ class MaglevPlant(TableSlave):
         same = self.model is not None and self.model.params == params
         plant = self.model if same else Plant(params)
         inputs = self._inputs()
-        self.out = plant.reset(v["initial_condition"], x=v["initial_x"], speed=v["initial_speed"],
+        self._take(plant.reset(v["initial_condition"], x=v["initial_x"], speed=v["initial_speed"],
                                payload=Payload(inputs.payload_mass, inputs.payload_x,
-                                               inputs.payload_y))
+                                               inputs.payload_y)))
         return plant
 
     def advance(self, current_time: float, step_size: float) -> None:
-        self.out = self.model.step(self._inputs(), step_size)
+        self._take(self.model.step(self._inputs(), step_size))
 
     def state_items(self) -> dict[str, Any]:
         return self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
 
     def load_state(self, items: dict[str, Any]) -> None:
         self.model.restore(items)
-        self.out = self.model.outputs
+        self._take(self.model.outputs)

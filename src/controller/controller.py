@@ -27,6 +27,7 @@ CURRENT_LIMIT = 100.0  # A: absurd coil current reading
 POSITION_LIMIT = 1e5  # m: absurd incremental position
 #: largest references: each corner moves at most 2 mm from the 3 mm gap
 REFERENCE_LIMITS = {"z_ref": 2e-3, "alpha_ref": 2.5e-3, "beta_ref": 3.3e-3, "delta_ref": 5e-3}
+Z_LIMIT, ALPHA_LIMIT, BETA_LIMIT, DELTA_LIMIT = REFERENCE_LIMITS.values()
 
 
 @dataclass
@@ -190,9 +191,8 @@ class Controller:
             lev_problem = _levitation_problem(d, i)
             prop_problem = _propulsion_problem(x_meas, edge_age)
         refs = (inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref)
-        z_limit, alpha_limit, beta_limit, delta_limit = REFERENCE_LIMITS.values()
-        if (abs(refs[0]) <= z_limit and abs(refs[1]) <= alpha_limit  # the fast path
-                and abs(refs[2]) <= beta_limit and abs(refs[3]) <= delta_limit):
+        if (abs(refs[0]) <= Z_LIMIT and abs(refs[1]) <= ALPHA_LIMIT  # the fast path
+                and abs(refs[2]) <= BETA_LIMIT and abs(refs[3]) <= DELTA_LIMIT):
             self.references = np.array(refs, dtype=float)
         else:
             problems.append(_reference_problem(refs))

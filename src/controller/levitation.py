@@ -141,13 +141,11 @@ def levitation_sample(laws: np.ndarray, x_hat: np.ndarray, xi: np.ndarray, u_pre
                           new_xi, new_u_prev, new_u_applied, new_reference, u_local)
 
 
-class _Gains:
-    """The four DOFs' gains of one mode, stacked for vectorized use."""
-
-    def __init__(self, designs: tuple) -> None:
-        k = np.array([d.gain_sampled[0] for d in designs])
-        self.kx, self.ki = np.ascontiguousarray(k[:, :3]), np.ascontiguousarray(k[:, 3])
-        self.ku = np.ascontiguousarray(k[:, 4]) if k.shape[1] > 4 else np.zeros(4)
+def _gain_fields(mode: str, designs: tuple) -> dict[str, np.ndarray]:
+    """The four DOFs' gains of one mode as `LAW_FIELDS` (K_u zero without a delay state)."""
+    k = np.array([d.gain_sampled[0] for d in designs])
+    return {f"kx_{mode}": k[:, :3], f"ki_{mode}": k[:, 3],
+            f"ku_{mode}": k[:, 4] if k.shape[1] > 4 else np.zeros(4)}
 
 
 class LevitationControl:
@@ -163,16 +161,14 @@ class LevitationControl:
         # static balance of eq. 22: m q'' = a10 m q + a12 m Theta + F_d = 0
         self._balance = np.array([[-mod.a[1, 0] * mod.inertia, -mod.a[1, 2] * mod.inertia]
                                   for mod in models])
-        self.gains = {"gap": _Gains(design.gap), "zero_power": _Gains(design.zero_power)}
         corner = np.sqrt(geometry_factors(p) / 4.0)  # gap motion per unit DOF
         ramp_rates = p.liftoff_rate / corner
         self.laws = np.zeros(1, LAW_DTYPE)
         fields = dict(jab=self.jab, jba=self.jba, nominal_gap=p.nominal_gap,
                       coil_turns=p.coil_turns, ad=self.ad, bd=self.bd, m=self.m,
                       ramp_step=ramp_rates * p.Ts, voltage_limit=p.voltage_limit, ts=p.Ts,
-                      delay=float(p.delay_steps))
-        for mode, g in self.gains.items():
-            fields.update({f"kx_{mode}": g.kx, f"ki_{mode}": g.ki, f"ku_{mode}": g.ku})
+                      delay=float(p.delay_steps), **_gain_fields("gap", design.gap),
+                      **_gain_fields("zero_power", design.zero_power))
         for name, value in fields.items():
             self.laws[0][name] = value
         self.reset()
@@ -225,8 +221,9 @@ class LevitationControl:
 
     def _bumpless(self, u_dof: np.ndarray) -> None:
         """Set xi so that the law gives u_dof now (start, lev_on, mode switch)."""
-        g = self.gains[self.mode]
-        self.xi = -(u_dof + np.einsum("ja,ja->j", g.kx, self.x_hat[:, :3]) + g.ku * self.u_prev) / g.ki
+        law = self.laws[0]
+        kx, ki, ku = law[f"kx_{self.mode}"], law[f"ki_{self.mode}"], law[f"ku_{self.mode}"]
+        self.xi = -(u_dof + np.einsum("ja,ja->j", kx, self.x_hat[:, :3]) + ku * self.u_prev) / ki
 
     def step(self, references: np.ndarray, lev_on: bool, zero_power: bool) -> np.ndarray:
         """Commands of the four magnets (V) for this sample; call `estimate` first."""

@@ -99,8 +99,9 @@ class GapSensors:
         """Where the noise sequence stands, as eleven integers: the generator's state
         (PCG64: 128-bit state and increment, buffered word) before the samples drawn
         ahead, each below 2**32, and how many of those samples were used."""
-        st = self._block_start if self._used < len(self._block) else self.rng.bit_generator.state
-        used = self._used if self._used < len(self._block) else 0
+        ahead = self._used < len(self._block)  # samples drawn and not yet used
+        st = self._block_start if ahead else self.rng.bit_generator.state
+        used = self._used if ahead else 0
         words = [(st["state"][key] >> (32 * k)) & 0xFFFFFFFF
                  for key in ("state", "inc") for k in range(4)]
         return np.array(words + [st["has_uint32"], st["uinteger"], used], dtype=np.int64)
