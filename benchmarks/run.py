@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from cosim.master import simulate  # noqa: E402
-from cosim.observers import CallTimer  # noqa: E402
+from cosim.observers import CallTimer, Observer  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
 from cosim.system import PRODUCT_SYSTEM, load_system  # noqa: E402
 
@@ -52,13 +52,19 @@ def in_fresh_process(code: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel") -> dict:
+def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel",
+         python_loop: bool = False) -> dict:
+    """Our master in this process; with ``python_loop`` the step loop runs as the Python
+    algorithms (an observer beside the recorder turns the compiled loop off)."""
     scenario = load_scenario(SCENARIO)
     system = load_system(PRODUCT_SYSTEM)
     overrides = {"controller.Ts": step}
-    simulate(system, scenario, stop_time=0.01, step=step, overrides=overrides)  # warm imports
+    observers = [Observer()] if python_loop else []
+    simulate(system, scenario, stop_time=0.01, step=step, overrides=overrides,
+             observers=observers)  # warm imports and caches
     median, times = median_time(lambda: simulate(system, scenario, step=step, stop_time=stop,
-                                                 overrides=overrides, algorithm=algorithm),
+                                                 overrides=overrides, algorithm=algorithm,
+                                                 observers=observers),
                                 repeat)
     return {"simulated_s": stop, "wall_s": median, "runs": times,
             "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
@@ -138,7 +144,8 @@ def twin(repeat: int) -> dict:
 def breakdown(repeat: int, stop: float = 4.0) -> dict:
     """Where the wall time of one of our runs goes: each component's doStep (its Python
     model behind its FMU binary), the get/set calls, and the master's own bookkeeping,
-    timed by a `CallTimer` observer; of ``repeat`` runs, the one of median wall time (so
+    timed by a `CallTimer` observer (which needs the Python step loop: compiled, the
+    master's calls cannot be wrapped); of ``repeat`` runs, the one of median wall time (so
     that its parts add up to it)."""
     runs = []
     for _ in range(repeat):
@@ -321,6 +328,8 @@ def main() -> None:
              ("ours, h = 1 ms", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r)),
              ("ours, h = 1 ms, Jacobi", lambda: ours(1e-3, load_scenario(SCENARIO).stop_time, r,
                                                      "jacobi")),
+             ("ours, h = 1 ms, Python step loop", lambda: ours(
+                 1e-3, load_scenario(SCENARIO).stop_time, r, python_loop=True)),
              ("ours, h = 0.1 ms", lambda: ours(1e-4, FINE_STOP, r)),
              ("libcosim, h = 1 ms", lambda: libcosim(r)),
              ("fmpy simulate_ssp, h = 1 ms", lambda: fmpy_ssp(r)),
@@ -366,6 +375,11 @@ def table(results: dict) -> str:
 
     run_row("ours, h = 1 ms", ">= 20 x real time")
     run_row("ours, h = 1 ms, Jacobi")
+    run_row("ours, h = 1 ms, Python step loop")
+    compiled, python = (results[k]["wall_s"] for k in ("ours, h = 1 ms",
+                                                       "ours, h = 1 ms, Python step loop"))
+    rows.append(f"| in-process: Python step loop / compiled step loop | {python / compiled:.2f} "
+                f"| |")
     run_row("ours, h = 0.1 ms")
     run_row("libcosim, h = 1 ms", "ours >= 5 x faster")
     run_row("fmpy simulate_ssp, h = 1 ms", "ours not slower")
@@ -377,7 +391,12 @@ def table(results: dict) -> str:
         rows.append(f"| breakdown: {part} | {1e6 * b['seconds'][part] / steps:.0f} us per "
                     f"macro step, {100 * share:.1f} % ({b['seconds'][part]:.2f} s of "
                     f"{b['wall_s']:.2f} s) | {target} |")
-    rows.append(f"| breakdown: all | {1e6 * b['wall_s'] / steps:.0f} us per macro step | "
+    rows.append(f"| breakdown: all (Python step loop) | {1e6 * b['wall_s'] / steps:.0f} us per "
+                f"macro step | |")
+    ours_us = 1e6 * results["ours, h = 1 ms"]["wall_per_simulated_s"] * 1e-3
+    fmus_us = 1e6 * (b["seconds"]["plant.doStep"] + b["seconds"]["controller.doStep"]) / steps
+    rows.append(f"| compiled step loop: all | {ours_us:.0f} us per macro step, of which the "
+                f"master, get/set ~{ours_us - fmus_us:.0f} (all minus the doSteps above) | "
                 f"<= 40 us |")
     for label, us in results["plant step cost (us)"].items():
         rows.append(f"| Plant.step at dt = 1 ms, {label} | {us:.0f} us | tens of us |")

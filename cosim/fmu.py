@@ -7,6 +7,7 @@ then skipped for fatal (the FMI standard allows no further call).
 """
 from __future__ import annotations
 
+import ctypes
 import shutil
 from collections import deque
 from ctypes import byref, c_double, c_int, c_uint
@@ -238,7 +239,7 @@ class Component:
         def read() -> list:
             status = function(self._slave.component, vr, n, buf)
             if status > 1 or self.dead:
-                self._failed(name, status)
+                self.failed(name, status)
             return buf[:]
         return read
 
@@ -252,8 +253,21 @@ class Component:
             buf[:] = values
             status = function(self._slave.component, vr, n, buf)
             if status > 1 or self.dead:
-                self._failed(name, status)
+                self.failed(name, status)
         return write
+
+    @property
+    def handle(self) -> int:
+        """The fmi2Component of the instance (for `cosim.compiled_steps`)."""
+        return self._slave.component
+
+    def function_address(self, name: str) -> int:
+        """The address of the FMU's C function ``name`` (for `cosim.compiled_steps`)."""
+        address = ctypes.cast(getattr(self._slave.dll, name), ctypes.c_void_p).value
+        if not address:
+            raise FmuError(self.name, name, "missing", self.time, [],
+                           "the FMU's binary does not define it")
+        return address
 
     def stepper(self) -> Any:
         """A function doing fmi2DoStep(t, h), raising FmuError above warning."""
@@ -263,11 +277,12 @@ class Component:
             self.time = time
             status = function(self._slave.component, time, h, 1)
             if status > 1 or self.dead:
-                self._failed("fmi2DoStep", status)
+                self.failed("fmi2DoStep", status)
             self.time = time + h
         return step
 
-    def _failed(self, function: str, status: int) -> None:
+    def failed(self, function: str, status: int) -> None:
+        """Raise the `FmuError` of ``function`` having returned ``status``."""
         if self.dead and status <= 1:
             raise FmuError(self.name, function, "refused", self.time, list(self.log),
                            "the instance failed before; no further calls")

@@ -14,13 +14,24 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Iterator
 
+import numpy as np
+
 
 class Interrupt:
-    """What Ctrl-C did while SIGINT was held (see `held_interrupts`)."""
+    """What Ctrl-C did while SIGINT was held (see `held_interrupts`). ``flag[0]`` is 1
+    once it was pressed: compiled code (`cosim.compiled_steps`) reads it there."""
 
     def __init__(self) -> None:
-        self.requested = False
+        self.flag = np.zeros(1, dtype=np.uint8)
         self.escalate = True  # a second Ctrl-C raises at once; off while cleaning up
+
+    @property
+    def requested(self) -> bool:
+        return bool(self.flag[0])
+
+    @requested.setter
+    def requested(self, value: bool) -> None:
+        self.flag[0] = value
 
     def handle(self, signum: int, frame: Any) -> None:
         if self.requested and self.escalate:

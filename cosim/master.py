@@ -23,7 +23,9 @@
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import itertools
 import logging
 import platform
 import time as clock
@@ -32,7 +34,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from .algorithms import ALGORITHMS, Algorithm, Exchange, initialize
+from .algorithms import ALGORITHMS, Exchange, initialize
 from .fmu import Component, FmuError, KeptInstances
 from .interrupts import Interrupt, held_interrupts
 from .observers import Observer, Recorder
@@ -120,8 +122,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
                              overrides or {})
         started = clock.perf_counter()
         status, message, warnings = _run(
-            exchange, recorder, ALGORITHMS[algorithm](exchange), starts, interrupt,
-            (t0, h, n_steps, stop), progress, [recorder, *observers], instances)
+            exchange, recorder, algorithm, starts, interrupt, (t0, h, n_steps, stop), progress,
+            [recorder, *observers], instances)
     for w in warnings[:20]:
         log.warning("%s", w)
     table = recorder.table
@@ -171,11 +173,11 @@ def _metadata(system: SystemSpec, scenario: Scenario, components: dict[str, Comp
     }
 
 
-def _run(exchange: Exchange, recorder: Recorder, algorithm: Algorithm,
+def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
          starts: dict[str, dict[str, Any]], interrupt: Interrupt,
-         time_base: tuple[float, float, int, float], progress: Callable[[int], Iterator] | None,
-         observers: list[Observer], instances: KeptInstances | None
-         ) -> tuple[str, str, list[str]]:
+         time_base: tuple[float, float, int, float],
+         progress: Callable[[int], Iterator] | None, observers: list[Observer],
+         instances: KeptInstances | None) -> tuple[str, str, list[str]]:
     """Initialize, step to the stop time, release the components: (status, message,
     warnings). The recorder keeps the rows of every complete communication point."""
     t0, h, n_steps, stop = time_base
@@ -184,13 +186,13 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: Algorithm,
     try:
         initialize(exchange, starts, t0, stop, interrupt.check)
         recorder.record(t0)
-        for k in progress(n_steps) if progress else range(n_steps):
-            if interrupt.requested:
-                raise KeyboardInterrupt
-            algorithm.step(t0 + k * h, h, recorder.due(k))
-            end = stop if k + 1 == n_steps else t0 + (k + 1) * h
-            for observer in observers:
-                observer.step_complete(k, end)
+        advance = _stepping(exchange, recorder, algorithm, interrupt, time_base, observers)
+        steps = iter(progress(n_steps)) if progress else None
+        for k0 in range(0, n_steps, CHUNK):
+            k1 = min(n_steps, k0 + CHUNK)
+            advance(k0, k1)
+            if steps is not None:
+                collections.deque(itertools.islice(steps, k1 - k0), maxlen=0)
     except FmuError as error:
         if interrupt.requested:  # a second Ctrl-C inside the FMU's code: not its failure
             status, message = "interrupted", "interrupted by the user"
@@ -205,3 +207,32 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: Algorithm,
         warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
         _release(components, instances)
     return status, message, warnings
+
+
+#: steps per call of the step loop (between progress updates; Ctrl-C stops at the next step)
+CHUNK = 200
+
+
+def _stepping(exchange: Exchange, recorder: Recorder, algorithm: str, interrupt: Interrupt,
+              time_base: tuple[float, float, int, float], observers: list[Observer]
+              ) -> Callable[[int, int], None]:
+    """advance(k0, k1): steps k0 .. k1-1, compiled (`cosim.compiled_steps`) where it can
+    run, else by the Python algorithm with every observer told of each step."""
+    from . import compiled_steps  # imports numba: only once a run steps (Python FMUs load it
+    # while they instantiate, so importing it with the master would only move the cost)
+    if compiled_steps.usable(exchange.components, observers):
+        steps = compiled_steps.CompiledSteps(exchange.plan, exchange.components,
+                                             exchange.values, recorder, algorithm)
+        return lambda k0, k1: steps.advance(k0, k1, time_base, interrupt.flag)
+    t0, h, n_steps, stop = time_base
+    step = ALGORITHMS[algorithm](exchange).step
+
+    def advance(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            if interrupt.requested:
+                raise KeyboardInterrupt
+            step(t0 + k * h, h, recorder.due(k))
+            end = stop if k + 1 == n_steps else t0 + (k + 1) * h
+            for observer in observers:
+                observer.step_complete(k, end)
+    return advance

@@ -74,6 +74,20 @@ def system_copy(product_system: Path, tmp_path: Path) -> Callable[..., Path]:
     return make
 
 
+#: scenario inputs that put a 10 kg load 5 m off the platform at t = 0.05 s: the plant
+#: discards that step (the end of a scenario with 1 ms steps)
+LOAD_OFF_THE_PLATFORM = """
+[[inputs]]
+variable = "plant.payload_mass"
+time = [0.0, 0.05]
+value = [0.0, 10.0]
+[[inputs]]
+variable = "plant.payload_x"
+time = [0.0]
+value = [5.0]
+"""
+
+
 def write_scenario(folder: Path, name: str, text: str) -> Path:
     path = folder / f"{name}.toml"
     path.write_text(text)

@@ -38,22 +38,23 @@ if phase == "start":  # in main(), which has yet to import numpy, fmpy, the FMUs
     sys.exit(cli.main(argv))
 
 from cosim import fmu
-instantiate, stepper = fmu.Component.instantiate, fmu.Component.stepper
+instantiate = fmu.Component.instantiate
 
 def marked_instantiate(self):
     if phase == "instantiate" and self.name == "plant":
         print("@phase", file=sys.stderr, flush=True)
     instantiate(self)
 
-def marked_stepper(self):
-    step = stepper(self)
-    def marked(t, h):
-        if phase == "step" and self.name == "plant" and abs(t - 0.2) < h / 2:
-            print("@phase", file=sys.stderr, flush=True)
-        step(t, h)
-    return marked
+fmu.Component.instantiate = marked_instantiate
+if phase == "step":  # (importing it imports numba, which the FMUs would load later)
+    from cosim import compiled_steps
+    advance = compiled_steps.CompiledSteps.advance
 
-fmu.Component.instantiate, fmu.Component.stepper = marked_instantiate, marked_stepper
+    def marked_advance(self, k0, k1, time_base, interrupted):  # a chunk of the step loop
+        if k0 <= round(0.2 / time_base[1]) < k1:
+            print("@phase", file=sys.stderr, flush=True)
+        advance(self, k0, k1, time_base, interrupted)
+    compiled_steps.CompiledSteps.advance = marked_advance
 sys.exit(cli.main(argv))
 """
 

@@ -7,7 +7,7 @@ from cosim.master import ConfigurationError, simulate
 from cosim.scenario import load_scenario
 from cosim.system import load_system
 from verification.twin import run
-from tests.cosim.conftest import write_scenario
+from tests.cosim.conftest import LOAD_OFF_THE_PLATFORM, write_scenario
 
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
@@ -64,16 +64,7 @@ def test_initial_outputs_reach_the_inputs_before_the_first_step(product_system, 
 
 def test_fmu_failure_stops_at_the_last_good_time_with_partial_results(product_system,
                                                                       tmp_path) -> None:
-    text = STEP.format(algorithm="gauss-seidel") + """
-[[inputs]]
-variable = "plant.payload_mass"
-time = [0.0, 0.05]
-value = [0.0, 10.0]
-[[inputs]]
-variable = "plant.payload_x"
-time = [0.0]
-value = [5.0]
-"""
+    text = STEP.format(algorithm="gauss-seidel") + LOAD_OFF_THE_PLATFORM
     scenario = load_scenario(write_scenario(tmp_path, "s", text))
     result = simulate(load_system(product_system), scenario, record=["plant.z"])
     assert result.status == "discard"

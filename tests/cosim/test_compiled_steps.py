@@ -1,0 +1,112 @@
+"""The compiled step loop (cosim.compiled_steps) against the Python algorithms: the same
+FMI calls with the same values, so whole runs are bitwise equal, failures end with the
+same status, message and rows, and a Ctrl-C flag stops it before the next step."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim import compiled_steps
+from cosim.master import _load, _release, simulate
+from cosim.algorithms import Exchange, initialize
+from cosim.observers import Observer, Recorder
+from cosim.scenario import load_scenario
+from cosim.system import load_system
+from cosim.wiring import Plan, default_record, start_values
+from tests.cosim.conftest import LOAD_OFF_THE_PLATFORM, write_scenario
+
+pytestmark = [pytest.mark.slow,  # FMUs
+              pytest.mark.skipif(not compiled_steps.COMPILED, reason="numba does not compile")]
+
+# scenario tables: a Boolean (lev_on: the lift-off from the skids) and a Real interpolated;
+# the connections pass Reals and Integers (comm); Booleans are recorded (contact, fault)
+SCENARIO = """
+description = "lift-off, then a z step"
+stop_time = 0.25
+step = 0.001
+algorithm = "{algorithm}"
+[parameters]
+"plant.initial_condition" = 1
+[[inputs]]
+variable = "controller.lev_on"
+time = [0.0, 0.02]
+value = [false, true]
+[[inputs]]
+variable = "controller.z_ref"
+time = [0.0, 0.1, 0.2]
+value = [0.0, 0.001, 0.0]
+interpolation = "linear"
+"""
+
+
+def python_loop() -> list[Observer]:
+    """Observers that make the master run the Python algorithms (any beside the recorder)."""
+    return [Observer()]
+
+
+@pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("output_interval", [None, 0.007])
+def test_whole_runs_are_bitwise_those_of_the_python_loop(product_system, tmp_path, algorithm,
+                                                          output_interval) -> None:
+    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
+        algorithm=algorithm)))
+    system = load_system(product_system)
+    compiled = simulate(system, scenario, output_interval=output_interval)
+    python = simulate(system, scenario, output_interval=output_interval,
+                      observers=python_loop())
+    assert compiled.completed and python.completed
+    assert compiled.names == python.names and len(compiled.names) > 60
+    np.testing.assert_array_equal(compiled.data, python.data)
+    z = compiled.column("plant.z")
+    assert z[0] - z.min() > 5e-4  # lev_on reached the controller: it lifted off
+
+
+def test_a_failure_ends_with_the_python_loops_status_message_and_rows(product_system,
+                                                                      tmp_path) -> None:
+    text = SCENARIO.format(algorithm="gauss-seidel") + LOAD_OFF_THE_PLATFORM
+    scenario = load_scenario(write_scenario(tmp_path, "s", text))
+    system = load_system(product_system)
+    compiled = simulate(system, scenario, record=["plant.z"])
+    python = simulate(system, scenario, record=["plant.z"], observers=python_loop())
+    assert compiled.status == python.status == "discard"
+    assert compiled.message == python.message
+    assert "plant: fmi2DoStep returned discard at t=0.05 s" in compiled.message
+    np.testing.assert_array_equal(compiled.data, python.data)
+    assert len(compiled.data) == 51
+
+
+def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_path) -> None:
+    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
+        algorithm="gauss-seidel")))
+    system = load_system(product_system)
+    components = _load(system, None)
+    try:
+        order = [spec.name for spec in system.components]
+        plan = Plan(order, components, system, scenario, default_record(order, components))
+        exchange = Exchange(plan, components)
+        initialize(exchange, start_values(system, scenario, {}, components), 0.0, 0.25,
+                   lambda: None)
+        recorder = Recorder(plan, exchange.values, 250, 1)
+        recorder.record(0.0)
+        steps = compiled_steps.CompiledSteps(plan, components, exchange.values, recorder,
+                                             "gauss-seidel")
+        flag = np.zeros(1, dtype=np.uint8)
+        steps.advance(0, 10, (0.0, 0.001, 250, 0.25), flag)
+        assert recorder.rows == 11 and recorder.table[-1, 0] == pytest.approx(0.010)
+        flag[0] = 1
+        with pytest.raises(KeyboardInterrupt):
+            steps.advance(10, 20, (0.0, 0.001, 250, 0.25), flag)
+        assert recorder.rows == 11  # no step was taken
+        assert all(c.time == pytest.approx(0.010) for c in components.values())
+    finally:
+        _release(components, None)
+
+
+def test_only_fmpy_components_and_the_recorder_are_run_compiled(product_system) -> None:
+    components = _load(load_system(product_system), None)
+    try:
+        assert compiled_steps.usable(components, [Recorder.__new__(Recorder)])
+        assert not compiled_steps.usable(components, [Observer()])
+        assert not compiled_steps.usable({**components, "fake": object()}, [])
+    finally:
+        _release(components, None)
