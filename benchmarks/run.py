@@ -26,6 +26,7 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from cosim import compiled_steps  # noqa: E402
 from cosim.master import simulate  # noqa: E402
 from cosim.observers import CallTimer, Observer  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
@@ -60,8 +61,9 @@ def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel",
     system = load_system(PRODUCT_SYSTEM)
     overrides = {"controller.Ts": step}
     observers = [Observer()] if python_loop else []
-    simulate(system, scenario, stop_time=0.01, step=step, overrides=overrides,
-             observers=observers)  # warm imports and caches
+    # warm imports and caches (a run long enough to load the compiled loop)
+    simulate(system, scenario, stop_time=compiled_steps.MIN_STEPS * step, step=step,
+             overrides=overrides, observers=observers)
     median, times = median_time(lambda: simulate(system, scenario, step=step, stop_time=stop,
                                                  overrides=overrides, algorithm=algorithm,
                                                  observers=observers),
@@ -394,10 +396,8 @@ def table(results: dict) -> str:
     rows.append(f"| breakdown: all (Python step loop) | {1e6 * b['wall_s'] / steps:.0f} us per "
                 f"macro step | |")
     ours_us = 1e6 * results["ours, h = 1 ms"]["wall_per_simulated_s"] * 1e-3
-    fmus_us = 1e6 * (b["seconds"]["plant.doStep"] + b["seconds"]["controller.doStep"]) / steps
-    rows.append(f"| compiled step loop: all | {ours_us:.0f} us per macro step, of which the "
-                f"master, get/set ~{ours_us - fmus_us:.0f} (all minus the doSteps above) | "
-                f"<= 40 us |")
+    rows.append(f"| compiled step loop: all | {ours_us:.0f} us per macro step (its calls cannot "
+                f"be timed one by one) | <= 40 us |")
     for label, us in results["plant step cost (us)"].items():
         rows.append(f"| Plant.step at dt = 1 ms, {label} | {us:.0f} us | tens of us |")
     for model, acc in results["plant accuracy vs solve_ivp"].items():

@@ -19,9 +19,9 @@ sets it when it runs, which Python FMUs do in every call (FMUs without Python: a
 of the chunk).
 
 It runs where numba compiles (installed, NUMBA_DISABLE_JIT unset), every component is a
-`cosim.fmu.Component` and no observer but the recorder watches the run (observers that
-wrap calls need the Python loop); `usable` says so, and otherwise the Python algorithms
-run.
+`cosim.fmu.Component`, no observer but the recorder watches the run (observers that wrap
+calls need the Python loop) and the run is long enough to pay for loading it (`MIN_STEPS`)
+or it is loaded already; `usable` says so, and otherwise the Python algorithms run.
 """
 from __future__ import annotations
 
@@ -124,10 +124,23 @@ def _run_chunk(k0: int, k1: int, time_base: tuple[float, float, int, float, int]
     return k1, -1, 0, row
 
 
-def usable(components: dict[str, Any], observers: list[Any]) -> bool:
-    """Can `CompiledSteps` run these components for these observers?"""
+#: the shortest run that loads the compiled loop: loading it costs about 0.17 s, once per
+#: process, and each step it takes saves 60-70 us (both measured on the product system,
+#: `make bench`), so it pays from about 2,500 steps on; once loaded, every run uses it
+MIN_STEPS = 2500
+
+
+def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bool:
+    """Is `CompiledSteps` for a run of ``n_steps`` of these components and observers
+    possible, and does it pay (`MIN_STEPS`)?"""
     return (COMPILED and all(isinstance(c, Component) for c in components.values())
-            and all(isinstance(o, Recorder) for o in observers))
+            and all(isinstance(o, Recorder) for o in observers)
+            and (n_steps >= MIN_STEPS or loaded()))
+
+
+def loaded() -> bool:
+    """Has this process loaded (or compiled) the compiled loop?"""
+    return bool(getattr(_run_chunk, "signatures", None))
 
 
 def _program(plan: Plan, values: dict[str, dict], algorithm: str

@@ -3,7 +3,8 @@
 `simulate` is one straight sequence (as in FMPy's custom-input example): load and check
 (`cosim.wiring`), names to value references once, instantiate and initialize
 (`cosim.algorithms.initialize`), loop with the chosen algorithm (`GaussSeidel` or
-`Jacobi`), record (`cosim.observers.Recorder`), terminate in `finally`.
+`Jacobi`; the same calls compiled by `cosim.compiled_steps` where that can run and pays),
+record (`cosim.observers.Recorder`), terminate in `finally`.
 
 - Time is an integer step counter: t_k = t0 + k h with h = (stop - t0) / n, so the last
   step lands on the stop time exactly. Row 0 holds the initial values at t0.
@@ -217,14 +218,14 @@ def _stepping(exchange: Exchange, recorder: Recorder, algorithm: str, interrupt:
               time_base: tuple[float, float, int, float], observers: list[Observer]
               ) -> Callable[[int, int], None]:
     """advance(k0, k1): steps k0 .. k1-1, compiled (`cosim.compiled_steps`) where it can
-    run, else by the Python algorithm with every observer told of each step."""
+    run and pays, else by the Python algorithm with every observer told of each step."""
     from . import compiled_steps  # imports numba: only once a run steps (Python FMUs load it
     # while they instantiate, so importing it with the master would only move the cost)
-    if compiled_steps.usable(exchange.components, observers):
+    t0, h, n_steps, stop = time_base
+    if compiled_steps.usable(exchange.components, observers, n_steps):
         steps = compiled_steps.CompiledSteps(exchange.plan, exchange.components,
                                              exchange.values, recorder, algorithm)
         return lambda k0, k1: steps.advance(k0, k1, time_base, interrupt.flag)
-    t0, h, n_steps, stop = time_base
     step = ALGORITHMS[algorithm](exchange).step
 
     def advance(k0: int, k1: int) -> None:

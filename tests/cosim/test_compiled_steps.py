@@ -39,6 +39,12 @@ interpolation = "linear"
 """
 
 
+@pytest.fixture(autouse=True)
+def compiled_on_short_runs(monkeypatch) -> None:
+    """These runs are shorter than what pays for loading the compiled loop."""
+    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 1)
+
+
 def python_loop() -> list[Observer]:
     """Observers that make the master run the Python algorithms (any beside the recorder)."""
     return [Observer()]
@@ -105,8 +111,25 @@ def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_p
 def test_only_fmpy_components_and_the_recorder_are_run_compiled(product_system) -> None:
     components = _load(load_system(product_system), None)
     try:
-        assert compiled_steps.usable(components, [Recorder.__new__(Recorder)])
-        assert not compiled_steps.usable(components, [Observer()])
-        assert not compiled_steps.usable({**components, "fake": object()}, [])
+        assert compiled_steps.usable(components, [Recorder.__new__(Recorder)], 10)
+        assert not compiled_steps.usable(components, [Observer()], 10)
+        assert not compiled_steps.usable({**components, "fake": object()}, [], 10)
+    finally:
+        _release(components, None)
+
+
+def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tmp_path,
+                                                              monkeypatch) -> None:
+    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
+        algorithm="jacobi")))
+    simulate(load_system(product_system), scenario, stop_time=0.002)  # MIN_STEPS is 1 here
+    assert compiled_steps.loaded()
+    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 2500)
+    components = _load(load_system(product_system), None)
+    try:
+        assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
+        monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
+        assert compiled_steps.usable(components, [], 2500)
+        assert not compiled_steps.usable(components, [], 2499)
     finally:
         _release(components, None)
