@@ -46,7 +46,8 @@ COMPILED = numba is not None and not numba.config.DISABLE_JIT
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)
 SET, DO_STEP, GET = range(3)
-REAL, INTEGER, BOOLEAN = (NUMERIC.index(t) for t in ("Real", "Integer", "Boolean"))
+#: type codes (NUMERIC's order); Integers and Booleans share the int32 buffer
+REAL, INTEGER = NUMERIC.index("Real"), NUMERIC.index("Integer")
 INTERRUPTED = -1  # the status of a chunk ended by Ctrl-C
 
 # the FMI 2.0 prototypes, every pointer as void* (fmi2GetReal ... fmi2SetBoolean, fmi2DoStep)

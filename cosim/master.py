@@ -192,7 +192,7 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
         for k0 in range(0, n_steps, CHUNK):
             k1 = min(n_steps, k0 + CHUNK)
             advance(k0, k1)
-            if steps is not None:
+            if steps is not None:  # the progress bar: on by the steps taken
                 collections.deque(itertools.islice(steps, k1 - k0), maxlen=0)
     except FmuError as error:
         if interrupt.requested:  # a second Ctrl-C inside the FMU's code: not its failure
