@@ -81,6 +81,28 @@ def test_a_failure_ends_with_the_python_loops_status_message_and_rows(product_sy
     assert len(compiled.data) == 51
 
 
+def test_a_refused_set_ends_with_the_python_loops_status_message_and_rows(product_system,
+                                                                         tmp_path) -> None:
+    """A scenario table leaves the input's declared range at 0.03 s: the plant refuses
+    the fmi2SetReal of that step (before its doStep)."""
+    text = SCENARIO.format(algorithm="jacobi") + """
+[[inputs]]
+variable = "plant.payload_mass"
+time = [0.0, 0.03]
+value = [0.0, 250.0]
+"""
+    scenario = load_scenario(write_scenario(tmp_path, "s", text))
+    system = load_system(product_system)
+    compiled = simulate(system, scenario, record=["plant.z"])
+    python = simulate(system, scenario, record=["plant.z"], observers=python_loop())
+    assert compiled.status == python.status == "error"
+    assert compiled.message == python.message
+    assert "plant: fmi2SetReal returned error at t=0.03 s" in compiled.message
+    assert "payload_mass = 250.0 is outside its range" in compiled.message
+    np.testing.assert_array_equal(compiled.data, python.data)
+    assert len(compiled.data) == 31
+
+
 def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_path) -> None:
     scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
         algorithm="gauss-seidel")))
