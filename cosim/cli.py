@@ -137,14 +137,16 @@ def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
 def _plotter(result: RunResult, scenario: Scenario, worker: PlotWorker | None = None
              ) -> Callable[[Path], Any] | None:
     """What writes the PNG of the scenario's variables, if there is one to draw: the
-    `plot_worker.PlotWorker` if one is given and can, else this process."""
+    `plot_worker.PlotWorker` if one is given and can (it starts drawing at once), else
+    this process."""
     if not scenario.plot or len(result.data) < 2 or result.status == "interrupted":
         return None
+    drawing = worker is not None and worker.start(result.data, list(result.names),
+                                                  list(result.units), list(scenario.plot),
+                                                  scenario.description)
 
     def plot(path: Path) -> None:
-        if worker is not None and worker.plot(result.data, list(result.names),
-                                              list(result.units), list(scenario.plot), path,
-                                              scenario.description):
+        if drawing and worker is not None and worker.finish(path):
             return
         from .plot import plot_result
         from .results import as_loaded

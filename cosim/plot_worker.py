@@ -3,7 +3,8 @@
 Importing matplotlib and loading its fonts takes about 0.8 s, more than the drawing
 (about 0.4 s for the 2 m move). `maglev run` starts a `PlotWorker` before the run, so the
 import happens on another core while the FMUs step; after the run only the drawing is
-left. The worker draws with `plot.plot_result`, the same function as in-process, so the
+left, and it goes on while the run's own process writes the CSV.
+The worker draws with `plot.plot_result`, the same function as in-process, so the
 PNG is the same; where it cannot start, dies or fails, the caller draws in-process.
 
 The worker ignores Ctrl-C (the run's own process decides what an interrupt means) and
@@ -14,6 +15,7 @@ ends on SIGTERM or when its input closes, removing what it had half written.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,10 +30,12 @@ DRAW_TIMEOUT = 120.0
 
 
 class PlotWorker:
-    """A started helper process (see the module docstring); `plot` once, then `close`."""
+    """A started helper process (see the module docstring): `start` a drawing (or `plot`)
+    once, `finish` it, then `close`."""
 
     def __init__(self) -> None:
         package_root = str(Path(__file__).resolve().parents[1])
+        self.folder: tempfile.TemporaryDirectory | None = None  # the request's data and PNG
         try:
             self.process: subprocess.Popen | None = subprocess.Popen(
                 [sys.executable, "-m", "cosim.plot_worker"], stdin=subprocess.PIPE,
@@ -39,41 +43,69 @@ class PlotWorker:
         except OSError:
             self.process = None
 
+    def start(self, data: np.ndarray, names: list[str], units: list[str], variables: list,
+              title: str) -> bool:
+        """Have the plot of ``variables`` drawn while the caller goes on (`finish` takes
+        it); False if the worker cannot (the caller then draws in-process)."""
+        process = self.process
+        if process is None or process.poll() is not None or self.folder is not None:
+            return False
+        self.folder = tempfile.TemporaryDirectory(prefix="maglev-plot-")
+        folder = Path(self.folder.name)
+        np.save(folder / "data.npy", data)
+        request = {"data": str(folder / "data.npy"), "names": names, "units": units,
+                   "variables": variables, "path": str(folder / "plot.png"), "title": title}
+        try:
+            if process.stdin is None:  # (never: it was started with a pipe)
+                raise OSError("no pipe to the worker")
+            process.stdin.write(json.dumps(request) + "\n")  # a line: it starts at once
+            process.stdin.flush()
+        except OSError:  # it has just ended
+            self.close()
+            return False
+        return True
+
+    def finish(self, path: Path) -> bool:
+        """Wait for the drawing `start` began and put the PNG at ``path``; False if there
+        is none (the caller then draws in-process). A Ctrl-C meanwhile ends the worker
+        first."""
+        process = self.process
+        if process is None or self.folder is None:
+            return False
+        try:
+            answer, _ = process.communicate(timeout=DRAW_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            self.close()
+            return False
+        except BaseException:  # Ctrl-C: nothing of the worker's may outlive the call
+            self.close()
+            raise
+        drawn = Path(self.folder.name) / "plot.png"
+        if process.returncode != 0 or answer.strip() != "ok" or not drawn.is_file():
+            self.close()
+            return False
+        shutil.move(drawn, path)
+        self.close()
+        return True
+
     def plot(self, data: np.ndarray, names: list[str], units: list[str], variables: list,
              path: Path, title: str) -> bool:
-        """Draw the plot of ``variables`` into ``path``; False if the worker could not
-        (the caller then draws in-process). A Ctrl-C meanwhile ends the worker first."""
-        process = self.process
-        if process is None or process.poll() is not None:
-            return False
-        with tempfile.TemporaryDirectory(prefix="maglev-plot-") as folder:
-            array = Path(folder) / "data.npy"
-            np.save(array, data)
-            request = {"data": str(array), "names": names, "units": units,
-                       "variables": variables, "path": str(Path(path).resolve()),
-                       "title": title}
-            try:
-                answer, _ = process.communicate(json.dumps(request) + "\n",
-                                                timeout=DRAW_TIMEOUT)
-            except subprocess.TimeoutExpired:
-                self.close()
-                return False
-            except BaseException:  # Ctrl-C: nothing of the worker's may outlive the call
-                self.close()
-                raise
-        return process.returncode == 0 and answer.strip() == "ok"
+        """Draw the plot of ``variables`` into ``path`` (`start`, then `finish`)."""
+        return self.start(data, names, units, variables, title) and self.finish(path)
 
     def close(self) -> None:
-        """End the worker (SIGTERM: it removes its half-written PNG) and wait for it."""
+        """End the worker (SIGTERM: it removes its half-written PNG), wait for it and
+        remove the request's folder."""
         process = self.process
-        if process is None or process.poll() is not None:
-            return
-        process.terminate()
-        try:
-            process.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+        if process is not None and process.poll() is None:
+            process.terminate()
+            try:
+                process.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        if self.folder is not None:
+            self.folder.cleanup()
 
 
 def _serve() -> int:

@@ -1,6 +1,8 @@
 """Results on disk and plots: round trip, units header, partial flag, axis grouping."""
 import json
 
+from pathlib import Path
+
 import numpy as np
 
 from cosim.master import RunResult
@@ -68,4 +70,33 @@ def test_the_plot_worker_draws_the_same_png_and_leaves_nothing_when_ended(tmp_pa
     ended = PlotWorker()
     ended.close()
     assert ended.process.returncode != 0  # ended by SIGTERM, not done
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["here.png", "there.png"]
+
+
+def test_the_plot_worker_draws_while_the_caller_goes_on_and_cleans_up(tmp_path) -> None:
+    """`start` hands the drawing over and returns (the PNG appears only where `finish`
+    puts it); a drawing started and not finished leaves nothing when the worker ends."""
+    from cosim.plot_worker import PlotWorker
+    from cosim.results import as_loaded
+
+    run = result()
+    variables = ["plant.d[1]"]
+    plot_result(as_loaded(run), variables, tmp_path / "here.png", title="t")
+    worker = PlotWorker()
+    try:
+        assert not worker.finish(tmp_path / "none.png")  # nothing started
+        assert worker.start(run.data, run.names, run.units, variables, "t")
+        assert not worker.start(run.data, run.names, run.units, variables, "t")  # once
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["here.png"]
+        folder = Path(worker.folder.name)
+        assert worker.finish(tmp_path / "there.png")
+    finally:
+        worker.close()
+    assert (tmp_path / "there.png").read_bytes() == (tmp_path / "here.png").read_bytes()
+    assert not folder.exists()
+    abandoned = PlotWorker()
+    assert abandoned.start(run.data, run.names, run.units, variables, "t")
+    folder = Path(abandoned.folder.name)
+    abandoned.close()
+    assert not folder.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["here.png", "there.png"]
