@@ -5,6 +5,7 @@ BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py
+STEP_LOOP_CACHE := cosim/__pycache__/compiled_steps.warm
 FMU_TOOLS := fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native/fmi2_python.c
 
 SCENARIO ?= feed-2m
@@ -20,7 +21,13 @@ $(INSTALLED): pyproject.toml
 	touch $@
 
 # an FMU is rebuilt only when its sources changed
-fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu
+fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu $(STEP_LOOP_CACHE)
+
+# the compiled step loop (cosim/compiled_steps.py) in numba's cache beside it, compiled
+# here rather than in the first long run (about 1.5 s)
+$(STEP_LOOP_CACHE): $(INSTALLED) cosim/compiled_steps.py
+	$(BIN)/python -c "from cosim.compiled_steps import warm_up; warm_up()"
+	touch $@
 
 # the system folder cosim/system holds copies under resources/ (an unpacked SSP)
 fmus/MaglevPlant.fmu: $(INSTALLED) $(PLANT_SOURCES) $(FMU_TOOLS)

@@ -22,6 +22,8 @@ It runs where numba compiles (installed, NUMBA_DISABLE_JIT unset), every compone
 `cosim.fmu.Component`, no observer but the recorder watches the run (observers that wrap
 calls need the Python loop) and the run is long enough to pay for loading it (`MIN_STEPS`)
 or it is loaded already; `usable` says so, and otherwise the Python algorithms run.
+Compiled code is cached on disk beside this file; `warm_up` (run by `make fmus`) compiles
+it for systems of two FMUs.
 """
 from __future__ import annotations
 
@@ -137,6 +139,23 @@ def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bo
     return (COMPILED and all(isinstance(c, Component) for c in components.values())
             and all(isinstance(o, Recorder) for o in observers)
             and (n_steps >= MIN_STEPS or loaded()))
+
+
+def warm_up(n_components: int = 2) -> None:
+    """Compile (or load) the loop for systems of ``n_components`` FMUs without running a
+    step: the types of a real run's arguments, the functions of libc's ``abs`` (never
+    called). `make fmus` runs it, so that the first run after installing does not
+    compile (about 1.5 s); each other number of components compiles at its first run."""
+    address = ctypes.cast(ctypes.CDLL(None).abs, c_void_p).value or 0
+    functions = (np.zeros(n_components, dtype=np.uint64),
+                 tuple(_DO_STEP(address) for _ in range(n_components)),
+                 *(tuple(_ACCESS(address) for _ in range(3 * n_components)) for _ in range(2)))
+    index = np.zeros(0, dtype=np.int64)
+    program = (np.zeros((0, 7), dtype=np.int64), np.zeros(0, dtype=np.uint32), index,
+               index, index, index, index)
+    _run_chunk(0, 0, (0.0, 1.0, 1, 1.0, 1), functions, program, np.zeros(0),
+               np.zeros(0, dtype=np.int32), np.zeros((0, 0)), np.zeros((1, 1)), 0,
+               np.zeros(1, dtype=np.uint8))
 
 
 def loaded() -> bool:

@@ -155,3 +155,16 @@ def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tm
         assert not compiled_steps.usable(components, [], 2499)
     finally:
         _release(components, None)
+
+
+def test_warming_up_compiles_what_a_run_of_the_product_system_calls(product_system,
+                                                                    tmp_path) -> None:
+    """`make fmus` warms the cache with `warm_up`: a run of the two FMUs must then find
+    its compiled loop there, not compile another one for other argument types."""
+    compiled_steps.warm_up(2)
+    warmed = list(compiled_steps._run_chunk.signatures)
+    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
+        algorithm="gauss-seidel")))
+    result = simulate(load_system(product_system), scenario, stop_time=0.01)
+    assert result.completed and len(result.data) == 11
+    assert compiled_steps._run_chunk.signatures == warmed
