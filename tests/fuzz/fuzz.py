@@ -26,10 +26,11 @@ All Real outputs are read with one getReal after exitInitializationMode and afte
 every successful doStep. After fmi2Error only fmi2FreeInstance is called, after
 fmi2Fatal nothing at all.
 
-Four sequence cases per FMU are added: doStep after terminate, doStep repeating the
+Five sequence cases per FMU are added: doStep after terminate, doStep repeating the
 previous communication point, doStep jumping ahead to t = 5 s (none may return OK or
-Warning), and getReal of all Real outputs right after exitInitializationMode (must be
-OK/Warning and finite).
+Warning), getReal of all Real outputs right after exitInitializationMode (must be
+OK/Warning and finite), and the leak probe: thousands of rounds of refused calls and FMU
+state round trips on one stepping instance (`Driver.repeat_refusals`).
 
 Each case runs in its own Python subprocess (this file with the hidden ``--case``
 argument), with a wall-clock timeout after which its process group is killed; up to
@@ -54,6 +55,8 @@ Classification
   stepping did not get fmi2Error; (d) a call returned fmi2Discard or fmi2Error without
   a log message during that call (finite values may get any status from OK to
   Error: the model decides what is physical); a sequence case's check failed.
+* ``leaks``: in the leak probe, the resident memory grew by more than `LEAK_LIMIT_KB`
+  over its second window of rounds.
 
 The per-FMU counts are printed as a table followed by the failing cases, and written
 to --json; the exit status is 1 when any count is non-zero.
@@ -82,11 +85,19 @@ DEFAULT_FMUS = (ROOT / "fmus" / "MaglevPlant.fmu", ROOT / "fmus" / "MaglevContro
 VALUES = ("nan", "inf", "-inf", "1e300", "-1e300", "-1")
 SUBSET_VALUES = ("nan", "1e300")
 PHASES = ("before_init", "during_init", "stepping")
-SEQUENCES = ("after_terminate", "repeat_time", "jump_time", "init_outputs")
-COUNTS = ("hangs", "crashes", "nonfinite_ok", "wrong_status")
+SEQUENCES = ("after_terminate", "repeat_time", "jump_time", "init_outputs", "refusals_repeated")
+COUNTS = ("hangs", "crashes", "nonfinite_ok", "wrong_status", "leaks")
 
 WARMUP_STEPS = 20
 EXTRA_STEPS = 200
+#: the leak probe: rounds of refused calls and a state round trip on one instance, in two
+#: windows of LEAK_ROUNDS after warm-up rounds. A leak grows both windows alike; a one-time
+#: allocation (a cache, an allocator arena) only the first: the plant's first window grows
+#: by about 108 kB at 1,000, 4,000 and 8,000 rounds alike. The second window must stay
+#: below the limit: one small Python object left behind per round (a 50-byte bytearray,
+#: about 110 bytes with its header, injected for the check) grows it by 252 kB; measured
+#: without one: 0-12 kB.
+LEAK_WARMUP_ROUNDS, LEAK_ROUNDS, LEAK_LIMIT_KB = 200, 2000, 128
 STEP = 1e-3
 JUMP_TIME = 5.0
 
@@ -132,8 +143,10 @@ def matrix_cases(fmu: Path, values: Iterable[str], phases: Iterable[str]
 
 
 def sequence_cases(fmu: Path) -> list[dict[str, Any]]:
+    inputs = [v for v in fuzz_variables(fmu) if v["causality"] == "input"]
     return [{"id": f"{fmu.stem}:sequence:{name}", "fmu": str(fmu), "kind": "sequence",
-             "sequence": name} for name in SEQUENCES]
+             "sequence": name, "vr": inputs[0]["vr"] if inputs else None}
+            for name in SEQUENCES]
 
 
 def build_groups(fmus: Iterable[Path], subset: bool) -> list[list[dict[str, Any]]]:
@@ -306,9 +319,60 @@ class Driver:
             self.calls.append(["freeInstance", OK, len(self._pending), None])
             self.instantiated = False
 
+    def repeat_refusals(self, vr: int | None) -> dict[str, Any]:
+        """Rounds of: setReal(vr, nan) and a doStep 1 s ahead of the communication point
+        (the two refused calls: fmi2Error, nothing changed; vr is the FMU's first Real
+        input, the setReal is left out without one), a good doStep, and getFMUstate,
+        setFMUstate, freeFMUstate; the resident memory's growth (kB) over each of two
+        windows of `LEAK_ROUNDS` after `LEAK_WARMUP_ROUNDS`. Called directly (the calls are
+        too many to record one by one); the first unexpected status ends the rounds."""
+        from ctypes import byref
+        from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import fmi2FMUstate, fmi2Real, fmi2ValueReference
+        fmu, component = self.fmu, self.fmu.component
+        vrs, nan = (fmi2ValueReference * 1)(vr if vr is not None else 0), (fmi2Real * 1)(
+            float("nan"))
+
+        def status(function: Callable[..., int], *args: Any) -> int:
+            try:
+                return function(*args)
+            except FMICallException as exc:  # fmpy raises for Error and worse
+                return exc.status
+
+        def one_round() -> str:
+            self._pending = []
+            if vr is not None and status(fmu.fmi2SetReal, component, vrs, 1, nan) != ERROR:
+                return "setReal(nan) was not refused with fmi2Error"
+            if status(fmu.fmi2DoStep, component, self.time + 1.0, STEP, 1) != ERROR:
+                return "a doStep ahead of the communication point was not refused"
+            if status(fmu.fmi2DoStep, component, self.time, STEP, 1) != OK:
+                return "the doStep after the refused calls was not OK"
+            self.time += STEP
+            state = fmi2FMUstate()
+            if (status(fmu.fmi2GetFMUstate, component, byref(state)) != OK
+                    or status(fmu.fmi2SetFMUstate, component, state) != OK
+                    or status(fmu.fmi2FreeFMUstate, component, byref(state)) != OK):
+                return "the FMU state round trip failed"
+            return ""
+
+        def resident_kb() -> int:
+            with open("/proc/self/statm") as statm:
+                return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+
+        growth = []
+        for rounds in (LEAK_WARMUP_ROUNDS, LEAK_ROUNDS, LEAK_ROUNDS):
+            before = resident_kb()
+            for k in range(rounds):
+                problem = one_round()
+                if problem:
+                    return {"problem": f"round {k + 1}: {problem}", "growth_kb": None}
+            growth.append(resident_kb() - before)
+        return {"problem": "", "growth_kb": growth[1:], "rounds": LEAK_ROUNDS}
+
     def result(self, case: dict[str, Any]) -> dict[str, Any]:
         return {"id": case["id"], "calls": self.calls, "nonfinite": self.nonfinite,
-                "logs": self.logs, "steps": self.steps, "time": self.time}
+                "logs": self.logs, "steps": self.steps, "time": self.time,
+                "leak": getattr(self, "leak", None)}
 
 
 def run_matrix_case(d: Driver, case: dict[str, Any]) -> None:
@@ -348,7 +412,9 @@ def run_sequence_case(d: Driver, case: dict[str, Any]) -> None:
                 d.do_step(d.time, STEP, "doStep:after_terminate")
             d.finish(terminate=False)
             return
-        if name == "repeat_time":
+        if name == "refusals_repeated":
+            d.leak = d.repeat_refusals(case["vr"])
+        elif name == "repeat_time":
             d.do_step(d.last_start, STEP, "doStep:repeat_time")
         elif name == "jump_time":
             d.do_step(JUMP_TIME, STEP, "doStep:jump_time")
@@ -547,6 +613,18 @@ def sequence_problems(case: dict[str, Any], result: dict[str, Any]) -> list[tupl
         if get[2] not in (OK, WARNING):
             return [("wrong_status", f"getReal after exitInitializationMode returned "
                      f"fmi2{label(get[2])}")]
+        return []
+    if name == "refusals_repeated":
+        leak = result["leak"]
+        if leak is None:
+            return [("wrong_status", "the rounds were not reached (an earlier call failed)")]
+        if leak["problem"]:
+            return [("wrong_status", leak["problem"])]
+        first, second = leak["growth_kb"]
+        if second > LEAK_LIMIT_KB:
+            return [("leaks", f"resident memory grew by {first} kB, then {second} kB over "
+                     f"two windows of {leak['rounds']} rounds of refused calls (limit "
+                     f"{LEAK_LIMIT_KB} kB for the second)")]
         return []
     probe = _next_call(result, -1, f"doStep:{name}")
     if probe is None:

@@ -1,5 +1,5 @@
 """The fuzz subset (tests/fuzz/fuzz.py --subset) finds no hang, crash, non-finite output
-read back as valid, or wrong status in either FMU.
+read back as valid, wrong status or leak in either FMU.
 
 Each variable once, in phase stepping, with nan and 1e300, plus the sequence cases;
 the cases run in subprocesses, two at a time (a few minutes).
