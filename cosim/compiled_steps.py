@@ -141,15 +141,23 @@ def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bo
             and (n_steps >= MIN_STEPS or loaded()))
 
 
+def _functions(handles: list[int], address: Callable[[int, str], int]) -> tuple:
+    """`_run_chunk`'s functions: the fmi2Component handles, fmi2DoStep of each component,
+    then its fmi2Get<type> and fmi2Set<type>, from ``address(component, name)``."""
+    components = range(len(handles))
+    return (np.array(handles, dtype=np.uint64),
+            tuple(_DO_STEP(address(c, "fmi2DoStep")) for c in components),
+            *(tuple(_ACCESS(address(c, f"fmi2{verb}{t}")) for c in components for t in NUMERIC)
+              for verb in ("Get", "Set")))
+
+
 def warm_up(n_components: int = 2) -> None:
     """Compile (or load) the loop for systems of ``n_components`` FMUs without running a
     step: the types of a real run's arguments, the functions of libc's ``abs`` (never
     called). `make fmus` runs it, so that the first run after installing does not
     compile (about 1.5 s); each other number of components compiles at its first run."""
     address = ctypes.cast(ctypes.CDLL(None).abs, c_void_p).value or 0
-    functions = (np.zeros(n_components, dtype=np.uint64),
-                 tuple(_DO_STEP(address) for _ in range(n_components)),
-                 *(tuple(_ACCESS(address) for _ in range(3 * n_components)) for _ in range(2)))
+    functions = _functions([0] * n_components, lambda component, name: address)
     index = np.zeros(0, dtype=np.int64)
     program = (np.zeros((0, 7), dtype=np.int64), np.zeros(0, dtype=np.uint32), index,
                index, index, index, index)
@@ -239,12 +247,8 @@ class CompiledSteps:
                  recorder: Recorder, algorithm: str) -> None:
         self.components = [components[c] for c in plan.order]
         self.recorder = recorder
-        self.functions = (np.array([c.handle for c in self.components], dtype=np.uint64),
-                          tuple(_DO_STEP(c.function_address("fmi2DoStep"))
-                                for c in self.components),
-                          *(tuple(_ACCESS(c.function_address(f"fmi2{verb}{t}"))
-                                  for c in self.components for t in NUMERIC)
-                            for verb in ("Get", "Set")))
+        self.functions = _functions([c.handle for c in self.components],
+                                    lambda c, name: self.components[c].function_address(name))
         self.program, self.reals, self.ints, self.tables = _program(plan, values, algorithm)
 
     def advance(self, k0: int, k1: int, time_base: tuple[float, float, int, float],
@@ -252,9 +256,9 @@ class CompiledSteps:
         """Steps k0 .. k1-1; raises `FmuError` for a failed call (KeyboardInterrupt for a
         Ctrl-C), with the rows of the steps completed recorded."""
         t0, h, n_steps, stop = time_base
-        times = [t0 + k * h for k in range(k0, k1)]
-        tables = np.array([[cast(table.at(t)) for table, cast in self.tables] for t in times],
-                          dtype=np.float64).reshape(len(times), len(self.tables))
+        tables = np.zeros((k1 - k0, len(self.tables)))
+        for j, (table, cast) in enumerate(self.tables):
+            tables[:, j] = [cast(table.at(t0 + k * h)) for k in range(k0, k1)]
         recorder = self.recorder
         done, failed, status, recorder.rows = _run_chunk(
             k0, k1, (t0, h, n_steps, stop, recorder.every), self.functions, self.program,

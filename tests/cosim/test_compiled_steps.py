@@ -50,16 +50,20 @@ def python_loop() -> list[Observer]:
     return [Observer()]
 
 
+def both_loops(product_system, scenario_text: str, tmp_path, **kwargs) -> tuple:
+    """The runs of a scenario with the compiled loop and with the Python one."""
+    scenario = load_scenario(write_scenario(tmp_path, "s", scenario_text))
+    system = load_system(product_system)
+    return (simulate(system, scenario, **kwargs),
+            simulate(system, scenario, observers=python_loop(), **kwargs))
+
+
 @pytest.mark.parametrize("algorithm", ["gauss-seidel", "jacobi"])
 @pytest.mark.parametrize("output_interval", [None, 0.007])
 def test_whole_runs_are_bitwise_those_of_the_python_loop(product_system, tmp_path, algorithm,
                                                           output_interval) -> None:
-    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
-        algorithm=algorithm)))
-    system = load_system(product_system)
-    compiled = simulate(system, scenario, output_interval=output_interval)
-    python = simulate(system, scenario, output_interval=output_interval,
-                      observers=python_loop())
+    compiled, python = both_loops(product_system, SCENARIO.format(algorithm=algorithm),
+                                  tmp_path, output_interval=output_interval)
     assert compiled.completed and python.completed
     assert compiled.names == python.names and len(compiled.names) > 60
     np.testing.assert_array_equal(compiled.data, python.data)
@@ -69,11 +73,8 @@ def test_whole_runs_are_bitwise_those_of_the_python_loop(product_system, tmp_pat
 
 def test_a_failure_ends_with_the_python_loops_status_message_and_rows(product_system,
                                                                       tmp_path) -> None:
-    text = SCENARIO.format(algorithm="gauss-seidel") + LOAD_OFF_THE_PLATFORM
-    scenario = load_scenario(write_scenario(tmp_path, "s", text))
-    system = load_system(product_system)
-    compiled = simulate(system, scenario, record=["plant.z"])
-    python = simulate(system, scenario, record=["plant.z"], observers=python_loop())
+    compiled, python = both_loops(product_system, SCENARIO.format(algorithm="gauss-seidel")
+                                  + LOAD_OFF_THE_PLATFORM, tmp_path, record=["plant.z"])
     assert compiled.status == python.status == "discard"
     assert compiled.message == python.message
     assert "plant: fmi2DoStep returned discard at t=0.05 s" in compiled.message
@@ -91,10 +92,7 @@ variable = "plant.payload_mass"
 time = [0.0, 0.03]
 value = [0.0, 250.0]
 """
-    scenario = load_scenario(write_scenario(tmp_path, "s", text))
-    system = load_system(product_system)
-    compiled = simulate(system, scenario, record=["plant.z"])
-    python = simulate(system, scenario, record=["plant.z"], observers=python_loop())
+    compiled, python = both_loops(product_system, text, tmp_path, record=["plant.z"])
     assert compiled.status == python.status == "error"
     assert compiled.message == python.message
     assert "plant: fmi2SetReal returned error at t=0.03 s" in compiled.message
