@@ -6,7 +6,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from maglev_fmi import WARNING, TableSlave
+from controller_native import ControllerNative
+from maglev_fmi import WARNING, Shared, TableSlave
+from native_memory import AVAILABLE
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
@@ -137,3 +139,12 @@ class MaglevController(TableSlave):
                                      items["out.x_target"], items["out.fault"],
                                      items["out.fault_message"]))
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]
+
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+        if not AVAILABLE or self.model is None or not self.steps_per_sample:
+            return None  # (after a step: the native step keeps its steps per sample)
+        if self.native is None:
+            self.native = ControllerNative(shared.tables, shared.reference_of,
+                                            [v.name for v in OUTPUTS if v.type == "Real"])
+        self.native.load(self.model, self.state_items(), time, REMAINDER * self.model.params.Ts)
+        return self.native.function, self.native.context.address

@@ -5,7 +5,9 @@ import dataclasses
 from typing import Any, Callable
 
 import numpy as np
-from maglev_fmi import TableSlave
+from maglev_fmi import Shared, TableSlave
+from native_memory import AVAILABLE
+from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
@@ -74,3 +76,11 @@ class MaglevPlant(TableSlave):
     def load_state(self, items: dict[str, Any]) -> None:
         self.model.restore(items)
         self._take(self.model.outputs)
+
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+        if not AVAILABLE or self.model is None or self.model.last_stepper is None:
+            return None  # (after a step: the native step continues with its step size)
+        if self.native is None:
+            self.native = PlantNative(shared.tables, shared.reference_of)
+        self.native.load(self.model, time)
+        return self.native.function, self.native.context.address

@@ -156,7 +156,8 @@ def build(name: str, out_dir: Path) -> Path:
         stage = Path(tmp)
         shutil.copytree(ROOT / "src" / package, stage / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
-        glue = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py"]
+        glue = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py", "native_memory.py",
+                f"{package}_native.py"]
         for file in glue:
             shutil.copy(FMUS / file, stage / file)
         (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")
@@ -197,7 +198,8 @@ WARM = """
 import sys
 from cosim.fmu import Component
 c = Component(sys.argv[1], "warm")
-c.instantiate(); c.setup(0.0); c.exit_initialization(); c.do_step(0.0, 1e-3)
+c.instantiate(); c.setup(0.0); c.exit_initialization()
+c.do_step(0.0, 1e-3); c.do_step(1e-3, 1e-3)  # the second: the binary's native step
 c.terminate_and_free()
 """
 

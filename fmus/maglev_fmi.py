@@ -33,7 +33,9 @@ Two layers, bundled into both FMUs (same code, one module name):
 
   In stepping mode the binary answers gets and sets of inputs and outputs itself, from
   the values `Shared` holds, exactly as this table says (anything it cannot answer so,
-  a refused value included, comes here).
+  a refused value included, comes here), and takes the usual doSteps with the model's
+  compiled step where the slave offers one (`TableSlave.native_step`; every other
+  doStep comes here, and `Instance.sync` takes the native steps' results over first).
 
   A refused value, state or out-of-order call changes nothing: the instance stays
   where it was (more lenient than FMI 2.0 requires after fmi2Error). A failed
@@ -59,12 +61,12 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
 import fmu_state
+from native_memory import within_time_tolerance
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
             ERROR: "logStatusError", FATAL: "logStatusFatal"}
-TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 
 INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED, FAILED = (
     "instantiated", "initialization mode", "stepping", "a discarded step", "terminated",
@@ -156,7 +158,9 @@ class _SharedTable(ctypes.Structure):
 
 
 class _SharedLayout(ctypes.Structure):  # fmi2_python.c `Shared`, field by field
-    _fields_ = [("fast", ctypes.c_int32), ("dirty", ctypes.c_int32), ("real", _SharedTable),
+    _fields_ = [("fast", ctypes.c_int32), ("dirty", ctypes.c_int32), ("stale", ctypes.c_int32),
+                ("reserved", ctypes.c_int32), ("step", ctypes.c_void_p),
+                ("context", ctypes.c_void_p), ("real", _SharedTable),
                 ("integer", _SharedTable), ("boolean", _SharedTable)]
 
 
@@ -214,7 +218,9 @@ class Shared:
         self.input_columns = [column for column in self.columns if column.input_names]
         #: per input quantity of the slave: (stem, column values, index, array dtype, cast)
         column_of = {column.type: column for column in self.columns}
-        reference_of = {var.name: vr for vr, var in slave.vars.items()}
+        #: the value reference of each variable, and the values per type (by reference)
+        self.reference_of = reference_of = {var.name: vr for vr, var in slave.vars.items()}
+        self.tables = {column.type: column.value for column in self.columns}
         self.input_plan = [
             (stem, column_of[slave.table[names[0]].type].value,
              _index([reference_of[n] for n in names]) if dtype else reference_of[names[0]],
@@ -283,6 +289,9 @@ class TableSlave(Fmi2Slave):
         self.values = {v.name: self.table[v.name].cast(v.start)
                        for v in self.inputs + self.parameters}
         self.model: Any = None
+        #: the model's native step, made at the first `native_step` that offers one: its
+        #: compiled ``function``, ``context``, and ``pull()`` -> (state items, end time)
+        self.native: Any = None
         self.changed = True  # values changed since the model was built
         self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
         self.getters: dict[str, Callable[[], Any]] = {}
@@ -353,6 +362,20 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+        """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
+        continues from the model as it is now, ``time`` being the end of the last step:
+        the addresses of the compiled step and of its context, or None (doSteps run
+        here). Override where the model has one."""
+        return None
+
+    def native_pull(self) -> float:
+        """Take over the results of the native steps taken since the last call into the
+        model (and the outputs); return the end time of the last step."""
+        items, time = self.native.pull()
+        self.load_state(items)
+        return time
+
     def output_vector(self, type_: str) -> Any:
         """The outputs of type ``type_`` ("Real", "Integer" or "Boolean") in table order as
         one array, or None (then each is read through its getter). Override where the
@@ -396,6 +419,7 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
 
         # what it may change of the values; doStep takes its inputs from the table
         outputs_only = method.__name__ == "do_step"
+        keeps_model = method.__name__ in KEEPS_MODEL
 
         def call(self: "Instance", *args: Any) -> int:
             shared = self.shared
@@ -405,8 +429,12 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
                 return self.refuse(f"{name} is not allowed in {self.phase}"
                                    + (f" ({self.failure})" if self.phase == FAILED else ""))
             try:
+                if shared.layout.stale:
+                    self.sync()
                 status = method(self, *args)
                 shared.publish(self.slave, self.phase == STEPPING, inputs=not outputs_only)
+                if not keeps_model:
+                    self.offer_native_step()
                 return OK if status is None else status
             except FmiError as error:
                 self.log(f"{name}: {error}", error.status)
@@ -415,9 +443,11 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
                 if shared.layout.dirty:  # a refused doStep did not take them
                     shared.take_inputs(self.slave)
                 shared.publish(self.slave, self.phase == STEPPING, inputs=True)
+                self.offer_native_step()
                 return error.status
             except Exception as error:  # a bug: say where, keep the host alive
                 shared.layout.fast = 0
+                shared.layout.step = None
                 text = "".join(traceback.format_exception_only(error)).strip()
                 self.log(f"{name}: internal error: {text}", ERROR)
                 self.fail(f"internal error in {name}: {text}")
@@ -427,6 +457,10 @@ def _fmi_call(allowed: tuple[str, ...]) -> Callable:
     return wrap
 
 
+#: the calls that change neither the model nor the phase: a native step offered before
+#: them stays valid
+KEEPS_MODEL = ("set_debug_logging", "get_real", "get_integer", "get_boolean", "get_string",
+               "check_state")
 LIVE = (INSTANTIATED, INITIALIZING, STEPPING, STEP_FAILED, TERMINATED)
 ANY = PHASES
 
@@ -441,6 +475,8 @@ class Instance:
         self.strings: list[bytes] = []  # getString results stay valid until the next call
         self._new_slave()
         self.shared = Shared(self.slave)
+        self.native_steps = 0  # doSteps the binary took without Python (`offer_native_step`)
+        self.python_steps = 0  # and those taken here
 
     def _new_slave(self) -> None:
         self.slave = self.factory()
@@ -474,6 +510,28 @@ class Instance:
         """Where the binary finds the values it may serve (`Shared`)."""
         return self.shared.address
 
+    # ----- doSteps without Python -----
+    def offer_native_step(self) -> None:
+        """Let the binary take the doSteps while stepping, where the slave can
+        (`TableSlave.native_step`); any step it does not take comes here."""
+        layout = self.shared.layout
+        layout.step = layout.context = None
+        if self.phase != STEPPING:
+            return
+        try:
+            offer = self.slave.native_step(self.time, self.shared)
+        except Exception as error:  # no native steps, which changes only the speed
+            self.log(f"doSteps run in Python: {error}", OK)
+            return
+        if offer is not None:
+            layout.step, layout.context = offer
+
+    def sync(self) -> None:
+        """Take over what the binary's native steps did (before any other call here)."""
+        self.native_steps += self.shared.layout.stale
+        self.shared.layout.stale = 0
+        self.time = self.last_good_time = self.slave.native_pull()
+
     # ----- life cycle -----
     @_fmi_call(ANY)
     def set_debug_logging(self, on: int) -> None:
@@ -506,6 +564,8 @@ class Instance:
     @_fmi_call((STEPPING, STEP_FAILED))
     def terminate(self) -> None:
         self.phase = TERMINATED
+        self.log(f"fmi2Terminate: {self.native_steps} of {self.native_steps + self.python_steps}"
+                 f" doSteps were taken by the binary's compiled step", OK)
 
     @_fmi_call(ANY)
     def reset(self) -> None:
@@ -513,6 +573,7 @@ class Instance:
 
     def free(self) -> int:
         self.shared.layout.fast = 0
+        self.shared.layout.step = None
         self.slave = None  # type: ignore[assignment]
         return OK
 
@@ -521,8 +582,7 @@ class Instance:
     def do_step(self, t: float, h: float) -> int:
         if not (math.isfinite(h) and h > 0.0):
             raise FmiError(f"communication step {h!r} s must be finite and positive")
-        if not (math.isfinite(t) and abs(t - self.time)
-                <= TIME_TOLERANCE * max(1.0, abs(self.time))):
+        if not (math.isfinite(t) and within_time_tolerance(t, self.time)):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
         slave = self.slave
@@ -542,9 +602,12 @@ class Instance:
             raise FmiError(f"step at t={t} s gave non-finite outputs ({bad})", poison=True)
         self.time = t + h
         self.last_good_time = self.time
+        self.python_steps += 1
         return OK
 
     def last_successful_time(self) -> float:
+        if self.shared.layout.stale:
+            self.sync()
         return self.last_good_time
 
     def _non_finite_outputs(self) -> str:
@@ -662,6 +725,8 @@ class Instance:
 
     def get_state(self) -> Any:
         try:
+            if self.shared.layout.stale:
+                self.sync()
             if self.shared.layout.dirty:
                 self.shared.take_inputs(self.slave)
             return fmu_state.encode(self.guid, self._items())

@@ -18,6 +18,8 @@
  * - In stepping mode, gets and sets of inputs and outputs are answered from value tables
  *   the Python instance shares (maglev_fmi.Shared) without a Python call; anything they
  *   do not cover, or a value out of range, goes to Python as every other call does.
+ *   A doStep may be taken by the model's compiled step on those tables (`NativeStep`);
+ *   a step it does not take goes to Python.
  * - FMU states are plain bytes copied into memory this library owns; the Python side
  *   validates them completely before they touch an instance.
  *
@@ -96,9 +98,18 @@ typedef struct {
     const void* high;        /* NULL for Booleans (no range) */
     const uint8_t* access;   /* per value reference: SERVE_GET | SERVE_SET */
 } SharedTable;
+/* A doStep taken here without Python: the model's compiled step (a numba cfunc) on
+ * memory the Python instance owns, which reads the inputs from and writes the outputs
+ * into the tables. It returns 0 when it took the step, anything else to hand the call
+ * to Python (which then repeats every check and gives the answer). */
+typedef int32_t (*NativeStep)(int64_t* context, double t, double h);
 typedef struct {
     int32_t fast;
     int32_t dirty;           /* set here after a set served here: Python reads the values */
+    int32_t stale;           /* native steps since Python took over their results */
+    int32_t reserved;
+    NativeStep step;         /* or NULL */
+    int64_t* context;
     SharedTable real, integer, boolean;
 } Shared;
 #define SERVE_GET 1u
@@ -634,6 +645,13 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
                              fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     INSTANCE(c);
     (void)noSetFMUStatePriorToCurrentPoint;
+    Shared* shared = self->shared;
+    if (shared != NULL && shared->fast && shared->step != NULL
+            && shared->step(shared->context, currentCommunicationPoint,
+                            communicationStepSize) == 0) {
+        shared->stale += 1;
+        return fmi2OK;
+    }
     CALL(self, "do_step", "(dd)", currentCommunicationPoint, communicationStepSize);
 }
 

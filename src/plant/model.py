@@ -293,6 +293,25 @@ def advance(state: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.n
     return TAKEN, thrust_average, age
 
 
+@kernel
+def substeps_needed(dt: float, speed: float, contact_omega: float) -> float:
+    """How many substeps a step of ``dt`` s needs (before rounding up): the coil time
+    constant, 1 cm of travel at ``speed`` (m/s), the contact stiffness (``contact_omega``,
+    rad/s, 0 away from contacts)."""
+    return max(1.0, dt / MAX_SUBSTEP - 1e-9, speed * dt / MAX_TRAVEL - 1e-9,
+               dt * contact_omega / CONTACT_OMEGA_STEP)
+
+
+@kernel
+def near_limits(low: float, high: float, rate: float, dt: float, corner_acceleration: float,
+                skid_gap: float) -> bool:
+    """Could a corner reach the rail or a skid within ``dt`` (with margin), from the raw
+    gap range (``low``, ``high``, m) and the fastest gap rate (m/s) at its present rate
+    plus the largest acceleration the saturated magnets can give (m/s^2)?"""
+    reach = rate * dt + 0.5 * corner_acceleration * dt * dt + CONTACT_MARGIN
+    return low - reach < 0.0 or high + reach > skid_gap
+
+
 class LinearPart:
     """A, B, E of s' = A s + B (u_lev, u_prop, 1) + E n(s) for one payload."""
 
@@ -435,6 +454,8 @@ class Plant:
         self.payload = payload
         #: the payload inputs of the last step, as Payload, and its linear part
         self._last_payload: tuple[tuple, Payload, LinearPart] | None = None
+        #: the last step's (dt, substeps, stepper), or None
+        self.last_stepper: tuple[float, int, ExponentialQuadrature] | None = None
         self.time = 0.0
         self.sensors.reset()
         s = np.zeros(N_STATE)
@@ -513,14 +534,14 @@ class Plant:
         self.state = new_state
         self.comm = comm
         self.time += dt
+        self.last_stepper = (dt, n_sub, stepper)
         self.outputs = self._take_outputs(real, sectors, end_force, extremes)
         return self.outputs
 
     @staticmethod
     def _substeps(dt: float, speed: float, contact_omega: float) -> int:
-        """Substeps for a step: coil time constant, 1 cm of travel, contact stiffness."""
-        needed = max(1.0, dt / MAX_SUBSTEP - 1e-9, speed * dt / MAX_TRAVEL - 1e-9,
-                     dt * contact_omega / CONTACT_OMEGA_STEP)
+        """Substeps for a step (`substeps_needed`), refused beyond the budget."""
+        needed = substeps_needed(dt, speed, contact_omega)
         if not needed <= MAX_SUBSTEPS:
             raise StepRefused(
                 f"a step of {dt:g} s at {speed:g} m/s needs {needed:.3g} substeps, more than "
@@ -548,6 +569,7 @@ class Plant:
         self.comm = np.array(items["comm"], dtype=np.int64)
         self.payload = Payload(*(float(v) for v in items["payload"]))
         self._last_payload = None
+        self.last_stepper = None
         self.sensors.set_noise_state(items["noise"])
         self._thrust_average = float(items["thrust_average"])
         self.edge_age = float(items["edge_age"])
@@ -559,11 +581,9 @@ class Plant:
         self._gap_range = tuple(float(v) for v in items["gap_range"])
 
     def _near_limits(self, dt: float, lin: LinearPart) -> bool:
-        """Could a corner reach the rail or a skid within dt (with margin), at its
-        present rate plus the largest acceleration the saturated magnets can give?"""
+        """`near_limits` from the gap range at the end of the last step."""
         low, high, rate = self._gap_range
-        reach = rate * dt + 0.5 * lin.corner_acceleration * dt * dt + CONTACT_MARGIN
-        return low - reach < 0.0 or high + reach > self.params.skid_gap
+        return near_limits(low, high, rate, dt, lin.corner_acceleration, self.params.skid_gap)
 
     def _outputs(self) -> PlantOutputs:
         cos_c, sin_c = self.drives.commutation(self.comm)

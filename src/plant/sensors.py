@@ -141,6 +141,10 @@ class GapSensors:
             self._draw()
         return self._block[self._used]
 
+    def ahead(self) -> tuple[np.ndarray, int] | None:
+        """The samples drawn ahead and the row of the next, or None without noise."""
+        return (self._block, self._used) if self.p.gap_noise_std > 0.0 else None
+
     def consume(self) -> None:
         """Use up the `upcoming` sample."""
         if self._used < len(self._block):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,12 +31,14 @@ def controller_fmu() -> Path:
     return fmu_path("MaglevController")
 
 
-def drive(program: str, spec: dict, tmp_path: Path) -> dict:
-    """Run a driver program on a spec in a fresh Python process; its JSON result."""
+def drive(program: str, spec: dict, tmp_path: Path, env: dict | None = None) -> dict:
+    """Run a driver program on a spec in a fresh Python process (with ``env`` added to
+    the environment); its JSON result."""
     spec_file = tmp_path / f"{program}.json"
     spec_file.write_text(json.dumps({**spec, "fmu": str(spec["fmu"])}))
     done = subprocess.run([sys.executable, str(DRIVER), program, str(spec_file)],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **(env or {})})
     if done.returncode != 0:
         raise AssertionError(f"driver {program} exited {done.returncode}:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])

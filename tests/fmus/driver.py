@@ -11,6 +11,8 @@ import resource
 import sys
 from typing import Any
 
+from fmpy.fmi1 import FMICallException
+
 from cosim.fmu import Component, FmuError
 
 
@@ -327,6 +329,41 @@ def float_time(spec: dict) -> dict:
     plant.terminate_and_free()
     ctrl.terminate_and_free()
     return {"z": z, "t_end": t, "log": list(plant.log) + list(ctrl.log)}
+
+
+def interleaved(spec: dict) -> dict:
+    """`replay`, with calls that reach the FMU's Python before the steps named in
+    ``spec["calls"]`` (step index -> call): a state round trip, a refused set, a get of a
+    parameter, a doStep off the communication point (refused). The log's count of the
+    doSteps the binary took is in the result."""
+    c, t, rows = start(spec), 0.0, []
+    calls = {int(k): call for k, call in spec.get("calls", {}).items()}
+    for k, step in enumerate(spec["steps"]):
+        call = calls.get(k)
+        if call == "state":
+            state = c.get_state()
+            c.set_state(state)
+            c.free_state(state)
+        elif call == "get parameter":
+            c.get([spec["parameter"]])
+        elif call is not None:  # straight through fmpy: Component ends after an error
+            try:
+                if call == "refused set":
+                    c._slave.setReal([c.variable(spec["input"]).valueReference], [math.nan])
+                else:  # "step off the point"
+                    c._slave.doStep(t + 0.5, step["h"])
+            except FMICallException:
+                pass
+            else:
+                raise AssertionError(f"{call} was accepted")
+        c.set(step.get("inputs", {}))
+        c.do_step(t, step["h"])
+        t += step["h"]
+        values = c.get(spec["record"])
+        rows.append([values[n] for n in spec["record"]])
+    c.terminate_and_free()
+    taken = [line for line in c.log if "doSteps were taken" in line]
+    return {"rows": rows, "native": int(taken[-1].split()[2]) if taken else None}
 
 
 if __name__ == "__main__":

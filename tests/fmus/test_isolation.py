@@ -97,8 +97,10 @@ for key, module in list(sys.modules.items()):
     for value in vars(module).values():
         function = getattr(value, "py_func", None)
         if function is not None and getattr(value, "signatures", None):
+            home = importlib.import_module(function.__module__)  # (where it is defined)
             found[f"{key}.{function.__name__}"] = (
-                importlib.import_module(function.__module__) is module)
+                home.__name__.startswith("_maglev_fmu_")
+                and getattr(home, function.__name__, None) is value)
 print(json.dumps(found))
 """
 

@@ -1,0 +1,219 @@
+"""The controller's doStep as compiled code the binary calls without Python (native_memory).
+
+It takes the common step exactly as `Instance.do_step`, `MaglevController.advance` and
+`Controller.step` take it (the same checks and kernels, so the same bits): a step
+between samples, or a sample of running levitation and a started feed with plausible
+measurements and references in range (`levitation_sample`, `propulsion_sample`). Every
+other step goes to Python: a step size that is not finite, positive and the sample
+time's fraction of the last step, a communication point that does not continue, an
+implausible input (a fault to report), lift-off, a mode switch, lev_on off, landing,
+non-finite commands. The context holds the controller's state as
+`MaglevController.state_items` has it (`ControllerNative.load`) and gives it back
+through `load_state` (`ControllerNative.pull`).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from native_memory import AVAILABLE, TAKEN, Context, compile_step, within_time_tolerance
+
+from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
+                                   MODES, POSITION_LIMIT, Z_LIMIT, Controller,
+                                   measurements_plausible)
+from controller.levitation import LAW_DTYPE as LEVITATION_LAW_DTYPE
+from controller.levitation import levitation_sample
+from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
+from controller.propulsion import propulsion_sample
+
+if AVAILABLE:
+    import numba
+    from native_memory import F8, I4, I8, view
+
+    LEVITATION_RECORD = numba.from_dtype(LEVITATION_LAW_DTYPE)
+    PROPULSION_RECORD = numba.from_dtype(PROPULSION_LAW_DTYPE)
+
+#: context slots: arrays (F8 unless noted) ...
+(SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
+ PROPULSION_LAWS, X_HAT, XI, U_PREV, U_APPLIED, REFERENCE, FEED_X_HAT, FEED_COV, REFERENCES,
+ OUTPUTS, GAPS, CURRENTS, NEW_X_HAT, NEW_XI, NEW_U_PREV, NEW_U_APPLIED, NEW_REFERENCE, U_LEV,
+ NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS) = range(29)
+N_SLOTS = 29
+#: ... SCALARS, by position
+(TIME, SHORTEST_STEP, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET,
+ FEED_MASS) = range(9)
+N_SCALARS = 9
+#: ... COUNTS (int64), by position
+(STEPS, STEPS_PER_SAMPLE, SAMPLES, RUNNING, GAP_MODE, RAMPING, FEED_HOLDING, N_REAL,
+ N_BOOLEAN) = range(9)
+N_COUNTS = 9
+#: ... INPUT_REFS (int64): d_meas (4), i_meas (4), x_meas, x_edge_age, the four references,
+#: x_ref in the Real table; lev_on, prop_on, zero_power in the Boolean table. OUTPUT_REFS:
+#: the Real outputs' value references in `output_vector` order, then the fault's
+INPUT_NAMES = ([f"d_meas[{k}]" for k in range(1, 5)] + [f"i_meas[{k}]" for k in range(1, 5)]
+               + ["x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref",
+                  "lev_on", "prop_on", "zero_power"])
+N_REAL_OUTPUTS = 15
+#: why the native step hands a step to Python (besides native_memory.TAKEN)
+NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(1, 6)
+
+
+def _step(context_address: Any, t: float, h: float) -> int:
+    """The native step (compiled by `compile_step`): `TAKEN`, or why Python is to take it."""
+    c = view(context_address, N_SLOTS, I8)
+    scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
+    if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
+            and within_time_tolerance(t, scalars[TIME])):
+        return NOT_CONTINUING
+    ratio, n = scalars[SAMPLE_TIME] / h, counts[STEPS_PER_SAMPLE]
+    # the n MaglevController.advance would find: round(ratio), as |ratio - n| < 0.5
+    if not (h >= scalars[SHORTEST_STEP] and n >= 1 and abs(ratio - n) <= 1e-6 * ratio
+            and abs(ratio - n) < 0.25):
+        return OTHER_STEP_SIZE
+    if (counts[STEPS] + 1) % n == 0:
+        status = _sample(c, scalars, counts)
+        if status != TAKEN:
+            return status
+    counts[STEPS] += 1
+    scalars[TIME] = t + h
+    return TAKEN
+
+
+def _sample(c: Any, scalars: Any, counts: Any) -> int:
+    """`Controller.step`'s fast path, committed only when its commands are finite."""
+    real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
+    boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
+    refs, out_refs = view(c[INPUT_REFS], 16, I8), view(c[OUTPUT_REFS], N_REAL_OUTPUTS + 1, I8)
+    gaps, currents = view(c[GAPS], 4, F8), view(c[CURRENTS], 4, F8)
+    for k in range(4):
+        gaps[k], currents[k] = real_table[refs[k]], real_table[refs[4 + k]]
+    x_meas, edge_age, x_ref = real_table[refs[8]], real_table[refs[9]], real_table[refs[14]]
+    references = view(c[REFERENCES], 4, F8)
+    z, alpha, beta, delta = (real_table[refs[10]], real_table[refs[11]], real_table[refs[12]],
+                             real_table[refs[13]])
+    lev_on, prop_on = boolean_table[refs[15]] != 0, boolean_table[refs[16]] != 0
+    gap_mode = boolean_table[refs[17]] == 0
+    if not (lev_on and counts[RUNNING] != 0 and gap_mode == (counts[GAP_MODE] != 0)):
+        return NOT_RUNNING  # Controller.step's running_sample conditions (not landed)
+    if not (measurements_plausible(gaps, currents, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
+                                   x_meas, POSITION_LIMIT, edge_age)
+            and abs(z) <= Z_LIMIT and abs(alpha) <= ALPHA_LIMIT and abs(beta) <= BETA_LIMIT
+            and abs(delta) <= DELTA_LIMIT and math.isfinite(x_ref)):
+        return IMPLAUSIBLE
+    references[0], references[1], references[2], references[3] = z, alpha, beta, delta
+    x_hat, new_x_hat = view(c[X_HAT], (4, 4), F8), view(c[NEW_X_HAT], (4, 4), F8)
+    xi, new_xi = view(c[XI], 4, F8), view(c[NEW_XI], 4, F8)
+    u_prev, new_u_prev = view(c[U_PREV], 4, F8), view(c[NEW_U_PREV], 4, F8)
+    u_applied, new_u_applied = view(c[U_APPLIED], 4, F8), view(c[NEW_U_APPLIED], 4, F8)
+    reference, new_reference = view(c[REFERENCE], 4, F8), view(c[NEW_REFERENCE], 4, F8)
+    u_lev, u_prop = view(c[U_LEV], 4, F8), view(c[U_PROP], 4, F8)
+    ramping = levitation_sample(view(c[LEVITATION_LAWS], 1, LEVITATION_RECORD), x_hat, xi,
+                                u_prev, u_applied, reference, counts[RAMPING] != 0, gaps,
+                                currents, references, gap_mode, new_x_hat, new_xi, new_u_prev,
+                                new_u_applied, new_reference, u_lev)
+    feed_x_hat, new_feed_x_hat = view(c[FEED_X_HAT], 3, F8), view(c[NEW_FEED_X_HAT], 3, F8)
+    feed_cov, new_feed_cov = view(c[FEED_COV], (3, 3), F8), view(c[NEW_FEED_COV], (3, 3), F8)
+    mass, thrust, integral, target, holding = propulsion_sample(
+        view(c[PROPULSION_LAWS], 1, PROPULSION_RECORD), feed_x_hat, feed_cov,
+        scalars[FEED_THRUST], scalars[FEED_COUNT], scalars[FEED_INTEGRAL], scalars[FEED_TARGET],
+        counts[FEED_HOLDING] != 0, x_meas, edge_age, new_x_hat[0, 3], x_ref, prop_on,
+        new_feed_x_hat, new_feed_cov, u_prop)
+    new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)  # MaglevController._take's order
+    new_outputs[0:4], new_outputs[4:8], new_outputs[8:12] = u_lev, u_prop, new_x_hat[:, 0]
+    new_outputs[12], new_outputs[13], new_outputs[14] = (new_feed_x_hat[0], new_feed_x_hat[1],
+                                                         target)
+    if not np.isfinite(new_outputs).all():
+        return NOT_FINITE
+    x_hat[:], xi[:], u_prev[:], u_applied[:], reference[:] = (
+        new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference)
+    feed_x_hat[:], feed_cov[:] = new_feed_x_hat, new_feed_cov
+    counts[RAMPING], counts[FEED_HOLDING] = ramping, holding
+    scalars[X_REF], scalars[FEED_COUNT], scalars[FEED_THRUST] = x_ref, x_meas, thrust
+    scalars[FEED_INTEGRAL], scalars[FEED_TARGET], scalars[FEED_MASS] = integral, target, mass
+    counts[SAMPLES] += 1
+    view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = new_outputs
+    for k in range(N_REAL_OUTPUTS):
+        real_table[out_refs[k]] = new_outputs[k]
+    boolean_table[out_refs[N_REAL_OUTPUTS]] = 0  # no fault
+    return TAKEN
+
+
+if AVAILABLE:
+    _sample = numba.njit(_sample)
+
+
+#: the state items the native sample changes, and the context arrays that hold them
+ARRAY_ITEMS = {"levitation.x_hat": X_HAT, "levitation.xi": XI, "levitation.u_prev": U_PREV,
+               "levitation.u_applied": U_APPLIED, "levitation.reference": REFERENCE,
+               "propulsion.x_hat": FEED_X_HAT, "propulsion.cov": FEED_COV,
+               "references": REFERENCES}
+SCALAR_ITEMS = {"x_ref": X_REF, "propulsion.count": FEED_COUNT,
+                "propulsion.thrust": FEED_THRUST, "propulsion.integral": FEED_INTEGRAL,
+                "propulsion.target": FEED_TARGET, "propulsion.mass": FEED_MASS}
+
+
+class ControllerNative:
+    """The context of the controller's native step for one instance, and its way in and
+    out of the slave's state items."""
+
+    def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
+                 real_outputs: list[str]) -> None:
+        self.function = compile_step(_step)
+        c = self.context = Context(N_SLOTS)
+        self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
+        self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
+        for slot, name, count in ((REAL_TABLE, "Real", N_REAL),
+                                  (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
+            c.put(slot, tables[name])
+            self.counts[count] = len(tables[name])
+        c.put(INPUT_REFS, np.array([reference_of[name] for name in INPUT_NAMES]))
+        c.put(OUTPUT_REFS, np.array([reference_of[name] for name in real_outputs + ["fault"]]))
+        self.arrays = {slot: c.put(slot, np.zeros(shape)) for slot, shape in (
+            (X_HAT, (4, 4)), (XI, 4), (U_PREV, 4), (U_APPLIED, 4), (REFERENCE, 4),
+            (FEED_X_HAT, 3), (FEED_COV, (3, 3)), (REFERENCES, 4), (OUTPUTS, N_REAL_OUTPUTS))}
+        for slot, shape in ((GAPS, 4), (CURRENTS, 4), (NEW_X_HAT, (4, 4)), (NEW_XI, 4),
+                            (NEW_U_PREV, 4), (NEW_U_APPLIED, 4), (NEW_REFERENCE, 4), (U_LEV, 4),
+                            (NEW_FEED_X_HAT, 3), (NEW_FEED_COV, (3, 3)), (U_PROP, 4),
+                            (NEW_OUTPUTS, N_REAL_OUTPUTS)):
+            c.put(slot, np.zeros(shape))
+        self.items: dict[str, Any] = {}
+
+    def load(self, controller: Controller, items: dict[str, Any], time: float,
+             shortest_step: float) -> None:
+        """Take over the state ``items`` of the slave holding ``controller`` after a step,
+        with ``time`` the end of the instance's last step."""
+        self.items = items
+        c, s, counts = self.context, self.scalars, self.counts
+        c.put(LEVITATION_LAWS, controller.levitation.laws)
+        c.put(PROPULSION_LAWS, controller.propulsion.laws)
+        for name, slot in ARRAY_ITEMS.items():
+            self.arrays[slot][:] = items[name]
+        for name, slot in SCALAR_ITEMS.items():
+            s[slot] = items[name]
+        s[TIME], s[SHORTEST_STEP], s[SAMPLE_TIME] = time, shortest_step, controller.params.Ts
+        self.arrays[OUTPUTS][:] = np.concatenate([items["out.u_lev"], items["out.u_prop"],
+                                                  items["out.estimates"], [items["out.x_est"],
+                                                  items["out.v_x_est"], items["out.x_target"]]])
+        running = (items["levitation.started"] and items["levitation.active"]
+                   and not items["landed"] and items["propulsion.started"])
+        counts[:N_REAL] = (items["steps"], items["steps_per_sample"], 0, running,
+                           items["levitation.mode"] == MODES[0], items["levitation.ramping"],
+                           items["propulsion.holding"])
+
+    def pull(self) -> tuple[dict[str, Any], float]:
+        """The slave's state items after the native steps (for its `load_state`) and the
+        end time of the instance's last step."""
+        items, counts, outputs = dict(self.items), self.counts, self.arrays[OUTPUTS]
+        items["steps"] = int(counts[STEPS])
+        if counts[SAMPLES]:
+            items.update({name: self.arrays[slot].copy() for name, slot in ARRAY_ITEMS.items()})
+            items.update({name: float(self.scalars[slot]) for name, slot in SCALAR_ITEMS.items()})
+            items.update({"bad_samples": 0, "levitation.ramping": bool(counts[RAMPING]),
+                          "propulsion.holding": bool(counts[FEED_HOLDING]),
+                          "out.u_lev": outputs[0:4].copy(), "out.u_prop": outputs[4:8].copy(),
+                          "out.comm": np.zeros(4, np.int64), "out.estimates": outputs[8:12].copy(),
+                          "out.x_est": float(outputs[12]), "out.v_x_est": float(outputs[13]),
+                          "out.x_target": float(outputs[14]), "out.fault": False,
+                          "out.fault_message": ""})
+        return items, float(self.scalars[TIME])

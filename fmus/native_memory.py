@@ -1,0 +1,90 @@
+"""Memory for a doStep the FMU's binary takes without Python (fmi2_python.c `NativeStep`).
+
+A model's step compiled as a C function (a numba ``cfunc``) of
+``(int64* context, double t, double h) -> int32``: ``context`` holds the addresses of
+the arrays it works on, which the Python side owns and keeps alive (`Context`), and
+`view` turns an address back into an array inside compiled code. The function returns
+`TAKEN` when it took the step and anything else to hand the call to Python, having
+changed nothing then.
+
+What compiled code must not do here, as it runs without the GIL in the host's thread:
+touch a Python object or raise (no integer division by a variable, no bounds checks).
+"""
+from __future__ import annotations
+
+import functools
+import os
+from typing import Any, Callable
+
+import numpy as np
+
+try:
+    import numba
+    from numba import types
+    from numba.extending import intrinsic
+except ImportError:  # no native steps: every doStep runs in Python
+    numba = None
+
+#: are native steps possible (numba installed and not disabled)? MAGLEV_NATIVE_STEPS=0 in
+#: the environment turns them off: every doStep then runs in Python (the same results)
+AVAILABLE = (numba is not None and not numba.config.DISABLE_JIT
+             and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
+TAKEN = 0  # what a native step returns when it took the step
+TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
+
+if AVAILABLE:
+    SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
+
+    @intrinsic
+    def pointer_to(typingctx: Any, address: Any, pointee: Any) -> Any:
+        """The int64 ``address`` as a pointer to ``pointee`` (a numba type, or a NumPy
+        record dtype) in compiled code."""
+        target = pointee.instance_type if hasattr(pointee, "instance_type") else pointee.dtype
+        signature = types.CPointer(target)(address, pointee)
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+        return signature, codegen
+
+    F8, I8, I4 = types.float64, types.int64, types.int32
+
+    @numba.njit(inline="always")
+    def view(address: int, shape: Any, pointee: Any) -> np.ndarray:
+        """The array of ``shape`` at ``address`` (no copy)."""
+        return numba.carray(pointer_to(address, pointee), shape)
+
+
+@functools.cache
+def compile_step(step: Callable[..., int]) -> int:
+    """The address of ``step`` compiled as a `NativeStep` (cached on disk beside its
+    source, like the kernels)."""
+    return numba.cfunc(SIGNATURE, cache=True, nopython=True)(step).address
+
+
+class Context:
+    """The int64 array a native step gets: per slot the address of an array (kept alive
+    here) or a number."""
+
+    def __init__(self, slots: int) -> None:
+        self.array = np.zeros(slots, dtype=np.int64)
+        self._arrays: dict[int, np.ndarray] = {}
+
+    def put(self, slot: int, array: np.ndarray) -> np.ndarray:
+        """Point ``slot`` at ``array`` (C-contiguous); returns it."""
+        array = np.ascontiguousarray(array)
+        self._arrays[slot] = array
+        self.array[slot] = array.ctypes.data
+        return array
+
+    @property
+    def address(self) -> int:
+        return self.array.ctypes.data
+
+
+def within_time_tolerance(t: float, time: float) -> bool:
+    """Is ``t`` the end of the previous step, ``time``, within round-off?"""
+    return abs(t - time) <= TIME_TOLERANCE * max(1.0, abs(time))
+
+
+if AVAILABLE:
+    within_time_tolerance = numba.njit(inline="always")(within_time_tolerance)

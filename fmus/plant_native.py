@@ -1,0 +1,201 @@
+"""The plant's doStep as compiled code the binary calls without Python (native_memory).
+
+It takes the common step exactly as `Instance.do_step` and `Plant.step` take it (the
+same checks and kernels, so the same bits) and hands to Python every other: a step
+size that is not finite and positive, a communication point that does not continue,
+a new payload, a corner near rail or skids (`near_limits`), a substep count or step size
+other than the last step's, used-up noise samples, a step `advance` refuses, non-finite
+outputs. The context holds the plant's state as `Plant.snapshot` has it (`PlantNative.load`)
+and gives it back through `Plant.restore` (`PlantNative.pull`), so Python continues
+bitwise as if it had taken the steps itself.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from native_memory import AVAILABLE, TAKEN, Context, compile_step, within_time_tolerance
+
+from plant import Plant
+from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_OUTPUT_INDEX,
+                         advance, near_limits, substeps_needed)
+
+if AVAILABLE:
+    import numba
+    from native_memory import F8, I4, I8, view
+
+    LAW_RECORD = numba.from_dtype(LAW_DTYPE)
+
+#: context slots: arrays (F8 unless noted) ...
+(STATE, LAST_COMM, END_FORCE, GAP_RANGE, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS,
+ REAL_TABLE, INTEGER_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, NEW_STATE, REAL, SECTORS,
+ NEW_END_FORCE, EXTREMES, U_LEV, U_PROP, COMM, OUTPUTS, OUTPUT_SECTORS) = range(25)
+N_SLOTS = 25
+#: ... SCALARS, by position
+(TIME, PLANT_TIME, EDGE_AGE, THRUST_AVERAGE, CORNER_ACCELERATION, SKID_GAP, CONTACT_DAMPING,
+ STEP_SIZE, PAYLOAD) = range(9)  # PAYLOAD: mass, x, y
+N_SCALARS = 11
+#: ... COUNTS (int64), by position
+(END_CURRENT, NOISE_ON, NOISE_USED, NOISE_ROWS, SUBSTEPS, PREDICTOR_ROWS, PREDICTOR_COLUMNS,
+ CORRECTOR_COLUMNS, CONTACT, N_REAL, N_INTEGER, N_BOOLEAN) = range(12)
+N_COUNTS = 12
+#: ... INPUT_REFS (int64): u_lev (4), u_prop (4), payload (3) in the Real table, comm (4)
+#: in the Integer table; OUTPUT_REFS (int64): the Real outputs' value references in
+#: REAL_OUTPUT_NAMES order, the sectors' (4), the contact's
+N_INPUT_REFS, N_OUTPUT_REFS = 15, N_REAL_OUTPUTS + 5
+#: why the native step hands a step to Python (besides native_memory.TAKEN)
+NOT_CONTINUING, NEW_PAYLOAD, NEAR_LIMITS, OTHER_SUBSTEPS, NO_NOISE_AHEAD, REFUSED = range(1, 7)
+
+
+def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
+    """`TAKEN` if the step is one the native step takes, else why not: the checks of
+    `Instance.do_step` and those that choose `Plant.step`'s path."""
+    if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
+            and within_time_tolerance(t, scalars[TIME])):
+        return NOT_CONTINUING
+    real_table, refs = view(c[REAL_TABLE], counts[N_REAL], F8), view(c[INPUT_REFS], N_INPUT_REFS, I8)
+    for k in range(3):
+        if real_table[refs[8 + k]] != scalars[PAYLOAD + k]:
+            return NEW_PAYLOAD
+    gap_range = view(c[GAP_RANGE], 3, F8)
+    if near_limits(gap_range[0], gap_range[1], gap_range[2], h, scalars[CORNER_ACCELERATION],
+                   scalars[SKID_GAP]):
+        return NEAR_LIMITS
+    needed = substeps_needed(h, abs(view(c[STATE], N_STATE, F8)[7]), 0.0)
+    if not (needed <= MAX_SUBSTEPS and math.ceil(needed) == counts[SUBSTEPS]
+            and h == scalars[STEP_SIZE]):
+        return OTHER_SUBSTEPS
+    if counts[NOISE_ON] and counts[NOISE_USED] >= counts[NOISE_ROWS]:
+        return NO_NOISE_AHEAD
+    return TAKEN
+
+
+if AVAILABLE:
+    _usual = numba.njit(_usual)
+
+
+def _step(context_address: Any, t: float, h: float) -> int:
+    """The native step (compiled by `compile_step`): `TAKEN`, or why Python is to take it."""
+    c = view(context_address, N_SLOTS, I8)
+    scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
+    usual = _usual(c, scalars, counts, t, h)
+    if usual != TAKEN:
+        return usual
+    real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
+    integer_table = view(c[INTEGER_TABLE], counts[N_INTEGER], I4)
+    boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
+    refs, out_refs = view(c[INPUT_REFS], N_INPUT_REFS, I8), view(c[OUTPUT_REFS], N_OUTPUT_REFS, I8)
+    state, gap_range = view(c[STATE], N_STATE, F8), view(c[GAP_RANGE], 3, F8)
+    noise = np.zeros(4)
+    if counts[NOISE_ON]:
+        noise = view(c[NOISE], (counts[NOISE_ROWS], 4), F8)[counts[NOISE_USED]]
+    u_lev, u_prop, comm = view(c[U_LEV], 4, F8), view(c[U_PROP], 4, F8), view(c[COMM], 4, I8)
+    for k in range(4):
+        u_lev[k], u_prop[k] = real_table[refs[k]], real_table[refs[4 + k]]
+    for k in range(4):
+        comm[k] = integer_table[refs[11 + k]]
+    last_comm, end_force = view(c[LAST_COMM], 4, I8), view(c[END_FORCE], 7, F8)
+    predictor = view(c[PREDICTOR], (counts[PREDICTOR_ROWS], counts[PREDICTOR_COLUMNS]), F8)
+    corrector = view(c[CORRECTOR], (N_STATE, counts[CORRECTOR_COLUMNS]), F8)
+    new_state, real = view(c[NEW_STATE], N_STATE, F8), view(c[REAL], N_REAL_OUTPUTS, F8)
+    sectors, new_end_force = view(c[SECTORS], 4, I8), view(c[NEW_END_FORCE], 7, F8)
+    extremes = view(c[EXTREMES], 3, F8)
+    status, thrust_average, edge_age = advance(
+        state, u_lev, u_prop, comm, last_comm, noise, end_force,
+        counts[END_CURRENT] != 0, predictor, corrector, counts[SUBSTEPS],
+        view(c[LAWS], 1, LAW_RECORD), False, scalars[CONTACT_DAMPING], h, scalars[EDGE_AGE],
+        new_state, real, sectors, new_end_force, extremes)
+    if status != TAKEN or not np.isfinite(real).all():
+        return REFUSED
+    state[:], last_comm[:], end_force[:], gap_range[:] = new_state, comm, new_end_force, extremes
+    counts[END_CURRENT] = 1
+    if counts[NOISE_ROWS] > 0:
+        counts[NOISE_USED] += 1
+    scalars[EDGE_AGE], scalars[THRUST_AVERAGE] = edge_age, thrust_average
+    scalars[PLANT_TIME] += h
+    scalars[TIME] = t + h
+    contact = extremes[0] <= 0.0 or extremes[1] >= scalars[SKID_GAP]
+    counts[CONTACT] = contact
+    view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = real
+    view(c[OUTPUT_SECTORS], 4, I8)[:] = sectors
+    for k in range(N_REAL_OUTPUTS):
+        real_table[out_refs[k]] = real[k]
+    for k in range(4):
+        integer_table[out_refs[N_REAL_OUTPUTS + k]] = sectors[k]
+    boolean_table[out_refs[N_REAL_OUTPUTS + 4]] = contact
+    return TAKEN
+
+
+class PlantNative:
+    """The context of the plant's native step for one instance, and its way in and out
+    of the `Plant`."""
+
+    def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
+        self.function = compile_step(_step)
+        c = self.context = Context(N_SLOTS)
+        self.state, self.end_force = c.put(STATE, np.zeros(N_STATE)), c.put(END_FORCE, np.zeros(7))
+        self.gap_range, self.scalars = c.put(GAP_RANGE, np.zeros(3)), c.put(SCALARS, np.zeros(N_SCALARS))
+        self.outputs = c.put(OUTPUTS, np.zeros(N_REAL_OUTPUTS))
+        self.last_comm = c.put(LAST_COMM, np.zeros(4, np.int64))
+        self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
+        self.sectors = c.put(OUTPUT_SECTORS, np.zeros(4, np.int64))
+        for slot, size in ((NEW_STATE, N_STATE), (REAL, N_REAL_OUTPUTS), (NEW_END_FORCE, 7),
+                           (EXTREMES, 3), (U_LEV, 4), (U_PROP, 4)):
+            c.put(slot, np.zeros(size))
+        c.put(SECTORS, np.zeros(4, np.int64))
+        c.put(COMM, np.zeros(4, np.int64))
+        for slot, name, count in ((REAL_TABLE, "Real", N_REAL),
+                                  (INTEGER_TABLE, "Integer", N_INTEGER),
+                                  (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
+            c.put(slot, tables[name])
+            self.counts[count] = len(tables[name])
+        corners = [f"[{k}]" for k in range(1, 5)]
+        c.put(INPUT_REFS, np.array([reference_of[name] for name in (
+            [f"u_lev{k}" for k in corners] + [f"u_prop{k}" for k in corners]
+            + ["payload_mass", "payload_x", "payload_y"] + [f"comm{k}" for k in corners])]))
+        c.put(OUTPUT_REFS, np.array([reference_of[name] for name in (
+            list(REAL_OUTPUT_INDEX) + [f"sector{k}" for k in corners] + ["contact"])]))
+        self.noise_words = np.zeros(11, np.int64)
+
+    def load(self, plant: Plant, time: float) -> None:
+        """Take over the plant's state after a step (`Plant.last_stepper`), with ``time``
+        the end of the instance's last step."""
+        assert plant.last_stepper is not None
+        step_size, substeps, stepper = plant.last_stepper
+        items = plant.snapshot()
+        lin = plant.linear_part(plant.payload)
+        c, counts, scalars = self.context, self.counts, self.scalars
+        self.state[:], self.last_comm[:] = items["state"], items["comm"]
+        self.end_force[:], self.gap_range[:] = items["end_force"], items["gap_range"]
+        scalars[:PAYLOAD] = (time, items["time"], items["edge_age"], items["thrust_average"],
+                             lin.corner_acceleration, plant.params.skid_gap,
+                             lin.contact_damping, step_size)
+        scalars[PAYLOAD:] = items["payload"]
+        predictor = c.put(PREDICTOR, stepper.predictor)
+        c.put(CORRECTOR, stepper.corrector)
+        c.put(LAWS, plant.laws)
+        counts[:N_REAL] = (items["end_current"], 0, 0, 0, substeps, *predictor.shape,
+                           stepper.corrector.shape[1], items["contact"])
+        ahead = plant.sensors.ahead()
+        counts[NOISE_ON] = ahead is not None
+        if ahead is not None:  # the samples drawn ahead (none: Python draws them)
+            block, counts[NOISE_USED] = ahead
+            counts[NOISE_ROWS] = len(block)
+            c.put(NOISE, block if len(block) else np.zeros((1, 4)))
+        self.noise_words[:] = items["noise"]
+
+    def pull(self) -> tuple[dict[str, Any], float]:
+        """The plant's state after the native steps (for `Plant.restore`) and the end time
+        of the instance's last step."""
+        noise = self.noise_words.copy()  # the generator before the block, and ...
+        if self.counts[NOISE_ON]:
+            noise[10] = self.counts[NOISE_USED]  # ... the samples used of it
+        s = self.scalars
+        items = {"state": self.state.copy(), "time": float(s[PLANT_TIME]),
+                 "comm": self.last_comm.copy(), "payload": s[PAYLOAD:].copy(), "noise": noise,
+                 "thrust_average": float(s[THRUST_AVERAGE]), "edge_age": float(s[EDGE_AGE]),
+                 "outputs": self.outputs.copy(), "sectors": self.sectors.copy(),
+                 "contact": bool(self.counts[CONTACT]), "end_force": self.end_force.copy(),
+                 "end_current": True, "gap_range": self.gap_range.copy()}
+        return items, float(s[TIME])
