@@ -35,7 +35,12 @@ HEADER = struct.Struct("<8sHHIQ36s32s")
 KINDS = {"f": np.dtype("<f8"), "i": np.dtype("<i8"), "b": np.dtype("u1")}
 
 
-class StateError(ValueError):
+class FmiLayerError(Exception):
+    """Base of the errors the FMUs' FMI layer (maglev_fmi, fmu_state) raises; it never lets
+    one out to the host: each becomes the fmi2Status of the call it happened in."""
+
+
+class StateError(FmiLayerError, ValueError):
     """A serialized FMU state is corrupt, truncated, foreign or of another version."""
 
 

@@ -399,7 +399,7 @@ class TableSlave(Fmi2Slave):
         raise NotImplementedError
 
 
-class FmiError(Exception):
+class FmiError(fmu_state.FmiLayerError):
     """Answer the current FMI call with `status` and log the message; ``poison``: the
     instance is broken (failed initialization) and enters the error state."""
 

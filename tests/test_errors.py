@@ -1,11 +1,14 @@
 """One error hierarchy per layer: every exception class the tools define derives from
 `cosim.errors.CosimError`, the plant's from `PlantError`, the controller's from
-`ControllerError`; input errors are ValueErrors."""
+`ControllerError`, the FMUs' FMI layer's from `fmu_state.FmiLayerError`; input errors are
+ValueErrors."""
 from __future__ import annotations
 
 import importlib
 import inspect
 import pkgutil
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -45,3 +48,22 @@ def test_input_errors_are_value_errors_and_fmu_errors_runtime_errors() -> None:
     assert issubclass(UsageError, ValueError) and issubclass(PlantError, ValueError)
     assert issubclass(ControllerError, ValueError)
     assert issubclass(FmuError, RuntimeError) and not issubclass(FmuError, UsageError)
+
+
+def test_every_error_of_the_fmi_layer_derives_from_its_base(monkeypatch) -> None:
+    """The FMUs' own modules (bundled as top-level modules, so imported from fmus/)."""
+    fmus = Path(__file__).resolve().parents[1] / "fmus"
+    names = [path.stem for path in sorted(fmus.glob("*.py"))]
+    before = set(sys.modules)
+    monkeypatch.syspath_prepend(str(fmus))
+    try:
+        modules = [importlib.import_module(name) for name in names]
+        base = sys.modules["fmu_state"].FmiLayerError
+    finally:  # keep these top-level names free for the tests that load them otherwise
+        for name in set(names) - before:
+            sys.modules.pop(name, None)
+    classes = [value for module in modules
+               for _, value in inspect.getmembers(module, inspect.isclass)
+               if issubclass(value, BaseException) and value.__module__ == module.__name__]
+    assert {c.__qualname__ for c in classes} >= {"FmiLayerError", "StateError", "FmiError"}
+    assert [c.__qualname__ for c in classes if not issubclass(c, base)] == []
