@@ -105,7 +105,7 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     h = (stop - t0) / n_steps  # the same step, rounded so that t_n is the stop time
     every = steps_per_output(output_interval, h)
     with held_interrupts() as interrupt:
-        components = _load(system, instances)
+        components = load_components(system, instances)
         order = [spec.name for spec in system.components]
         try:
             check_connections(system, components)
@@ -117,7 +117,7 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             exchange = Exchange(plan, components, observers)
             recorder = Recorder(plan, exchange.values, n_steps, every)
         except BaseException:
-            _release(components, instances)
+            release_components(components, instances)
             raise
         metadata = _metadata(system, scenario, components, algorithm, h, t0, stop, every,
                              overrides or {})
@@ -134,7 +134,8 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     return RunResult(status, message, plan.names, plan.units, table, metadata)
 
 
-def _load(system: SystemSpec, instances: KeptInstances | None) -> dict[str, Component]:
+def load_components(system: SystemSpec, instances: KeptInstances | None
+                    ) -> dict[str, Component]:
     """The system's components: loaded, or taken from ``instances``."""
     components: dict[str, Component] = {}
     try:
@@ -142,14 +143,16 @@ def _load(system: SystemSpec, instances: KeptInstances | None) -> dict[str, Comp
             components[spec.name] = (Component(spec.source, spec.name) if instances is None
                                      else instances.take(spec.source, spec.name))
     except BaseException as error:
-        _release(components, instances)
+        release_components(components, instances)
         if isinstance(error, FmuError):
             raise ConfigurationError(str(error)) from None
         raise
     return components
 
 
-def _release(components: dict[str, Component], instances: KeptInstances | None) -> None:
+def release_components(components: dict[str, Component],
+                       instances: KeptInstances | None) -> None:
+    """End the components `load_components` gave: free them, or give them back."""
     for c in components.values():
         if instances is None:
             c.terminate_and_free()
@@ -206,7 +209,7 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
         interrupt.escalate = False
         components = exchange.components
         warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
-        _release(components, instances)
+        release_components(components, instances)
     return status, message, warnings
 
 

@@ -370,7 +370,7 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
     write_metadata("running")
     bar = _bar(len(pending), progress)
     try:
-        with _quieted():
+        with quieted_logs():
             if serial:
                 _serial(study, system, pending, keep_series, finish, bar)
             else:
@@ -390,7 +390,7 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
 
 
 @contextmanager
-def _quieted() -> Iterator[None]:
+def quieted_logs() -> Iterator[None]:
     """Log lines below CRITICAL off in this process while a sweep runs: every failure is a
     row of the table, and a cluster's start and stop are no news. Process-wide, because
     Dask sets levels on its own child loggers and its client runs a tornado event loop

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cosim import compiled_steps
-from cosim.master import _load, _release, simulate
+from cosim.master import load_components, release_components, simulate
 from cosim.algorithms import Exchange, initialize
 from cosim.observers import Observer, Recorder
 from cosim.scenario import load_scenario
@@ -105,7 +105,7 @@ def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_p
     scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
         algorithm="gauss-seidel")))
     system = load_system(product_system)
-    components = _load(system, None)
+    components = load_components(system, None)
     try:
         order = [spec.name for spec in system.components]
         plan = Plan(order, components, system, scenario, default_record(order, components))
@@ -125,17 +125,17 @@ def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_p
         assert recorder.rows == 11  # no step was taken
         assert all(c.time == pytest.approx(0.010) for c in components.values())
     finally:
-        _release(components, None)
+        release_components(components, None)
 
 
 def test_only_fmpy_components_and_the_recorder_are_run_compiled(product_system) -> None:
-    components = _load(load_system(product_system), None)
+    components = load_components(load_system(product_system), None)
     try:
         assert compiled_steps.usable(components, [Recorder.__new__(Recorder)], 10)
         assert not compiled_steps.usable(components, [Observer()], 10)
         assert not compiled_steps.usable({**components, "fake": object()}, [], 10)
     finally:
-        _release(components, None)
+        release_components(components, None)
 
 
 def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tmp_path,
@@ -145,14 +145,14 @@ def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tm
     simulate(load_system(product_system), scenario, stop_time=0.002)  # MIN_STEPS is 1 here
     assert compiled_steps.loaded()
     monkeypatch.setattr(compiled_steps, "MIN_STEPS", 2500)
-    components = _load(load_system(product_system), None)
+    components = load_components(load_system(product_system), None)
     try:
         assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
         monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
         assert compiled_steps.usable(components, [], 2500)
         assert not compiled_steps.usable(components, [], 2499)
     finally:
-        _release(components, None)
+        release_components(components, None)
 
 
 def test_warming_up_compiles_what_a_run_of_the_product_system_calls(product_system,

@@ -62,7 +62,7 @@ BUILD_REPLAY = """
 import sys, zipfile
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-import build_fmu as build  # fmus/build_fmu.py: its post-processing gives the replay the same units
+import build_fmu  # fmus/build_fmu.py: its post-processing gives the replay the same units
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 from pythonfmu.builder import FmuBuilder
 folder = Path(sys.argv[2])
@@ -72,7 +72,7 @@ with zipfile.ZipFile(raw) as src, zipfile.ZipFile(folder / "ReplayController.fmu
     for info in src.infolist():
         data = src.read(info.filename)
         if info.filename == "modelDescription.xml":
-            data = build.postprocess(data, table)
+            data = build_fmu.postprocess(data, table)
         dst.writestr(info, data)
 """
 

@@ -217,9 +217,9 @@ def test_a_sweep_quiets_dask_and_its_event_loop_until_it_ends(caplog) -> None:
     runs (a Ctrl-C once printed a tornado callback's traceback), and back afterwards."""
     import logging
 
-    from cosim.sweep import _quieted
+    from cosim.sweep import quieted_logs
 
-    with _quieted():
+    with quieted_logs():
         for name in ("distributed.client", "tornado.application", "asyncio", "cosim.master"):
             logging.getLogger(name).error("noise from %s", name)
     logging.getLogger("tornado.application").error("after the sweep")
