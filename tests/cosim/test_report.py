@@ -9,6 +9,7 @@ import pytest
 from plant import PlantParameters
 from plant.losses import iron_drag
 
+from cosim.report import BANDS as report_bands
 from cosim.report import MODELS, make_report
 from tests.cosim.conftest import ideal_drive_copper
 
@@ -26,22 +27,15 @@ def report(product_system, tmp_path_factory) -> dict:
     return {"out": out, "metrics": {(m["name"], m["model"]): m for m in metrics}}
 
 
-BANDS = [
-    "z step: first reaches 1 mm after", "z step: overshoot",
-    "delta step: within 2 % of 1 mrad after", "delta step: gap change per gap",
-    "lift-off: at 3 mm (+-0.05 mm) after lev_on", "lift-off: smallest gap after lev_on",
-    "2 m move: final position (mean of the last second) - nearest 6 cm rest position",
-    "2 m move: target (nearest rest position to 2 m)",
-    "2 m move: peak deviation of z from z_ref",
-    "2 m move: peak z deviation near rail joints / elsewhere",
-    "2 m move: samples in rail or skid contact", "levitation power at standstill",
-    "levitation power: peak during the move", "10 m/s cruise: mean speed in the hold window",
-    "10 m/s cruise: thrust to hold the speed", "10 m/s cruise: iron losses",
-    "10 m/s cruise: drive copper losses", "suitcase: samples in rail or skid contact",
-    "suitcase: largest corner offset of z, alpha, beta, delta 2 s after loading",
-    "suitcase: coil current while holding the gap (largest mean)",
-    "suitcase, zero-power mode: largest mean coil current",
-]
+#: the bands the model meets: all of the report's but the missed ones
+BANDS = [band.name for band in report_bands if band.name not in MISSED]
+
+
+def test_the_report_holds_the_papers_23_statements() -> None:
+    """Section VI's statements the report checks (README: 44 of 46 values, 23 for each
+    magnet model), the missed ones among them."""
+    names = [band.name for band in report_bands]
+    assert len(names) == len(set(names)) == 23 and MISSED <= set(names)
 
 
 @pytest.mark.parametrize("model", MODELS)
