@@ -49,6 +49,37 @@ N_REAL_OUTPUTS = len(REAL_OUTPUT_NAMES)
 REAL_OUTPUT_INDEX = {name: i for i, name in enumerate(REAL_OUTPUT_NAMES)}
 
 
+def _corners(stem: str) -> list[str]:
+    return [f"{stem}[{k}]" for k in range(1, 5)]
+
+
+#: what `output_vector` writes, quantity by quantity, by the interface table's names
+OUTPUT_BLOCKS = {
+    "readings": _corners("d_meas"), "currents": _corners("i_meas"),
+    "count": ["x_meas", "x_edge_age"], "gaps": _corners("d"),
+    "q": ["x", "y", "z", "alpha", "beta", "gamma", "delta"],
+    "q'": ["v_x", "v_y", "v_z", "v_alpha", "v_beta", "v_gamma", "v_delta"],
+    "magnet forces": _corners("F_mag"),
+    "drives and powers": ["F_prop", "F_prop_avg", "F_drag", "P_cu_lev", "P_electronics",
+                          "P_lev", "P_fe_lev", "P_cu_prop", "P_fe_prop", "P_periphery",
+                          "P_total"],
+}
+
+
+def _block_start(names: list[str]) -> int:
+    """Where a block's names begin in the table's Real outputs (consecutive there)."""
+    start = REAL_OUTPUT_INDEX[names[0]]
+    if [REAL_OUTPUT_INDEX[n] for n in names] != list(range(start, start + len(names))):
+        raise RuntimeError(f"the interface table does not hold {names} consecutively")
+    return start
+
+
+if sorted(n for names in OUTPUT_BLOCKS.values() for n in names) != sorted(REAL_OUTPUT_NAMES):
+    raise RuntimeError("output_vector's blocks do not cover the table's Real outputs once each")
+READINGS, CURRENTS, COUNT, GAPS, Q_OUT, V_OUT, MAGNET_FORCES, DRIVES_AND_POWERS = (
+    _block_start(names) for names in OUTPUT_BLOCKS.values())
+
+
 class InputError(PlantError):
     """A plant input or step size is not finite or out of range."""
 
@@ -243,12 +274,18 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
                        c[3], c[4], c[5], c[6])
     reading = gap + joint_error_at(law["track_offset"] + local[8:], law["joint_offset"],
                                    law["joint_pitch"], law["joint_amplitude"], law["joint_width"])
-    real = np.concatenate((
-        np.maximum(reading + noise, 0.0), coil_current,
-        np.array([counted_position(local[0], law["resolution"]), edge_age]), gap, q, v,
-        linear + beyond,
-        np.array([thrust.sum(), thrust_average, law["drag_coefficient"] * v[0], loss[0],
-                  loss[1], loss[0] + loss[1], loss[2], loss[3], loss[4], loss[5], loss.sum()])))
+    real = np.empty(N_REAL_OUTPUTS)  # by the table's positions (OUTPUT_BLOCKS)
+    real[READINGS:READINGS + 4] = np.maximum(reading + noise, 0.0)
+    real[CURRENTS:CURRENTS + 4] = coil_current
+    real[COUNT] = counted_position(local[0], law["resolution"])
+    real[COUNT + 1] = edge_age
+    real[GAPS:GAPS + 4] = gap
+    real[Q_OUT:Q_OUT + 7] = q
+    real[V_OUT:V_OUT + 7] = v
+    real[MAGNET_FORCES:MAGNET_FORCES + 4] = linear + beyond
+    real[DRIVES_AND_POWERS:DRIVES_AND_POWERS + 11] = np.array([
+        thrust.sum(), thrust_average, law["drag_coefficient"] * v[0], loss[0], loss[1],
+        loss[0] + loss[1], loss[2], loss[3], loss[4], loss[5], loss.sum()])
     extremes = np.array([raw_gap.min(), raw_gap.max(), np.abs(v @ law["gap_t"]).max()])
     return real, reading, sector(angle), end_force, extremes
 
