@@ -38,8 +38,8 @@ if AVAILABLE:
 (SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
  PROPULSION_LAWS, X_HAT, XI, U_PREV, U_APPLIED, REFERENCE, FEED_X_HAT, FEED_COV, REFERENCES,
  OUTPUTS, GAPS, CURRENTS, NEW_X_HAT, NEW_XI, NEW_U_PREV, NEW_U_APPLIED, NEW_REFERENCE, U_LEV,
- NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS) = range(29)
-N_SLOTS = 29
+ NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS, NEW_REFERENCES) = range(30)
+N_SLOTS = 30
 #: ... SCALARS, by position
 (TIME, SHORTEST_STEP, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET,
  FEED_MASS) = range(9)
@@ -54,9 +54,9 @@ N_COUNTS = 9
 INPUT_NAMES = ([f"d_meas[{k}]" for k in range(1, 5)] + [f"i_meas[{k}]" for k in range(1, 5)]
                + ["x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref",
                   "lev_on", "prop_on", "zero_power"])
-N_REAL_OUTPUTS = 15
+N_INPUT_REFS, N_REAL_OUTPUTS = len(INPUT_NAMES), 15
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
-NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(1, 6)
+NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(2, 7)
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
@@ -84,12 +84,13 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
     """`Controller.step`'s fast path, committed only when its commands are finite."""
     real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
     boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
-    refs, out_refs = view(c[INPUT_REFS], 16, I8), view(c[OUTPUT_REFS], N_REAL_OUTPUTS + 1, I8)
+    refs = view(c[INPUT_REFS], N_INPUT_REFS, I8)
+    out_refs = view(c[OUTPUT_REFS], N_REAL_OUTPUTS + 1, I8)
     gaps, currents = view(c[GAPS], 4, F8), view(c[CURRENTS], 4, F8)
     for k in range(4):
         gaps[k], currents[k] = real_table[refs[k]], real_table[refs[4 + k]]
     x_meas, edge_age, x_ref = real_table[refs[8]], real_table[refs[9]], real_table[refs[14]]
-    references = view(c[REFERENCES], 4, F8)
+    references = view(c[NEW_REFERENCES], 4, F8)  # Controller.references once committed
     z, alpha, beta, delta = (real_table[refs[10]], real_table[refs[11]], real_table[refs[12]],
                              real_table[refs[13]])
     lev_on, prop_on = boolean_table[refs[15]] != 0, boolean_table[refs[16]] != 0
@@ -127,6 +128,7 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
         return NOT_FINITE
     x_hat[:], xi[:], u_prev[:], u_applied[:], reference[:] = (
         new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference)
+    view(c[REFERENCES], 4, F8)[:] = references
     feed_x_hat[:], feed_cov[:] = new_feed_x_hat, new_feed_cov
     counts[RAMPING], counts[FEED_HOLDING] = ramping, holding
     scalars[X_REF], scalars[FEED_COUNT], scalars[FEED_THRUST] = x_ref, x_meas, thrust
@@ -167,15 +169,19 @@ class ControllerNative:
                                   (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
             c.put(slot, tables[name])
             self.counts[count] = len(tables[name])
-        c.put(INPUT_REFS, np.array([reference_of[name] for name in INPUT_NAMES]))
-        c.put(OUTPUT_REFS, np.array([reference_of[name] for name in real_outputs + ["fault"]]))
+        if len(real_outputs) != N_REAL_OUTPUTS:
+            raise ValueError(f"{len(real_outputs)} Real outputs, the native step writes "
+                             f"{N_REAL_OUTPUTS}")
+        c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
+        c.put(OUTPUT_REFS, np.array([reference_of[n] for n in real_outputs + ["fault"]],
+                                    np.int64))
         self.arrays = {slot: c.put(slot, np.zeros(shape)) for slot, shape in (
             (X_HAT, (4, 4)), (XI, 4), (U_PREV, 4), (U_APPLIED, 4), (REFERENCE, 4),
             (FEED_X_HAT, 3), (FEED_COV, (3, 3)), (REFERENCES, 4), (OUTPUTS, N_REAL_OUTPUTS))}
         for slot, shape in ((GAPS, 4), (CURRENTS, 4), (NEW_X_HAT, (4, 4)), (NEW_XI, 4),
                             (NEW_U_PREV, 4), (NEW_U_APPLIED, 4), (NEW_REFERENCE, 4), (U_LEV, 4),
                             (NEW_FEED_X_HAT, 3), (NEW_FEED_COV, (3, 3)), (U_PROP, 4),
-                            (NEW_OUTPUTS, N_REAL_OUTPUTS)):
+                            (NEW_OUTPUTS, N_REAL_OUTPUTS), (NEW_REFERENCES, 4)):
             c.put(slot, np.zeros(shape))
         self.items: dict[str, Any] = {}
 

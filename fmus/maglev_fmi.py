@@ -528,9 +528,15 @@ class Instance:
 
     def sync(self) -> None:
         """Take over what the binary's native steps did (before any other call here)."""
-        self.native_steps += self.shared.layout.stale
-        self.shared.layout.stale = 0
-        self.time = self.last_good_time = self.slave.native_pull()
+        layout = self.shared.layout
+        self.native_steps += layout.stale
+        layout.stale = 0
+        try:
+            self.time = self.last_good_time = self.slave.native_pull()
+        except Exception as error:  # a bug: no more native steps, the error state
+            layout.fast, layout.step = 0, None
+            self.fail(f"internal error taking over the native steps: {error}")
+            raise
 
     # ----- life cycle -----
     @_fmi_call(ANY)

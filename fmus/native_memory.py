@@ -5,10 +5,12 @@ A model's step compiled as a C function (a numba ``cfunc``) of
 the arrays it works on, which the Python side owns and keeps alive (`Context`), and
 `view` turns an address back into an array inside compiled code. The function returns
 `TAKEN` when it took the step and anything else to hand the call to Python, having
-changed nothing then.
+changed nothing then. `TAKEN` is not 0: a cfunc that raises returns 0 (numba prints the
+exception), which so hands the step to Python too.
 
-What compiled code must not do here, as it runs without the GIL in the host's thread:
-touch a Python object or raise (no integer division by a variable, no bounds checks).
+It runs without the GIL in the host's thread, so it touches no Python object; it is
+written not to raise (a division or modulo only by a number checked first), and where it
+still did, numba's wrapper takes the GIL to print the error and returns 0.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ except ImportError:  # no native steps: every doStep runs in Python
 #: the environment turns them off: every doStep then runs in Python (the same results)
 AVAILABLE = (numba is not None and not numba.config.DISABLE_JIT
              and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
-TAKEN = 0  # what a native step returns when it took the step
+TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 
 if AVAILABLE:
@@ -63,7 +65,7 @@ def compile_step(step: Callable[..., int]) -> int:
 
 class Context:
     """The int64 array a native step gets: per slot the address of an array (kept alive
-    here) or a number."""
+    here)."""
 
     def __init__(self, slots: int) -> None:
         self.array = np.zeros(slots, dtype=np.int64)

@@ -20,6 +20,7 @@ from native_memory import AVAILABLE, TAKEN, Context, compile_step, within_time_t
 from plant import Plant
 from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_OUTPUT_INDEX,
                          advance, near_limits, substeps_needed)
+from plant.model import TAKEN as ADVANCED
 
 if AVAILABLE:
     import numba
@@ -40,12 +41,16 @@ N_SCALARS = 11
 (END_CURRENT, NOISE_ON, NOISE_USED, NOISE_ROWS, SUBSTEPS, PREDICTOR_ROWS, PREDICTOR_COLUMNS,
  CORRECTOR_COLUMNS, CONTACT, N_REAL, N_INTEGER, N_BOOLEAN) = range(12)
 N_COUNTS = 12
-#: ... INPUT_REFS (int64): u_lev (4), u_prop (4), payload (3) in the Real table, comm (4)
-#: in the Integer table; OUTPUT_REFS (int64): the Real outputs' value references in
-#: REAL_OUTPUT_NAMES order, the sectors' (4), the contact's
-N_INPUT_REFS, N_OUTPUT_REFS = 15, N_REAL_OUTPUTS + 5
+#: ... INPUT_REFS (int64): the value references of these inputs: u_lev, u_prop, payload in
+#: the Real table, comm in the Integer table; OUTPUT_REFS: of the Real outputs in
+#: REAL_OUTPUT_NAMES order, the sectors and the contact
+CORNERS = [f"[{k}]" for k in range(1, 5)]
+INPUT_NAMES = ([f"u_lev{k}" for k in CORNERS] + [f"u_prop{k}" for k in CORNERS]
+               + ["payload_mass", "payload_x", "payload_y"] + [f"comm{k}" for k in CORNERS])
+OUTPUT_NAMES = list(REAL_OUTPUT_INDEX) + [f"sector{k}" for k in CORNERS] + ["contact"]
+N_INPUT_REFS, N_OUTPUT_REFS = len(INPUT_NAMES), len(OUTPUT_NAMES)
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
-NOT_CONTINUING, NEW_PAYLOAD, NEAR_LIMITS, OTHER_SUBSTEPS, NO_NOISE_AHEAD, REFUSED = range(1, 7)
+NOT_CONTINUING, NEW_PAYLOAD, NEAR_LIMITS, OTHER_SUBSTEPS, NO_NOISE_AHEAD, REFUSED = range(2, 8)
 
 
 def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
@@ -106,7 +111,7 @@ def _step(context_address: Any, t: float, h: float) -> int:
         counts[END_CURRENT] != 0, predictor, corrector, counts[SUBSTEPS],
         view(c[LAWS], 1, LAW_RECORD), False, scalars[CONTACT_DAMPING], h, scalars[EDGE_AGE],
         new_state, real, sectors, new_end_force, extremes)
-    if status != TAKEN or not np.isfinite(real).all():
+    if status != ADVANCED or not np.isfinite(real).all():
         return REFUSED
     state[:], last_comm[:], end_force[:], gap_range[:] = new_state, comm, new_end_force, extremes
     counts[END_CURRENT] = 1
@@ -150,12 +155,8 @@ class PlantNative:
                                   (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
             c.put(slot, tables[name])
             self.counts[count] = len(tables[name])
-        corners = [f"[{k}]" for k in range(1, 5)]
-        c.put(INPUT_REFS, np.array([reference_of[name] for name in (
-            [f"u_lev{k}" for k in corners] + [f"u_prop{k}" for k in corners]
-            + ["payload_mass", "payload_x", "payload_y"] + [f"comm{k}" for k in corners])]))
-        c.put(OUTPUT_REFS, np.array([reference_of[name] for name in (
-            list(REAL_OUTPUT_INDEX) + [f"sector{k}" for k in corners] + ["contact"])]))
+        c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
+        c.put(OUTPUT_REFS, np.array([reference_of[n] for n in OUTPUT_NAMES], np.int64))
         self.noise_words = np.zeros(11, np.int64)
 
     def load(self, plant: Plant, time: float) -> None:
@@ -168,6 +169,7 @@ class PlantNative:
         c, counts, scalars = self.context, self.counts, self.scalars
         self.state[:], self.last_comm[:] = items["state"], items["comm"]
         self.end_force[:], self.gap_range[:] = items["end_force"], items["gap_range"]
+        self.outputs[:], self.sectors[:] = items["outputs"], items["sectors"]
         scalars[:PAYLOAD] = (time, items["time"], items["edge_age"], items["thrust_average"],
                              lin.corner_acceleration, plant.params.skid_gap,
                              lin.contact_damping, step_size)

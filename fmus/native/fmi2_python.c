@@ -100,8 +100,8 @@ typedef struct {
 } SharedTable;
 /* A doStep taken here without Python: the model's compiled step (a numba cfunc) on
  * memory the Python instance owns, which reads the inputs from and writes the outputs
- * into the tables. It returns 0 when it took the step, anything else to hand the call
- * to Python (which then repeats every check and gives the answer). */
+ * into the tables. It returns NATIVE_TAKEN when it took the step, anything else (0 when
+ * it raised) to hand the call to Python, which then repeats every check and answers. */
 typedef int32_t (*NativeStep)(int64_t* context, double t, double h);
 typedef struct {
     int32_t fast;
@@ -112,6 +112,7 @@ typedef struct {
     int64_t* context;
     SharedTable real, integer, boolean;
 } Shared;
+#define NATIVE_TAKEN 1  /* native_memory.TAKEN */
 #define SERVE_GET 1u
 #define SERVE_SET 2u
 
@@ -648,8 +649,8 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
     Shared* shared = self->shared;
     if (shared != NULL && shared->fast && shared->step != NULL
             && shared->step(shared->context, currentCommunicationPoint,
-                            communicationStepSize) == 0) {
-        shared->stale += 1;
+                            communicationStepSize) == NATIVE_TAKEN) {
+        if (shared->stale < INT32_MAX) shared->stale += 1;  /* a count, saturated */
         return fmi2OK;
     }
     CALL(self, "do_step", "(dd)", currentCommunicationPoint, communicationStepSize);
