@@ -72,6 +72,9 @@ def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel",
             "wall_per_simulated_s": median / stop, "real_time_factor": stop / median}
 
 
+FMPY_PROCESS = "fmpy simulate_ssp (python -c 'run_fmpy_ssp(...)' on feed-2m)"
+
+
 def whole_process(repeat: int) -> dict:
     """What a user waits for: `maglev run` and the other masters as whole processes (start,
     imports, FMU load, initialization, the run, writing), median wall seconds."""
@@ -83,13 +86,18 @@ def whole_process(repeat: int) -> dict:
             "-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot", "--stop", "0.001"],
         "libcosim (python -m cosim.other_masters libcosim feed-2m)": [
             "-m", "cosim.other_masters", "libcosim", SCENARIO],
+        FMPY_PROCESS: ["-c", "from cosim.other_masters import run_fmpy_ssp; "
+                             "from cosim.scenario import load_scenario; "
+                             "from cosim.system import PRODUCT_SYSTEM; "
+                             f"run_fmpy_ssp(PRODUCT_SYSTEM, load_scenario('{SCENARIO}'))"],
     }
     out = {}
     for label, command in commands.items():
         times = []
         for _ in range(repeat):
             with tempfile.TemporaryDirectory() as folder:
-                target = (["--out", str(Path(folder) / "run.npz")] if "other_masters" in command
+                target = ([] if command[0] == "-c" else
+                          ["--out", str(Path(folder) / "run.npz")] if "cosim.other_masters" in command
                           else ["--out", folder])
                 start = time.perf_counter()
                 subprocess.run([sys.executable, *command, *target], check=True, cwd=ROOT,
@@ -367,6 +375,8 @@ def table(results: dict) -> str:
     libcosim_process = whole["libcosim (python -m cosim.other_masters libcosim feed-2m)"]["wall_s"]
     rows.append(f"| whole process: libcosim / ours (--no-plot) | "
                 f"{libcosim_process / ours_process:.2f} | >= 5 |")
+    rows.append(f"| whole process: simulate_ssp / ours (--no-plot) | "
+                f"{whole[FMPY_PROCESS]['wall_s'] / ours_process:.2f} | >= 3 |")
 
     def run_row(name: str, target: str = "") -> None:
         r = results[name]

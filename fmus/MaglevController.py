@@ -140,10 +140,13 @@ class MaglevController(TableSlave):
                                      items["out.fault_message"]))
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]
 
-    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared, may_load: bool
+                    ) -> tuple[int, int] | None:
         if not AVAILABLE or self.model is None or not self.steps_per_sample:
             return None  # (after a step: the native step keeps its steps per sample)
         if self.native is None:
+            if not (may_load or ControllerNative.loaded()):
+                return None
             self.native = ControllerNative(shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])
         self.native.load(self.model, self.state_items(), time, REMAINDER * self.model.params.Ts)

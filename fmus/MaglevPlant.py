@@ -77,10 +77,13 @@ class MaglevPlant(TableSlave):
         self.model.restore(items)
         self._take(self.model.outputs)
 
-    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared, may_load: bool
+                    ) -> tuple[int, int] | None:
         if not AVAILABLE or self.model is None or self.model.last_stepper is None:
             return None  # (after a step: the native step continues with its step size)
         if self.native is None:
+            if not (may_load or PlantNative.loaded()):
+                return None
             self.native = PlantNative(shared.tables, shared.reference_of)
         self.native.load(self.model, time)
         return self.native.function, self.native.context.address

@@ -17,7 +17,7 @@ import math
 from typing import Any
 
 import numpy as np
-from native_memory import AVAILABLE, TAKEN, Context, compile_step, within_time_tolerance
+from native_memory import AVAILABLE, TAKEN, Context, compile_step, loaded
 
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
                                    MODES, POSITION_LIMIT, Z_LIMIT, Controller,
@@ -30,6 +30,7 @@ from controller.propulsion import propulsion_sample
 if AVAILABLE:
     import numba
     from native_memory import F8, I4, I8, view
+    from native_memory import compiled_within_time_tolerance as within_time_tolerance
 
     LEVITATION_RECORD = numba.from_dtype(LEVITATION_LAW_DTYPE)
     PROPULSION_RECORD = numba.from_dtype(PROPULSION_LAW_DTYPE)
@@ -158,6 +159,11 @@ SCALAR_ITEMS = {"x_ref": X_REF, "propulsion.count": FEED_COUNT,
 class ControllerNative:
     """The context of the controller's native step for one instance, and its way in and
     out of the slave's state items."""
+
+    @staticmethod
+    def loaded() -> bool:
+        """Is the native step compiled in this process already?"""
+        return loaded(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
                  real_outputs: list[str]) -> None:

@@ -61,7 +61,7 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
 import fmu_state
-from native_memory import within_time_tolerance
+from native_memory import NATIVE_MIN_STEPS, within_time_tolerance
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
@@ -362,11 +362,13 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
-    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared, may_load: bool
+                    ) -> tuple[int, int] | None:
         """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
         continues from the model as it is now, ``time`` being the end of the last step:
         the addresses of the compiled step and of its context, or None (doSteps run
-        here). Override where the model has one."""
+        here). Without ``may_load`` (a short experiment), only a native step loaded in
+        this process already is offered. Override where the model has one."""
         return None
 
     def native_pull(self) -> float:
@@ -484,8 +486,10 @@ class Instance:
         self.phase = INSTANTIATED
         self.failure = ""
         self.start_time = 0.0
+        self.stop_time: float | None = None  # of the experiment, if the host gave one
         self.time = 0.0  # end of the last step
         self.last_good_time = 0.0
+        self.last_step_size = 0.0
         self.plans: dict[tuple[str, bytes], Access] = {}
         self.variables: dict[tuple[str, int], Any] = {}
         for vr, var in self.slave.vars.items():
@@ -518,8 +522,10 @@ class Instance:
         layout.step = layout.context = None
         if self.phase != STEPPING:
             return
+        stop, h = self.stop_time, self.last_step_size
+        may_load = stop is None or (h > 0.0 and (stop - self.time) / h >= NATIVE_MIN_STEPS)
         try:
-            offer = self.slave.native_step(self.time, self.shared)
+            offer = self.slave.native_step(self.time, self.shared, may_load)
         except Exception as error:  # no native steps, which changes only the speed
             self.log(f"doSteps run in Python: {error}", OK)
             return
@@ -551,6 +557,7 @@ class Instance:
             raise FmiError(f"start time {start!r} and stop time {stop!r} must be finite "
                            f"with stop >= start")
         self.start_time = self.time = self.last_good_time = float(start)
+        self.stop_time = float(stop) if stop_defined else None
 
     @_fmi_call((INSTANTIATED,))
     def enter_initialization_mode(self) -> None:
@@ -608,6 +615,7 @@ class Instance:
             raise FmiError(f"step at t={t} s gave non-finite outputs ({bad})", poison=True)
         self.time = t + h
         self.last_good_time = self.time
+        self.last_step_size = h
         self.python_steps += 1
         return OK
 

@@ -14,7 +14,6 @@ still did, numba's wrapper takes the GIL to print the error and returns 0.
 """
 from __future__ import annotations
 
-import functools
 import os
 from typing import Any, Callable
 
@@ -32,6 +31,10 @@ except ImportError:  # no native steps: every doStep runs in Python
 AVAILABLE = (numba is not None and not numba.config.DISABLE_JIT
              and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
 TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
+#: load a native step only for an experiment with at least this many steps left (or no
+#: stop time): loading one from the cache costs 0.14-0.19 s once per process (measured
+#: in a 1-step run), and each native step saves about 45-55 us of Python
+NATIVE_MIN_STEPS = 3000
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 
 if AVAILABLE:
@@ -56,11 +59,20 @@ if AVAILABLE:
         return numba.carray(pointer_to(address, pointee), shape)
 
 
-@functools.cache
+_ADDRESSES: dict[Callable[..., int], int] = {}
+
+
 def compile_step(step: Callable[..., int]) -> int:
     """The address of ``step`` compiled as a `NativeStep` (cached on disk beside its
-    source, like the kernels)."""
-    return numba.cfunc(SIGNATURE, cache=True, nopython=True)(step).address
+    source, like the kernels; loaded once per process)."""
+    if step not in _ADDRESSES:
+        _ADDRESSES[step] = numba.cfunc(SIGNATURE, cache=True, nopython=True)(step).address
+    return _ADDRESSES[step]
+
+
+def loaded(step: Callable[..., int]) -> bool:
+    """Is ``step`` compiled in this process already (`compile_step`)?"""
+    return step in _ADDRESSES
 
 
 class Context:
@@ -88,5 +100,6 @@ def within_time_tolerance(t: float, time: float) -> bool:
     return abs(t - time) <= TIME_TOLERANCE * max(1.0, abs(time))
 
 
-if AVAILABLE:
-    within_time_tolerance = numba.njit(inline="always")(within_time_tolerance)
+if AVAILABLE:  # the same rule inside the native steps (Python's own calls stay plain
+    # Python: a kernel not cached on disk would be compiled at its first call from Python)
+    compiled_within_time_tolerance = numba.njit(inline="always")(within_time_tolerance)

@@ -15,7 +15,7 @@ import math
 from typing import Any
 
 import numpy as np
-from native_memory import AVAILABLE, TAKEN, Context, compile_step, within_time_tolerance
+from native_memory import AVAILABLE, TAKEN, Context, compile_step, loaded
 
 from plant import Plant
 from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_OUTPUT_INDEX,
@@ -25,8 +25,11 @@ from plant.model import TAKEN as ADVANCED
 if AVAILABLE:
     import numba
     from native_memory import F8, I4, I8, view
+    from native_memory import compiled_within_time_tolerance as within_time_tolerance
 
     LAW_RECORD = numba.from_dtype(LAW_DTYPE)
+    near_limits = numba.njit(inline="always")(near_limits)  # the plant's own formulas
+    substeps_needed = numba.njit(inline="always")(substeps_needed)
 
 #: context slots: arrays (F8 unless noted) ...
 (STATE, LAST_COMM, END_FORCE, GAP_RANGE, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS,
@@ -135,6 +138,11 @@ def _step(context_address: Any, t: float, h: float) -> int:
 class PlantNative:
     """The context of the plant's native step for one instance, and its way in and out
     of the `Plant`."""
+
+    @staticmethod
+    def loaded() -> bool:
+        """Is the native step compiled in this process already?"""
+        return loaded(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
         self.function = compile_step(_step)

@@ -330,21 +330,21 @@ def advance(state: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.n
     return TAKEN, thrust_average, age
 
 
-@kernel
 def substeps_needed(dt: float, speed: float, contact_omega: float) -> float:
     """How many substeps a step of ``dt`` s needs (before rounding up): the coil time
     constant, 1 cm of travel at ``speed`` (m/s), the contact stiffness (``contact_omega``,
-    rad/s, 0 away from contacts)."""
+    rad/s, 0 away from contacts). Plain Python here (a cached kernel costs its loading in
+    every process); the FMU's native step compiles it into itself."""
     return max(1.0, dt / MAX_SUBSTEP - 1e-9, speed * dt / MAX_TRAVEL - 1e-9,
                dt * contact_omega / CONTACT_OMEGA_STEP)
 
 
-@kernel
 def near_limits(low: float, high: float, rate: float, dt: float, corner_acceleration: float,
                 skid_gap: float) -> bool:
     """Could a corner reach the rail or a skid within ``dt`` (with margin), from the raw
     gap range (``low``, ``high``, m) and the fastest gap rate (m/s) at its present rate
-    plus the largest acceleration the saturated magnets can give (m/s^2)?"""
+    plus the largest acceleration the saturated magnets can give (m/s^2)? (Plain Python,
+    like `substeps_needed`.)"""
     reach = rate * dt + 0.5 * corner_acceleration * dt * dt + CONTACT_MARGIN
     return low - reach < 0.0 or high + reach > skid_gap
 

@@ -19,7 +19,7 @@ from cosim.fmu import Component, FmuError
 def start(spec: dict, name: str = "fmu", c: Component | None = None) -> Component:
     c = c or Component(spec["fmu"], name)
     c.instantiate()
-    c.setup(0.0)
+    c.setup(0.0, spec.get("stop"))
     c.set({**spec.get("parameters", {}), **spec.get("start_inputs", {})})
     c.exit_initialization()
     return c

@@ -46,3 +46,14 @@ def test_calls_reaching_python_between_native_steps_change_nothing(case, tmp_pat
     interleaved = drive("interleaved", {**case, "calls": CALLS}, tmp_path)
     assert interleaved["rows"] == plain["rows"]
     assert 0 < interleaved["native"] <= plain["native"]
+
+
+def test_a_short_experiment_does_not_load_the_native_step(case, tmp_path) -> None:
+    """Loading costs more than a short experiment's native steps would save: with a stop
+    time fewer than NATIVE_MIN_STEPS (3000) steps ahead, every step runs in Python; with
+    one further ahead, the binary takes them."""
+    steps = len(case["steps"])
+    short = drive("interleaved", {**case, "stop": steps * H}, tmp_path)
+    long = drive("interleaved", {**case, "stop": 3001 * H + steps * H}, tmp_path)
+    assert short["native"] == 0 and long["native"] > 0.5 * steps
+    assert short["rows"] == long["rows"]
