@@ -128,9 +128,10 @@ def _run_chunk(k0: int, k1: int, time_base: tuple[float, float, int, float, int]
 
 
 #: the shortest run that loads the compiled loop: loading it costs about 0.17 s, once per
-#: process, and each step it takes saves 60-70 us (both measured on the product system,
-#: `make bench`), so it pays from about 2,500 steps on; once loaded, every run uses it
-MIN_STEPS = 2500
+#: process, and each step it takes saves about 40 us (62 against 21 us a macro step with
+#: the FMUs' native steps, both measured on the product system, `make bench`), so it pays
+#: from about 4,000 steps on; once loaded, every run uses it
+MIN_STEPS = 4000
 
 
 def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bool:

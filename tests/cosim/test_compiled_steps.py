@@ -144,13 +144,13 @@ def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tm
         algorithm="jacobi")))
     simulate(load_system(product_system), scenario, stop_time=0.002)  # MIN_STEPS is 1 here
     assert compiled_steps.loaded()
-    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 2500)
+    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 4000)
     components = load_components(load_system(product_system), None)
     try:
         assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
         monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
-        assert compiled_steps.usable(components, [], 2500)
-        assert not compiled_steps.usable(components, [], 2499)
+        assert compiled_steps.usable(components, [], 4000)
+        assert not compiled_steps.usable(components, [], 3999)
     finally:
         release_components(components, None)
 
