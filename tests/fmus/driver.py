@@ -331,36 +331,39 @@ def float_time(spec: dict) -> dict:
     return {"z": z, "t_end": t, "log": list(plant.log) + list(ctrl.log)}
 
 
+def reach_python(c: Component, spec: dict, call: str, t: float, h: float) -> None:
+    """One of `interleaved`'s calls at communication point ``t`` (next step ``h``)."""
+    if call == "state":
+        state = c.get_state()
+        c.set_state(state)
+        c.free_state(state)
+    elif call == "get parameter":
+        c.get([spec["parameter"]])
+    else:  # refused, straight through fmpy (Component ends after an error)
+        try:
+            if call == "refused set":
+                c._slave.setReal([c.variable(spec["input"]).valueReference], [math.nan])
+            else:  # "step off the point"
+                c._slave.doStep(t + 0.5, h)
+        except FMICallException:
+            return
+        raise AssertionError(f"{call} was accepted")
+
+
 def interleaved(spec: dict) -> dict:
     """`replay`, with calls that reach the FMU's Python before the steps named in
     ``spec["calls"]`` (step index -> call): a state round trip, a refused set, a get of a
     parameter, a doStep off the communication point (refused). The log's count of the
     doSteps the binary took is in the result."""
-    c, t, rows = start(spec), 0.0, []
+    c, t, rows, done = start(spec), 0.0, [], 0
     calls = {int(k): call for k, call in spec.get("calls", {}).items()}
-    for k, step in enumerate(spec["steps"]):
-        call = calls.get(k)
-        if call == "state":
-            state = c.get_state()
-            c.set_state(state)
-            c.free_state(state)
-        elif call == "get parameter":
-            c.get([spec["parameter"]])
-        elif call is not None:  # straight through fmpy: Component ends after an error
-            try:
-                if call == "refused set":
-                    c._slave.setReal([c.variable(spec["input"]).valueReference], [math.nan])
-                else:  # "step off the point"
-                    c._slave.doStep(t + 0.5, step["h"])
-            except FMICallException:
-                pass
-            else:
-                raise AssertionError(f"{call} was accepted")
-        c.set(step.get("inputs", {}))
-        c.do_step(t, step["h"])
-        t += step["h"]
-        values = c.get(spec["record"])
-        rows.append([values[n] for n in spec["record"]])
+    steps = spec["steps"]
+    for k in sorted(calls) + [len(steps)]:
+        part, t = run_steps(c, steps[done:k], spec["record"], t)
+        rows += part
+        done = k
+        if k in calls:
+            reach_python(c, spec, calls[k], t, steps[k]["h"])
     c.terminate_and_free()
     taken = [line for line in c.log if "doSteps were taken" in line]
     return {"rows": rows, "native": int(taken[-1].split()[2]) if taken else None}
