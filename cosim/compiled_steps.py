@@ -28,6 +28,8 @@ it for systems of two FMUs.
 from __future__ import annotations
 
 import ctypes
+import importlib.util
+import os
 from ctypes import c_double, c_int, c_size_t, c_void_p
 from typing import Any, Callable
 
@@ -37,13 +39,10 @@ from .fmu import Component
 from .observers import Recorder
 from .wiring import CAST, NUMERIC, Plan
 
-try:
-    import numba
-except ImportError:
-    numba = None
-
-#: does numba compile here (installed and not disabled)?
-COMPILED = numba is not None and not numba.config.DISABLE_JIT
+#: can numba compile here (installed, NUMBA_DISABLE_JIT unset or 0)? Known without
+#: importing it: numba is imported only for a run that uses the compiled loop
+COMPILED = (importlib.util.find_spec("numba") is not None
+            and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0"))
 
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)
@@ -57,9 +56,22 @@ _ACCESS = ctypes.CFUNCTYPE(c_int, c_void_p, c_void_p, c_size_t, c_void_p)
 _DO_STEP = ctypes.CFUNCTYPE(c_int, c_void_p, c_double, c_double, c_int)
 
 
+_KERNELS: list[str] = []  # the loop's functions, plain Python until `_compile`
+
+
 def _compiled(function: Callable) -> Callable:
-    """numba's compiled ``function`` (cached on disk, without the GIL), or ``function``."""
-    return numba.njit(cache=True, nogil=True)(function) if COMPILED else function
+    """Register ``function`` for `_compile`; it stays plain Python until then."""
+    _KERNELS.append(function.__name__)
+    return function
+
+
+def _compile() -> None:
+    """Replace the loop's functions by numba's compiled code (cached on disk, without the
+    GIL), once per process."""
+    if not loaded():
+        import numba
+        for name in _KERNELS:
+            globals()[name] = numba.njit(cache=True, nogil=True)(globals()[name])
 
 
 @_compiled
@@ -157,6 +169,7 @@ def warm_up(n_components: int = 2) -> None:
     step: the types of a real run's arguments, the functions of libc's ``abs`` (never
     called). `make fmus` runs it, so that the first run after installing does not
     compile (about 1.5 s); each other number of components compiles at its first run."""
+    _compile()
     address = ctypes.cast(ctypes.CDLL(None).abs, c_void_p).value or 0
     functions = _functions([0] * n_components, lambda component, name: address)
     index = np.zeros(0, dtype=np.int64)
@@ -169,7 +182,7 @@ def warm_up(n_components: int = 2) -> None:
 
 def loaded() -> bool:
     """Has this process loaded (or compiled) the compiled loop?"""
-    return bool(getattr(_run_chunk, "signatures", None))
+    return hasattr(_run_chunk, "signatures")
 
 
 def _program(plan: Plan, values: dict[str, dict], algorithm: str
@@ -246,6 +259,7 @@ class CompiledSteps:
 
     def __init__(self, plan: Plan, components: dict[str, Any], values: dict[str, dict],
                  recorder: Recorder, algorithm: str) -> None:
+        _compile()
         self.components = [components[c] for c in plan.order]
         self.recorder = recorder
         self.functions = _functions([c.handle for c in self.components],

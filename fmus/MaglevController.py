@@ -12,6 +12,7 @@ from native_memory import AVAILABLE
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
+from controller.compiled import compile_kernels
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
@@ -44,6 +45,7 @@ class MaglevController(TableSlave):
     author = "maglev-cosim"
     description = "Levitation and propulsion controller of the maglev conveyor vehicle"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
+    compile_kernels = staticmethod(compile_kernels)
 
     def __init__(self, **kwargs: Any) -> None:
         if kwargs.get("resources"):  # the design of the default parameters, made at build

@@ -10,6 +10,7 @@ from native_memory import AVAILABLE
 from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
+from plant.compiled import compile_kernels
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
 from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
@@ -31,6 +32,7 @@ class MaglevPlant(TableSlave):
     author = "maglev-cosim"
     description = "Magnetically levitated conveyor vehicle (plant)"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
+    compile_kernels = staticmethod(compile_kernels)
 
     def __init__(self, **kwargs: Any) -> None:
         self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))

@@ -197,10 +197,13 @@ def build(name: str, out_dir: Path) -> Path:
 WARM = """
 import sys
 from cosim.fmu import Component
-c = Component(sys.argv[1], "warm")
-c.instantiate(); c.setup(0.0); c.exit_initialization()
-c.do_step(0.0, 1e-3); c.do_step(1e-3, 1e-3)  # the second: the binary's native step
-c.terminate_and_free()
+# no stop time: a long experiment, whose first doStep compiles the kernels and whose
+# second is the binary's native step; the second instance initializes with them compiled
+for instance in ("warm", "again"):
+    c = Component(sys.argv[1], instance)
+    c.instantiate(); c.setup(0.0); c.exit_initialization()
+    c.do_step(0.0, 1e-3); c.do_step(1e-3, 1e-3)
+    c.terminate_and_free()
 """
 
 
@@ -224,7 +227,7 @@ def main() -> None:
         if args.no_warm:
             print(f"built {built}")
         else:
-            print(f"built {built} (first instance, compiling into the cache: "
+            print(f"built {built} (two instances, compiling into the cache: "
                   f"{warm(built):.1f} s)")
 
 

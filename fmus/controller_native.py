@@ -17,8 +17,10 @@ import math
 from typing import Any
 
 import numpy as np
-from native_memory import AVAILABLE, TAKEN, Context, compile_step, loaded
+from native_memory import (F8, I4, I8, TAKEN, Context, compile_step, loaded, view,
+                           within_time_tolerance)
 
+from controller.compiled import compile_kernels
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
                                    MODES, POSITION_LIMIT, Z_LIMIT, Controller,
                                    measurements_plausible)
@@ -27,13 +29,9 @@ from controller.levitation import levitation_sample
 from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
 from controller.propulsion import propulsion_sample
 
-if AVAILABLE:
-    import numba
-    from native_memory import F8, I4, I8, view
-    from native_memory import compiled_within_time_tolerance as within_time_tolerance
-
-    LEVITATION_RECORD = numba.from_dtype(LEVITATION_LAW_DTYPE)
-    PROPULSION_RECORD = numba.from_dtype(PROPULSION_LAW_DTYPE)
+#: numba's types of the law records (`_compiled_names`)
+LEVITATION_RECORD: Any = None
+PROPULSION_RECORD: Any = None
 
 #: context slots: arrays (F8 unless noted) ...
 (SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
@@ -142,8 +140,14 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
     return TAKEN
 
 
-if AVAILABLE:
-    _sample = numba.njit(_sample)
+def _compiled_names(numba: Any) -> dict[str, Any]:
+    """The names of this module `_step` calls, compiled (`compile_step`), after the
+    controller's kernels."""
+    if not compile_kernels():
+        raise RuntimeError("numba does not compile the controller's kernels here")
+    return {"LEVITATION_RECORD": numba.from_dtype(LEVITATION_LAW_DTYPE),
+            "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
+            "_sample": numba.njit(_sample)}
 
 
 #: the state items the native sample changes, and the context arrays that hold them
@@ -167,7 +171,7 @@ class ControllerNative:
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
                  real_outputs: list[str]) -> None:
-        self.function = compile_step(_step)
+        self.function = compile_step(_step, _compiled_names)
         c = self.context = Context(N_SLOTS)
         self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
         self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))

@@ -61,7 +61,17 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 
 import fmu_state
-from native_memory import NATIVE_MIN_STEPS, within_time_tolerance
+from native_memory import within_time_tolerance
+
+#: compiled code pays for at least this many steps (`Instance.compiled_code_pays`): then
+#: the first doStep of an experiment compiles the model's kernels
+#: (`TableSlave.compile_kernels`) and the steps load the native step
+#: (`TableSlave.native_step`); otherwise the kernels run as plain Python and every doStep
+#: here. Measured on feed-2m as whole processes (both FMUs): importing numba and loading
+#: the kernels and native steps from the cache cost about 0.85 s once per process, and
+#: save about 0.48 ms a step (0.54 ms in plain Python against 0.06 ms), so they pay from
+#: about 1,800 steps on
+LONG_EXPERIMENT = 2000
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
@@ -362,13 +372,20 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
+    @staticmethod
+    def compile_kernels() -> bool:
+        """Hand the model's kernels to numba for this process (they start as plain
+        Python); False where they stay plain Python. Override where the model has any."""
+        return False
+
     def native_step(self, time: float, shared: Shared, may_load: bool
                     ) -> tuple[int, int] | None:
         """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
         continues from the model as it is now, ``time`` being the end of the last step:
         the addresses of the compiled step and of its context, or None (doSteps run
-        here). Without ``may_load`` (a short experiment), only a native step loaded in
-        this process already is offered. Override where the model has one."""
+        here). Without ``may_load`` (compiled code does not pay for this experiment:
+        `Instance.compiled_code_pays`), only a native step loaded in this process already
+        is offered. Override where the model has one."""
         return None
 
     def native_pull(self) -> float:
@@ -470,6 +487,9 @@ ANY = PHASES
 class Instance:
     """One FMU instance as the binary sees it (see the module docstring)."""
 
+    #: doSteps taken in Python by the instances of this FMU in this process
+    process_steps = 0
+
     def __init__(self, factory: Callable[[], TableSlave], name: str, guid: str,
                  log: Callable[[int, str, str], None], logging_on: bool) -> None:
         self.factory, self.name, self.guid = factory, name, guid
@@ -490,6 +510,8 @@ class Instance:
         self.time = 0.0  # end of the last step
         self.last_good_time = 0.0
         self.last_step_size = 0.0
+        self.kernels_chosen = False  # at the first doStep (`choose_kernels`): and ...
+        self.compiled_code = False  # ... compiled, for this experiment?
         self.plans: dict[tuple[str, bytes], Access] = {}
         self.variables: dict[tuple[str, int], Any] = {}
         for vr, var in self.slave.vars.items():
@@ -522,10 +544,8 @@ class Instance:
         layout.step = layout.context = None
         if self.phase != STEPPING:
             return
-        stop, h = self.stop_time, self.last_step_size
-        may_load = stop is None or (h > 0.0 and (stop - self.time) / h >= NATIVE_MIN_STEPS)
         try:
-            offer = self.slave.native_step(self.time, self.shared, may_load)
+            offer = self.slave.native_step(self.time, self.shared, self.compiled_code)
         except Exception as error:  # no native steps, which changes only the speed
             self.log(f"doSteps run in Python: {error}", OK)
             return
@@ -543,6 +563,25 @@ class Instance:
             layout.fast, layout.step = 0, None
             self.fail(f"internal error taking over the native steps: {error}")
             raise
+
+    def compiled_code_pays(self, t: float, h: float) -> bool:
+        """Does compiled code pay, for steps of ``h`` from ``t`` on: are `LONG_EXPERIMENT`
+        steps or more left (or is there no stop time), or has this process taken as many
+        in Python already (a sweep of short runs: what plain Python has cost by then is
+        what compiled code costs once)?"""
+        stop = self.stop_time
+        return (stop is None or (stop - t) / h >= LONG_EXPERIMENT
+                or Instance.process_steps >= LONG_EXPERIMENT)
+
+    def choose_kernels(self, t: float, h: float) -> None:
+        """Compile the model's kernels for this experiment where that pays
+        (`compiled_code_pays`); its steps may then load the native step."""
+        self.kernels_chosen = True
+        if self.compiled_code_pays(t, h):
+            try:
+                self.compiled_code = self.slave.compile_kernels()
+            except Exception as error:  # plain Python, which changes only the speed
+                self.log(f"the model's kernels run as plain Python: {error}", OK)
 
     # ----- life cycle -----
     @_fmi_call(ANY)
@@ -598,6 +637,8 @@ class Instance:
         if not (math.isfinite(t) and within_time_tolerance(t, self.time)):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
+        if not self.kernels_chosen:
+            self.choose_kernels(t, h)
         slave = self.slave
         if self.shared.inputs_in_table:  # the table holds the inputs (stepping mode)
             slave.table_inputs = self.shared.input_fields
@@ -617,6 +658,7 @@ class Instance:
         self.last_good_time = self.time
         self.last_step_size = h
         self.python_steps += 1
+        Instance.process_steps += 1
         return OK
 
     def last_successful_time(self) -> float:

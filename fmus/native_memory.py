@@ -14,31 +14,36 @@ still did, numba's wrapper takes the GIL to print the error and returns 0.
 """
 from __future__ import annotations
 
+import importlib.util
 import os
 from typing import Any, Callable
 
 import numpy as np
 
-try:
+#: are native steps possible (numba installed and NUMBA_DISABLE_JIT unset or 0)? Known
+#: without importing numba. MAGLEV_NATIVE_STEPS=0 in the environment turns them off:
+#: every doStep then runs in Python (the same results)
+AVAILABLE = (importlib.util.find_spec("numba") is not None
+             and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+             and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
+TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
+TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
+
+#: what a native step is written with: `compile_step` sets these names in the step's
+#: module to numba's ``view`` (the array of a shape at an address, no copy), its types
+#: float64, int64, int32 and a compiled `within_time_tolerance` (numba is imported there)
+view: Any = None
+F8: Any = None
+I8: Any = None
+I4: Any = None
+_ADDRESSES: dict[Callable[..., int], int] = {}
+
+
+def _compiled_names() -> dict[str, Any]:
+    """The names `compile_step` sets (see above)."""
     import numba
     from numba import types
     from numba.extending import intrinsic
-except ImportError:  # no native steps: every doStep runs in Python
-    numba = None
-
-#: are native steps possible (numba installed and not disabled)? MAGLEV_NATIVE_STEPS=0 in
-#: the environment turns them off: every doStep then runs in Python (the same results)
-AVAILABLE = (numba is not None and not numba.config.DISABLE_JIT
-             and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
-TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
-#: load a native step only for an experiment with at least this many steps left (or no
-#: stop time): loading one from the cache costs 0.14-0.19 s once per process (measured
-#: in a 1-step run), and each native step saves about 45-55 us of Python
-NATIVE_MIN_STEPS = 3000
-TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
-
-if AVAILABLE:
-    SIGNATURE = types.int32(types.CPointer(types.int64), types.float64, types.float64)
 
     @intrinsic
     def pointer_to(typingctx: Any, address: Any, pointee: Any) -> Any:
@@ -51,22 +56,26 @@ if AVAILABLE:
             return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
         return signature, codegen
 
-    F8, I8, I4 = types.float64, types.int64, types.int32
-
     @numba.njit(inline="always")
     def view(address: int, shape: Any, pointee: Any) -> np.ndarray:
-        """The array of ``shape`` at ``address`` (no copy)."""
         return numba.carray(pointer_to(address, pointee), shape)
 
+    return {"view": view, "F8": types.float64, "I8": types.int64, "I4": types.int32,
+            "within_time_tolerance": numba.njit(inline="always")(within_time_tolerance)}
 
-_ADDRESSES: dict[Callable[..., int], int] = {}
 
-
-def compile_step(step: Callable[..., int]) -> int:
+def compile_step(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]]
+                 ) -> int:
     """The address of ``step`` compiled as a `NativeStep` (cached on disk beside its
-    source, like the kernels; loaded once per process)."""
+    source, like the kernels; loaded once per process). Before, the names it is written
+    with become compiled code in its module: those above, and ``compiled_names(numba)``
+    (the model's own, after its kernels are compiled)."""
     if step not in _ADDRESSES:
-        _ADDRESSES[step] = numba.cfunc(SIGNATURE, cache=True, nopython=True)(step).address
+        import numba
+        step.__globals__.update(_compiled_names(), **compiled_names(numba))
+        signature = numba.types.int32(numba.types.CPointer(numba.types.int64),
+                                      numba.types.float64, numba.types.float64)
+        _ADDRESSES[step] = numba.cfunc(signature, cache=True, nopython=True)(step).address
     return _ADDRESSES[step]
 
 
@@ -98,8 +107,3 @@ class Context:
 def within_time_tolerance(t: float, time: float) -> bool:
     """Is ``t`` the end of the previous step, ``time``, within round-off?"""
     return abs(t - time) <= TIME_TOLERANCE * max(1.0, abs(time))
-
-
-if AVAILABLE:  # the same rule inside the native steps (Python's own calls stay plain
-    # Python: a kernel not cached on disk would be compiled at its first call from Python)
-    compiled_within_time_tolerance = numba.njit(inline="always")(within_time_tolerance)

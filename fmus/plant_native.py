@@ -15,21 +15,16 @@ import math
 from typing import Any
 
 import numpy as np
-from native_memory import AVAILABLE, TAKEN, Context, compile_step, loaded
+from native_memory import (F8, I4, I8, TAKEN, Context, compile_step, loaded, view,
+                           within_time_tolerance)
 
 from plant import Plant
+from plant.compiled import compile_kernels
 from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_OUTPUT_INDEX,
                          advance, near_limits, substeps_needed)
 from plant.model import TAKEN as ADVANCED
 
-if AVAILABLE:
-    import numba
-    from native_memory import F8, I4, I8, view
-    from native_memory import compiled_within_time_tolerance as within_time_tolerance
-
-    LAW_RECORD = numba.from_dtype(LAW_DTYPE)
-    near_limits = numba.njit(inline="always")(near_limits)  # the plant's own formulas
-    substeps_needed = numba.njit(inline="always")(substeps_needed)
+LAW_RECORD: Any = None  # numba's type of LAW_DTYPE (`_compiled_names`)
 
 #: context slots: arrays (F8 unless noted) ...
 (STATE, LAST_COMM, END_FORCE, GAP_RANGE, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS,
@@ -77,10 +72,6 @@ def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
     if counts[NOISE_ON] and counts[NOISE_USED] >= counts[NOISE_ROWS]:
         return NO_NOISE_AHEAD
     return TAKEN
-
-
-if AVAILABLE:
-    _usual = numba.njit(_usual)
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
@@ -135,6 +126,16 @@ def _step(context_address: Any, t: float, h: float) -> int:
     return TAKEN
 
 
+def _compiled_names(numba: Any) -> dict[str, Any]:
+    """The names of this module `_step` calls, compiled (`compile_step`), after the
+    plant's kernels."""
+    if not compile_kernels():
+        raise RuntimeError("numba does not compile the plant's kernels here")
+    return {"LAW_RECORD": numba.from_dtype(LAW_DTYPE), "_usual": numba.njit(_usual),
+            "near_limits": numba.njit(inline="always")(near_limits),  # the plant's own
+            "substeps_needed": numba.njit(inline="always")(substeps_needed)}
+
+
 class PlantNative:
     """The context of the plant's native step for one instance, and its way in and out
     of the `Plant`."""
@@ -145,7 +146,7 @@ class PlantNative:
         return loaded(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
-        self.function = compile_step(_step)
+        self.function = compile_step(_step, _compiled_names)
         c = self.context = Context(N_SLOTS)
         self.state, self.end_force = c.put(STATE, np.zeros(N_STATE)), c.put(END_FORCE, np.zeros(7))
         self.gap_range, self.scalars = c.put(GAP_RANGE, np.zeros(3)), c.put(SCALARS, np.zeros(N_SCALARS))

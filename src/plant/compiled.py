@@ -1,10 +1,17 @@
-"""Compiled per-step kernels: numba's ``njit`` where numba is installed, plain Python
-where it is not (or with NUMBA_DISABLE_JIT=1, where numba returns the function itself).
+"""Compiled per-step kernels: plain Python until `compile_kernels` hands them to numba.
 
 The kernels are the implementation either way: functions of float64 arrays and plain
 numbers, written in the part of numpy that numba compiles, called by the model classes.
 A whole plant step is one call into compiled code, so the per-step cost is arithmetic,
 not the overhead of ~100 numpy calls on 4-element arrays.
+
+Every process starts with the kernels as plain Python and without importing numba:
+importing numba and loading compiled code from its cache cost about 1 s once per process,
+which a short run (a few hundred steps at 0.7 ms in plain Python) never earns back. The
+FMUs compile when an experiment is long enough (`fmus/maglev_fmi.py`, COMPILE_MIN_STEPS),
+other users call `compile_kernels` themselves. The switch is one-way and per process. The
+two give the same bits (tests/cosim/test_compiled.py), so results do not depend on which
+ran. Without numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
 
 Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
 source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
@@ -15,19 +22,44 @@ tree, delete ``src/*/__pycache__/*.nb[ic]`` before running the in-tree tests.
 """
 from __future__ import annotations
 
+import importlib.util
+import os
+import sys
 from typing import Any, Callable
 
-try:
-    import numba
-except ImportError:  # the same code runs as plain Python
-    numba = None
-
-#: are the kernels compiled (numba installed and not disabled)?
-COMPILED = numba is not None and not numba.config.DISABLE_JIT
+#: the kernels of this package, as defined (plain Python)
+KERNELS: list[Callable[..., Any]] = []
+#: can numba compile here (installed, NUMBA_DISABLE_JIT unset or 0)? Known without importing it
+CAN_COMPILE = (importlib.util.find_spec("numba") is not None
+               and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0"))
+#: have the kernels been handed to numba in this process (`compile_kernels`)?
+COMPILED = False
 
 
 def kernel(function: Callable[..., Any]) -> Callable[..., Any]:
-    """``numba.njit(cache=True)`` of ``function``, or ``function`` without numba."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True)(function)
+    """Register ``function`` as a kernel; it stays plain Python until `compile_kernels`."""
+    KERNELS.append(function)
+    return function
+
+
+def compile_kernels() -> bool:
+    """Replace every kernel by ``numba.njit(cache=True)`` of it, wherever a module holds
+    it by name (its own module and those that imported it), so that compiled kernels call
+    compiled kernels; return `COMPILED` (False where numba cannot compile)."""
+    global COMPILED
+    if COMPILED or not CAN_COMPILE:
+        return COMPILED
+    import numba
+    if numba.config.DISABLE_JIT:
+        return False
+    compiled = {id(function): numba.njit(cache=True)(function) for function in KERNELS}
+    for module in list(sys.modules.values()):
+        names = getattr(module, "__dict__", None)
+        if not isinstance(names, dict):
+            continue
+        for name, value in list(names.items()):
+            dispatcher = compiled.get(id(value))
+            if dispatcher is not None and dispatcher.py_func is value:
+                names[name] = dispatcher
+    COMPILED = True
+    return True

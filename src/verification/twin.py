@@ -13,8 +13,10 @@ from typing import Any, Callable
 import numpy as np
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
+from controller import compiled as controller_kernels
 from controller import interface as controller_interface
 from plant import Payload, Plant, PlantInputs, PlantOutputs, PlantParameters
+from plant import compiled as plant_kernels
 from plant import interface as plant_interface
 from plant.model import REAL_OUTPUT_INDEX
 
@@ -92,8 +94,10 @@ def run(stop_time: float, schedule: Schedule | None = None, *,
 
     ``step`` is the communication step (default: the controller's Ts); Ts must be an
     integer multiple of it. ``inject(t, inputs)`` may corrupt the controller's inputs
-    (sensor faults) before each sample.
+    (sensor faults) before each sample. The kernels run compiled where numba compiles.
     """
+    plant_kernels.compile_kernels()
+    controller_kernels.compile_kernels()
     schedule = schedule or (lambda t: {})
     ctrl = Controller(controller_params)
     h = ctrl.params.Ts if step is None else step

@@ -1,5 +1,6 @@
 """The kernels of plant and controller compiled by numba and run as plain Python give the
-same closed loop."""
+same closed loop, bit for bit: which of them ran (an FMU compiles only for a long
+experiment) never shows in results."""
 from __future__ import annotations
 
 import json
@@ -21,12 +22,13 @@ import numpy as np
 from verification.twin import run
 import controller.compiled, plant.compiled
 from plant import PlantParameters
-out = {"compiled": [plant.compiled.COMPILED, controller.compiled.COMPILED]}
+out = {}
 for model in ("linear", "nonlinear"):  # a feed move (drives, joints), then a lift-off
     r = run(0.6, lambda t: {"x_ref": 0.5}, plant_params=PlantParameters(magnet_model=model))
     out[model] = {k: np.asarray(v, dtype=float).tolist() for k, v in r.items()}
 r = run(0.4, lambda t: {"lev_on": t >= 0.05}, initial="skids")
 out["skids"] = {k: np.asarray(v, dtype=float).tolist() for k, v in r.items()}
+out["compiled"] = [plant.compiled.COMPILED, controller.compiled.COMPILED]
 print(json.dumps(out))
 """
 
@@ -40,14 +42,12 @@ def closed_loop(disable_jit: bool) -> dict:
 
 
 def test_compiled_and_plain_python_kernels_agree() -> None:
-    # the project installs numba: compiled is the default
-    assert plant.compiled.numba is not None and controller.compiled.numba is not None
+    # the project installs numba, and the twin compiles where it can
+    assert plant.compiled.CAN_COMPILE and controller.compiled.CAN_COMPILE
     fast, plain = closed_loop(False), closed_loop(True)
     assert fast.pop("compiled") == [True, True] and plain.pop("compiled") == [False, False]
     for case, series in fast.items():
         for name, values in series.items():
-            a, b = np.array(values), np.array(plain[case][name])
-            scale = max(1.0, float(np.abs(b).max()))
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=f"{case} {name}")
+            np.testing.assert_array_equal(values, plain[case][name], err_msg=f"{case} {name}")
     assert max(fast["linear"]["x"]) > 0.05  # the feed did move
     assert max(fast["skids"]["d[1]"]) > 5e-3 > fast["skids"]["d[1]"][-1]  # and it lifted

@@ -48,12 +48,30 @@ def test_calls_reaching_python_between_native_steps_change_nothing(case, tmp_pat
     assert 0 < interleaved["native"] <= plain["native"]
 
 
-def test_a_short_experiment_does_not_load_the_native_step(case, tmp_path) -> None:
-    """Loading costs more than a short experiment's native steps would save: with a stop
-    time fewer than NATIVE_MIN_STEPS (3000) steps ahead, every step runs in Python; with
-    one further ahead, the binary takes them."""
+def test_a_short_experiment_runs_plain_python_and_a_long_one_compiled_code(case, tmp_path
+                                                                          ) -> None:
+    """Importing numba and loading compiled code cost more than a short experiment would
+    save: with a stop time fewer than LONG_EXPERIMENT (2000) steps ahead, the kernels run
+    as plain Python, numba is never imported and every step runs in Python; with one
+    further ahead, the binary takes the steps. Both give the same bits."""
     steps = len(case["steps"])
     short = drive("interleaved", {**case, "stop": steps * H}, tmp_path)
-    long = drive("interleaved", {**case, "stop": 3001 * H + steps * H}, tmp_path)
-    assert short["native"] == 0 and long["native"] > 0.5 * steps
+    long = drive("interleaved", {**case, "stop": 2001 * H + steps * H}, tmp_path)
+    assert short["native"] == 0 and not short["numba"]
+    assert long["native"] > 0.5 * steps and long["numba"]
     assert short["rows"] == long["rows"]
+
+
+def test_a_process_of_many_short_experiments_compiles_once_they_add_up(case, tmp_path
+                                                                       ) -> None:
+    """A sweep of short runs: once the process has taken LONG_EXPERIMENT (2000) steps in
+    plain Python, what they cost is what compiling costs once, so the next runs compile
+    and the binary takes their steps. The same bits all along."""
+    steps = case["steps"][:400]
+    runs = drive("sweep", {**case, "steps": steps, "stop": len(steps) * H, "runs": 7},
+                 tmp_path)["runs"]
+    assert [r["numba"] for r in runs] == [False] * 5 + [True] * 2
+    assert [r["native"] == 0 for r in runs] == [True] * 5 + [False] * 2
+    alone = drive("interleaved", {**case, "steps": steps}, tmp_path)  # no stop time: long
+    assert runs[-1]["native"] == alone["native"] > 0
+    assert all(r["rows"] == alone["rows"] for r in runs)
