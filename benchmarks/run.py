@@ -177,8 +177,11 @@ def plant_step_cost(repeat: int) -> dict:
     """Plant.step at dt = 1 ms in a levitating closed loop, microseconds per step."""
     from verification.twin import controller_inputs, plant_inputs
     from controller import Controller
+    from controller.compiled import compile_kernels as compile_controller
     from plant import Plant
+    from plant.compiled import compile_kernels as compile_plant
 
+    compile_plant(), compile_controller()
     out = {}
     for label, speed in (("standstill", 0.0), ("10 m/s", 10.0)):
         def go(speed: float = speed) -> float:
@@ -222,7 +225,9 @@ def memory() -> dict:
                         return int(line.split()[1]) / 1024
 
             system, scenario = load_system(PRODUCT_SYSTEM), load_scenario("{SCENARIO}")
-            simulate(system, scenario, stop_time=0.01)  # imports, caches
+            # imports, caches, and a run long enough to load compiled code: the kernels,
+            # the native steps (2,000 steps) and the compiled step loop (4,000)
+            simulate(system, scenario, stop_time=4.0)
             before = rss_mb()
             r = simulate(system, scenario, stop_time={stop})
             after = rss_mb()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -10,11 +11,15 @@ from native_memory import AVAILABLE
 from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
+from plant import store
 from plant.compiled import compile_kernels
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
 from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
+#: the plant's set-up results are kept beside the build's code (maglev_boot's persistent
+#: copy, or the unpack folder where that cannot be written)
+store.STORE = Path(__file__).resolve().parent / "kept"
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 #: the layout of Plant.snapshot, for an instance that has no model yet

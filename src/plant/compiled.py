@@ -8,10 +8,10 @@ not the overhead of ~100 numpy calls on 4-element arrays.
 Every process starts with the kernels as plain Python and without importing numba:
 importing numba and loading compiled code from its cache cost about 1 s once per process,
 which a short run (a few hundred steps at 0.7 ms in plain Python) never earns back. The
-FMUs compile when an experiment is long enough (`fmus/maglev_fmi.py`, COMPILE_MIN_STEPS),
-other users call `compile_kernels` themselves. The switch is one-way and per process. The
-two give the same bits (tests/cosim/test_compiled.py), so results do not depend on which
-ran. Without numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
+FMUs compile where that pays (`fmus/maglev_fmi.py`, LONG_EXPERIMENT), other users call
+`compile_kernels` themselves. The switch is one-way and per process. The two give the
+same bits (tests/cosim/test_compiled.py), so results do not depend on which ran. Without
+numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
 
 Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
 source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import limits, losses
+from . import limits, losses, store
 from .compiled import kernel
 from .drives import PEAK_COS, PEAK_SIN, DriveModel, drive_thrust, sector
 from .errors import PlantError
@@ -473,6 +473,25 @@ class Plant:
                            p.drive_command_limit)
 
     # ----- simulation -----
+    def _skids_rest(self, s: np.ndarray, inputs: PlantInputs) -> np.ndarray:
+        """The levitation DOFs (z, alpha, beta, delta) of the static rest on the skids
+        from state ``s``, with zero coil current."""
+        lev = list(LEVITATION_DOFS)
+
+        def lev_accel(q_lev: np.ndarray) -> np.ndarray:
+            trial = s.copy()
+            trial[lev] = q_lev
+            return self.rhs(0.0, trial, inputs)[V][lev] * 1e-3
+
+        from scipy.optimize import fsolve  # 0.3-0.6 s of imports: where no rest is kept
+
+        guess = np.zeros(4)
+        guess[0] = self.params.skid_gap - self.params.nominal_gap
+        q_lev, _, ok, msg = fsolve(lev_accel, guess, full_output=True, xtol=1e-13)
+        if ok != 1:
+            raise InputError(f"no static rest on the skids: {msg}")
+        return q_lev
+
     def reset(self, initial: str = "levitating", x: float = 0.0, speed: float = 0.0,
               payload: Payload = Payload()) -> PlantOutputs:
         """Start levitating at the operating point (static coil MMFs) or resting on the skids.
@@ -508,19 +527,10 @@ class Plant:
             f_magnets = np.linalg.solve(self.kin.gap[:, lev].T, f_other[lev])
             s[TH_LEV] = self.magnets.mmf_for_force(f_magnets, d_nominal)
         else:
-            def lev_accel(q_lev: np.ndarray) -> np.ndarray:
-                trial = s.copy()
-                trial[lev] = q_lev
-                return self.rhs(0.0, trial, inputs)[V][lev] * 1e-3
-
-            from scipy.optimize import fsolve  # ~0.3 s of imports only a rest on skids needs
-
-            guess = np.zeros(4)
-            guess[0] = self.params.skid_gap - self.params.nominal_gap
-            q_lev, _, ok, msg = fsolve(lev_accel, guess, full_output=True, xtol=1e-13)
-            if ok != 1:
-                raise InputError(f"no static rest on the skids: {msg}")
-            s[lev] = q_lev
+            key = repr(("skids rest", self.params, payload, float(x), float(speed))).encode()
+            rest = store.get(key, {"q_lev": (4,)},
+                             lambda: {"q_lev": self._skids_rest(s, inputs)})
+            s[lev] = rest["q_lev"]
         self.state = s
         self.comm = np.zeros(4, dtype=np.int64)
         self.edge_age = 0.0

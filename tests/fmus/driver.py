@@ -354,7 +354,8 @@ def interleaved(spec: dict) -> dict:
     """`replay`, with calls that reach the FMU's Python before the steps named in
     ``spec["calls"]`` (step index -> call): a state round trip, a refused set, a get of a
     parameter, a doStep off the communication point (refused). The log's count of the
-    doSteps the binary took is in the result, and whether the process imported numba."""
+    doSteps the binary took is in the result, and whether the process imported numba and
+    scipy."""
     c, t, rows, done = start(spec), 0.0, [], 0
     calls = {int(k): call for k, call in spec.get("calls", {}).items()}
     steps = spec["steps"]
@@ -367,7 +368,7 @@ def interleaved(spec: dict) -> dict:
     c.terminate_and_free()
     taken = [line for line in c.log if "doSteps were taken" in line]
     return {"rows": rows, "native": int(taken[-1].split()[2]) if taken else None,
-            "numba": "numba" in sys.modules}
+            "numba": "numba" in sys.modules, "scipy": "scipy" in sys.modules}
 
 
 def sweep(spec: dict) -> dict:
@@ -381,7 +382,7 @@ def sweep(spec: dict) -> dict:
         c.terminate_and_free()
         taken = [line for line in c.log if "doSteps were taken" in line]
         runs.append({"rows": rows, "native": int(taken[-1].split()[2]),
-                     "numba": "numba" in sys.modules})
+                     "numba": "numba" in sys.modules, "scipy": "scipy" in sys.modules})
     return {"runs": runs}
 
 

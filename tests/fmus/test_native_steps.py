@@ -60,6 +60,9 @@ def test_a_short_experiment_runs_plain_python_and_a_long_one_compiled_code(case,
     assert short["native"] == 0 and not short["numba"]
     assert long["native"] > 0.5 * steps and long["numba"]
     assert short["rows"] == long["rows"]
+    # the plant's integrator matrices are kept per build: a later process reads them
+    again = drive("interleaved", {**case, "stop": steps * H}, tmp_path)
+    assert not again["scipy"] and again["rows"] == short["rows"]
 
 
 def test_a_process_of_many_short_experiments_compiles_once_they_add_up(case, tmp_path

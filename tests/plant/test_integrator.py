@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from plant import integrator, store
 from plant.integrator import ExponentialQuadrature
 from verification.reference import closed_loop_errors
 
@@ -42,3 +43,49 @@ def test_step_matches_solve_ivp(model: str, speed: float, h: float) -> None:
     gap_error, x_error = closed_loop_errors(model, speed, h)
     assert gap_error <= 1e-7
     assert x_error <= 1e-6
+
+
+def test_kept_matrices_are_the_computed_ones_and_a_bad_file_is_computed_again(
+        tmp_path, monkeypatch) -> None:
+    """The store keeps a stepper's matrices bit for bit; a file that is garbage, of other
+    shapes or not finite is not taken but computed again and replaced."""
+    rng = np.random.default_rng(1)
+    a, b, e = rng.standard_normal((4, 4)) - 2 * np.eye(4), rng.standard_normal((4, 1)), \
+        rng.standard_normal((4, 2))
+    computed = ExponentialQuadrature(a, b, e, 1e-3)
+    monkeypatch.setattr(store, "STORE", tmp_path / "steppers")
+    first = ExponentialQuadrature(a, b, e, 1e-3)
+    (kept,) = (tmp_path / "steppers").iterdir()  # one file, no temporary left
+    compute = integrator._matrices
+    monkeypatch.setattr(integrator, "_matrices", None)  # a second one can only read it
+    again = ExponentialQuadrature(a, b, e, 1e-3)
+    for scheme in (first, again):
+        np.testing.assert_array_equal(scheme.predictor, computed.predictor)
+        np.testing.assert_array_equal(scheme.corrector, computed.corrector)
+    monkeypatch.setattr(integrator, "_matrices", compute)
+    for bad in (b"not a zip file",
+                _npz(predictor=np.zeros((3, 3)), corrector=computed.corrector),
+                _npz(predictor=computed.predictor * np.nan, corrector=computed.corrector)):
+        kept.write_bytes(bad)
+        scheme = ExponentialQuadrature(a, b, e, 1e-3)
+        np.testing.assert_array_equal(scheme.predictor, computed.predictor)
+        np.testing.assert_array_equal(scheme.corrector, computed.corrector)
+        assert kept.read_bytes() != bad  # replaced by the computed matrices
+    other = ExponentialQuadrature(a, b, e, 2e-3)  # another step: another file
+    assert len(list((tmp_path / "steppers").iterdir())) == 2
+    assert not np.array_equal(other.corrector, computed.corrector)
+
+
+def test_a_folder_that_cannot_be_written_keeps_nothing(tmp_path, monkeypatch) -> None:
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    monkeypatch.setattr(store, "STORE", blocked / "steppers")  # below a file
+    scheme = ExponentialQuadrature(-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), 1e-3)
+    assert np.isfinite(scheme.corrector).all() and blocked.read_text() == ""
+
+
+def _npz(**arrays: np.ndarray) -> bytes:
+    import io
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()

@@ -84,3 +84,21 @@ def test_steps_of_any_size_land_on_the_same_trajectory() -> None:
     for _ in range(20):
         b.step(inputs, 1e-4)
     np.testing.assert_allclose(a.state[:14], b.state[:14], rtol=1e-9, atol=1e-12)
+
+
+def test_the_rest_on_the_skids_is_kept_and_read_back_bitwise(tmp_path, monkeypatch) -> None:
+    """With a store, a later reset reads the rest instead of searching it again; another
+    payload is another rest."""
+    from plant import Payload, store
+
+    computed = Plant().reset("skids").real
+    monkeypatch.setattr(store, "STORE", tmp_path)
+    first = Plant().reset("skids").real
+    monkeypatch.setattr(Plant, "_skids_rest", None)  # a second plant can only read it
+    again = Plant().reset("skids").real
+    np.testing.assert_array_equal(first, computed)
+    np.testing.assert_array_equal(again, computed)
+    monkeypatch.undo()
+    monkeypatch.setattr(store, "STORE", tmp_path)
+    loaded = Plant().reset("skids", payload=Payload(20.0, 0.1, 0.0)).real
+    assert len(list(tmp_path.glob("*.npz"))) == 2 and not np.array_equal(loaded, computed)

@@ -1,0 +1,65 @@
+"""Results of the plant's costly set-up computations, kept on disk between processes.
+
+A stepper's matrices (`integrator`: four balanced matrix exponentials) and the rest on
+the skids (`model.Plant.reset`: a root search) depend only on numbers the plant is
+built from. `get` keeps them in `STORE`, one file per digest of those numbers, so that a
+later process reads them (about 1 ms) instead of importing scipy (0.17 s for
+scipy.linalg, 0.3-0.6 s for scipy.optimize) and computing them again. Read back, they
+are the computed arrays bit for bit. A file that does not hold finite float64 arrays of
+the expected shapes is computed again and replaced; where `STORE` cannot be written,
+nothing is kept. The FMU keeps them beside its build's code (the build's cache folder).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+#: the folder of the kept results, or None: nothing is kept (computed every time)
+STORE: Path | None = None
+
+
+def get(key: bytes, shapes: dict[str, tuple[int, ...]],
+        compute: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The arrays ``compute()`` returns (named and shaped as in ``shapes``) for the
+    numbers ``key`` encodes: read from `STORE` where kept, else computed and kept."""
+    if STORE is None:
+        return compute()
+    path = STORE / f"{hashlib.sha256(key).hexdigest()}.npz"
+    try:
+        with np.load(path, allow_pickle=False) as file:
+            found = {name: file[name] for name in shapes}
+        if all(found[name].shape == shape and found[name].dtype == np.float64
+               and np.isfinite(found[name]).all() for name, shape in shapes.items()):
+            return found
+    except Exception:  # none kept, or unreadable: computed again
+        pass
+    computed = compute()
+    _keep(path, computed)
+    return computed
+
+
+def digest_of(*arrays: np.ndarray) -> bytes:
+    """The exact bytes of ``arrays`` (float64) with their shapes, for a `get` key."""
+    parts = [repr([a.shape for a in arrays]).encode()]
+    parts += [np.ascontiguousarray(a, dtype=np.float64).tobytes() for a in arrays]
+    return b"".join(parts)
+
+
+def _keep(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` whole, under a temporary name renamed at the end (a
+    reader sees all or nothing); where the folder cannot be written, nothing."""
+    temporary: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
+            temporary = Path(f.name)
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # (numpy stubs: allow_pickle)
+        os.replace(temporary, path)
+    except OSError:
+        if temporary is not None:
+            temporary.unlink(missing_ok=True)
