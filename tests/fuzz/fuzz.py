@@ -1,7 +1,7 @@
 """Hostile-host fuzz matrix for the FMI 2.0 co-simulation FMUs (issue #10, item 7).
 
     python tests/fuzz/fuzz.py [--fmu PATH ...] [--subset] [--jobs 2] [--timeout 30]
-                              [--json OUT]
+                              [--stop-time T] [--json OUT]
 
 (`make fuzz` runs it with the defaults.) Without --fmu it fuzzes fmus/MaglevPlant.fmu
 and fmus/MaglevController.fmu of this repository.
@@ -18,7 +18,9 @@ every phase:
 * ``stepping``: after fmi2ExitInitializationMode and 20 doSteps of 1 ms.
 
 A case drives the FMU with fmpy's low-level FMU2Slave and records the status of
-every call: instantiate (loggingOn, log messages collected per call), setupExperiment,
+every call: instantiate (loggingOn, log messages collected per call), setupExperiment
+(without a stop time: a long experiment, with compiled kernels and native doSteps; with
+--stop-time 1, a short one, whose kernels run as plain Python),
 [before_init: setReal], enterInitializationMode, [during_init: setReal],
 exitInitializationMode, 20 doSteps, [stepping: setReal], up to 200 more doSteps
 (stopping at the first status worse than Warning), then terminate and freeInstance.
@@ -149,9 +151,11 @@ def sequence_cases(fmu: Path) -> list[dict[str, Any]]:
             for name in SEQUENCES]
 
 
-def build_groups(fmus: Iterable[Path], subset: bool) -> list[list[dict[str, Any]]]:
+def build_groups(fmus: Iterable[Path], subset: bool, stop_time: float | None = None
+                 ) -> list[list[dict[str, Any]]]:
     """The cases, in groups that each run in one subprocess (a group of one but in the
-    subset, where a variable's two values share a subprocess)."""
+    subset, where a variable's two values share a subprocess), each experiment with
+    ``stop_time`` (None: none)."""
     groups: list[list[dict[str, Any]]] = []
     for fmu in fmus:
         if subset:
@@ -159,6 +163,9 @@ def build_groups(fmus: Iterable[Path], subset: bool) -> list[list[dict[str, Any]
         else:
             groups += [[case] for group in matrix_cases(fmu, VALUES, PHASES) for case in group]
         groups += [[case] for case in sequence_cases(fmu)]
+    for group in groups:
+        for case in group:
+            case["stop_time"] = stop_time
     return groups
 
 
@@ -167,8 +174,9 @@ def build_groups(fmus: Iterable[Path], subset: bool) -> list[list[dict[str, Any]
 class Driver:
     """One FMU instance driven call by call; every call's status and logs recorded."""
 
-    def __init__(self, md: Any, unzipdir: str) -> None:
+    def __init__(self, md: Any, unzipdir: str, stop_time: float | None = None) -> None:
         from fmpy.fmi2 import FMU2Slave
+        self.stop_time = stop_time
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
                              modelIdentifier=md.coSimulation.modelIdentifier,
                              instanceName="fuzz")
@@ -242,8 +250,9 @@ class Driver:
     def setup(self) -> int | None:
         if not self.usable:
             return None
+        stop = self.stop_time
         return self.call("setupExperiment", self.fmu.fmi2SetupExperiment,
-                         self.fmu.component, 0, 0.0, 0.0, 0, 0.0)
+                         self.fmu.component, 0, 0.0, 0.0, int(stop is not None), stop or 0.0)
 
     def enter_init(self) -> int | None:
         if not self.usable:
@@ -426,7 +435,7 @@ _FINISHED: list[Driver] = []
 
 
 def run_case(case: dict[str, Any], md: Any, unzipdir: str) -> dict[str, Any]:
-    d = Driver(md, unzipdir)
+    d = Driver(md, unzipdir, case.get("stop_time"))
     _FINISHED.append(d)
     (run_matrix_case if case["kind"] == "matrix" else run_sequence_case)(d, case)
     return d.result(case)
@@ -729,10 +738,10 @@ def interleaved(groups: list[list[dict[str, Any]]]) -> list[int]:
 
 
 def run(fmus: Iterable[Path], subset: bool = False, jobs: int = 2, timeout: float = 30.0,
-        progress: bool = False) -> dict[str, Any]:
+        progress: bool = False, stop_time: float | None = None) -> dict[str, Any]:
     """Run the matrix (or the subset) and return the summary. On Ctrl-C the cases
     not started yet are dropped and the summary covers the finished ones."""
-    groups = build_groups([Path(f) for f in fmus], subset)
+    groups = build_groups([Path(f) for f in fmus], subset, stop_time)
     start = time.monotonic()
     done: dict[int, list[Outcome]] = {}
     pool = ThreadPoolExecutor(max_workers=max(1, jobs))
@@ -765,13 +774,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="each variable once: phase stepping, values nan and 1e300")
     parser.add_argument("--jobs", type=int, default=2, help="subprocesses at once")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds per case")
+    parser.add_argument("--stop-time", type=float,
+                        help="the experiments' stop time, s (default: none)")
     parser.add_argument("--json", type=Path, help="write the counts and failures here")
     parser.add_argument("--case", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.case is not None:
         return case_main(args.case)
     summary = run(args.fmu or DEFAULT_FMUS, args.subset, args.jobs, args.timeout,
-                  progress=True)
+                  progress=True, stop_time=args.stop_time)
     if summary["failures"]:
         print(f"failing cases ({len(summary['failures'])}):")
         print(format_failures(summary["failures"]))

@@ -30,10 +30,14 @@ def _load_fuzz() -> ModuleType:
 fuzz = _load_fuzz()
 
 
-def test_fuzz_subset_finds_nothing() -> None:
+@pytest.mark.parametrize("stop_time", [None, 1.0], ids=["compiled code", "plain Python"])
+def test_fuzz_subset_finds_nothing(stop_time: float | None) -> None:
+    """Both ways the FMUs step: a long experiment (no stop time) compiles the kernels and
+    takes native doSteps, a short one runs the kernels as plain Python."""
     missing = [str(f) for f in fuzz.DEFAULT_FMUS if not f.exists()]
     assert not missing, f"FMUs not built (run `make fmus`): {missing}"
-    summary = fuzz.run(fuzz.DEFAULT_FMUS, subset=True, jobs=2, timeout=30.0)
+    summary = fuzz.run(fuzz.DEFAULT_FMUS, subset=True, jobs=2, timeout=30.0,
+                       stop_time=stop_time)
     counts = summary["total"]
     assert summary["cases"] > 0
     assert not any(counts.values()), (
