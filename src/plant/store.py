@@ -21,6 +21,9 @@ import numpy as np
 
 #: the folder of the kept results, or None: nothing is kept (computed every time)
 STORE: Path | None = None
+#: at most this many files are kept (about 30 kB each): a sweep over the plant's
+#: parameters makes new ones for each run, and beyond this they are computed, not kept
+MAX_FILES = 2000
 
 
 def get(key: bytes, shapes: dict[str, tuple[int, ...]],
@@ -52,10 +55,13 @@ def digest_of(*arrays: np.ndarray) -> bytes:
 
 def _keep(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write ``arrays`` to ``path`` whole, under a temporary name renamed at the end (a
-    reader sees all or nothing); where the folder cannot be written, nothing."""
+    reader sees all or nothing); where the folder cannot be written or holds `MAX_FILES`
+    files, nothing."""
     temporary: Path | None = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        if sum(1 for _ in os.scandir(path.parent)) >= MAX_FILES:
+            return
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
             temporary = Path(f.name)
             np.savez(f, **arrays)  # type: ignore[arg-type]  # (numpy stubs: allow_pickle)

@@ -76,12 +76,18 @@ def test_kept_matrices_are_the_computed_ones_and_a_bad_file_is_computed_again(
     assert not np.array_equal(other.corrector, computed.corrector)
 
 
-def test_a_folder_that_cannot_be_written_keeps_nothing(tmp_path, monkeypatch) -> None:
+def test_a_folder_that_cannot_be_written_or_is_full_keeps_nothing(tmp_path, monkeypatch
+                                                                 ) -> None:
     blocked = tmp_path / "file"
     blocked.write_text("")
     monkeypatch.setattr(store, "STORE", blocked / "steppers")  # below a file
     scheme = ExponentialQuadrature(-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), 1e-3)
     assert np.isfinite(scheme.corrector).all() and blocked.read_text() == ""
+    monkeypatch.setattr(store, "STORE", tmp_path / "full")
+    monkeypatch.setattr(store, "MAX_FILES", 2)
+    for h in (1e-3, 2e-3, 3e-3):
+        ExponentialQuadrature(-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), h)
+    assert len(list((tmp_path / "full").iterdir())) == 2
 
 
 def _npz(**arrays: np.ndarray) -> bytes:
