@@ -27,7 +27,9 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib
+import importlib.util
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -36,6 +38,8 @@ from pathlib import Path
 from typing import Any
 
 ERROR = 3  # fmi2Error
+#: requirements the FMU runs without: without numba its kernels run as plain Python
+OPTIONAL = {"numba"}
 
 
 def _digest(resources: Path) -> str:
@@ -82,12 +86,25 @@ def _code_home(resources: Path, digest: str) -> Path:
     return home if (home / "complete").is_file() else resources
 
 
+def check_requirements(resources: Path) -> None:
+    """Raise ImportError naming the first package of the FMU's requirements.txt (but
+    `OPTIONAL`) that the host's Python cannot import. The code imports some only when a
+    run needs them (scipy), so without this check a missing one would show only then."""
+    requirements = resources / "requirements.txt"
+    lines = requirements.read_text().splitlines() if requirements.is_file() else []
+    for line in lines:
+        name = re.match(r"[A-Za-z0-9_.-]*", line.strip()).group(0)  # "" for a comment
+        if name and name not in OPTIONAL and importlib.util.find_spec(name) is None:
+            raise ImportError(f"No module named {name!r}", name=name)
+
+
 def load(resources: Path) -> dict[str, types.ModuleType]:
     """maglev_fmi and the slave module of the build in ``resources`` (imported once)."""
     digest = _digest(resources)
     private = f"_maglev_fmu_{digest}"
     package = sys.modules.get(private)
     if package is None:
+        check_requirements(resources)
         slave_name = (resources / "slavemodule.txt").read_text().strip()
         names = _bundled_names(resources)
         code = _code_home(resources, digest)
