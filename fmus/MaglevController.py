@@ -8,7 +8,6 @@ from typing import Any, Callable
 import numpy as np
 from controller_native import ControllerNative
 from maglev_fmi import WARNING, Shared, TableSlave
-from native_memory import AVAILABLE
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
@@ -46,6 +45,7 @@ class MaglevController(TableSlave):
     description = "Levitation and propulsion controller of the maglev conveyor vehicle"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
     compile_kernels = staticmethod(compile_kernels)
+    native_ahead = staticmethod(ControllerNative.ahead)
 
     def __init__(self, **kwargs: Any) -> None:
         if kwargs.get("resources"):  # the design of the default parameters, made at build
@@ -144,10 +144,10 @@ class MaglevController(TableSlave):
 
     def native_step(self, time: float, shared: Shared, may_load: bool
                     ) -> tuple[int, int] | None:
-        if not AVAILABLE or self.model is None or not self.steps_per_sample:
+        if self.model is None or not self.steps_per_sample:
             return None  # (after a step: the native step keeps its steps per sample)
         if self.native is None:
-            if not (may_load or ControllerNative.loaded()):
+            if not ControllerNative.loadable(may_load):
                 return None
             self.native = ControllerNative(shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])

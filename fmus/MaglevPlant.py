@@ -7,7 +7,6 @@ from typing import Any, Callable
 
 import numpy as np
 from maglev_fmi import Shared, TableSlave
-from native_memory import AVAILABLE
 from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
@@ -38,6 +37,7 @@ class MaglevPlant(TableSlave):
     description = "Magnetically levitated conveyor vehicle (plant)"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
     compile_kernels = staticmethod(compile_kernels)
+    native_ahead = staticmethod(PlantNative.ahead)
 
     def __init__(self, **kwargs: Any) -> None:
         self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))
@@ -86,10 +86,10 @@ class MaglevPlant(TableSlave):
 
     def native_step(self, time: float, shared: Shared, may_load: bool
                     ) -> tuple[int, int] | None:
-        if not AVAILABLE or self.model is None or self.model.last_stepper is None:
+        if self.model is None or self.model.last_stepper is None:
             return None  # (after a step: the native step continues with its step size)
         if self.native is None:
-            if not (may_load or PlantNative.loaded()):
+            if not PlantNative.loadable(may_load):
                 return None
             self.native = PlantNative(shared.tables, shared.reference_of)
         self.native.load(self.model, time)

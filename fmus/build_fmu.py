@@ -204,12 +204,20 @@ for instance in ("warm", "again"):
     c.instantiate(); c.setup(0.0); c.exit_initialization()
     c.do_step(0.0, 1e-3); c.do_step(1e-3, 1e-3)
     c.terminate_and_free()
+# then its native step ahead of time, into the build's persistent copy of its code
+for key, module in list(sys.modules.items()):
+    if key.startswith("_maglev_fmu_") and hasattr(module, "build_native_ahead"):
+        try:
+            print(f"compiled ahead of time: {module.build_native_ahead()}")
+        except Exception as error:  # no C compiler: numba compiles it in each process
+            print(f"not compiled ahead of time ({type(error).__name__}: {error})")
 """
 
 
 def warm(fmu: Path) -> float:
-    """Instantiate and step ``fmu`` once in a fresh process, so that numba compiles its
-    kernels into the persistent cache (maglev_boot.py); the seconds it took."""
+    """Instantiate and step ``fmu`` in a fresh process, so that numba compiles its kernels
+    into the persistent cache (maglev_boot.py), then compile its native step ahead of
+    time there; the seconds it took."""
     started = time.perf_counter()
     subprocess.run([sys.executable, "-c", WARM, str(fmu)], check=True)
     return time.perf_counter() - started

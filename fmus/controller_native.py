@@ -14,11 +14,12 @@ through `load_state` (`ControllerNative.pull`).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, compile_step, loaded, view,
-                           within_time_tolerance)
+from native_memory import (F8, I4, I8, TAKEN, Context, ahead, build_ahead, compile_step,
+                           loadable, view, within_time_tolerance)
 
 from controller.compiled import compile_kernels
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
@@ -150,6 +151,11 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
             "_sample": numba.njit(_sample)}
 
 
+def build_native_ahead() -> Path:
+    """Compile the native step ahead of time (`native_memory.build_ahead`; make fmus)."""
+    return build_ahead(_step, _compiled_names)
+
+
 #: the state items the native sample changes, and the context arrays that hold them
 ARRAY_ITEMS = {"levitation.x_hat": X_HAT, "levitation.xi": XI, "levitation.u_prev": U_PREV,
                "levitation.u_applied": U_APPLIED, "levitation.reference": REFERENCE,
@@ -165,9 +171,14 @@ class ControllerNative:
     out of the slave's state items."""
 
     @staticmethod
-    def loaded() -> bool:
-        """Is the native step compiled in this process already?"""
-        return loaded(_step)
+    def loadable(may_load: bool) -> bool:
+        """May the native step be loaded now (`native_memory.loadable`)?"""
+        return loadable(_step, may_load)
+
+    @staticmethod
+    def ahead() -> bool:
+        """Is the native step compiled ahead of time, so that it loads without numba?"""
+        return ahead(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
                  real_outputs: list[str]) -> None:

@@ -72,6 +72,12 @@ from native_memory import within_time_tolerance
 #: save about 0.48 ms a step (0.54 ms in plain Python against 0.06 ms), so they pay from
 #: about 1,800 steps on
 LONG_EXPERIMENT = 2000
+#: a native step compiled ahead of time (`TableSlave.native_ahead`) pays for at least
+#: this many steps: loading it takes about a millisecond, but its first step imports
+#: scipy.linalg (numba's BLAS comes from there), 0.16 s, where a native step saves about
+#: 0.48 ms; so it loads for an experiment with that many steps left (or no stop time),
+#: once the process has taken as many in Python, or where scipy.linalg is imported already
+AHEAD_EXPERIMENT = 400
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
@@ -378,14 +384,20 @@ class TableSlave(Fmi2Slave):
         Python); False where they stay plain Python. Override where the model has any."""
         return False
 
+    @staticmethod
+    def native_ahead() -> bool:
+        """Is the model's native step compiled ahead of time, so that it loads without
+        numba (`native_memory.build_ahead`)? Override where the model has one."""
+        return False
+
     def native_step(self, time: float, shared: Shared, may_load: bool
                     ) -> tuple[int, int] | None:
         """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
         continues from the model as it is now, ``time`` being the end of the last step:
         the addresses of the compiled step and of its context, or None (doSteps run
-        here). Without ``may_load`` (compiled code does not pay for this experiment:
-        `Instance.compiled_code_pays`), only a native step loaded in this process already
-        is offered. Override where the model has one."""
+        here). Without ``may_load`` (a native step does not pay for this experiment:
+        `Instance.choose_kernels`), only one loaded in this process already is offered.
+        Override where the model has one."""
         return None
 
     def native_pull(self) -> float:
@@ -511,7 +523,8 @@ class Instance:
         self.last_good_time = 0.0
         self.last_step_size = 0.0
         self.kernels_chosen = False  # at the first doStep (`choose_kernels`): and ...
-        self.compiled_code = False  # ... compiled, for this experiment?
+        self.compiled_code = False  # ... compiled, for this experiment? ...
+        self.native_code = False  # ... and may its steps load the native step?
         self.plans: dict[tuple[str, bytes], Access] = {}
         self.variables: dict[tuple[str, int], Any] = {}
         for vr, var in self.slave.vars.items():
@@ -545,7 +558,7 @@ class Instance:
         if self.phase != STEPPING:
             return
         try:
-            offer = self.slave.native_step(self.time, self.shared, self.compiled_code)
+            offer = self.slave.native_step(self.time, self.shared, self.native_code)
         except Exception as error:  # no native steps, which changes only the speed
             self.log(f"doSteps run in Python: {error}", OK)
             return
@@ -565,23 +578,37 @@ class Instance:
             raise
 
     def compiled_code_pays(self, t: float, h: float) -> bool:
-        """Does compiled code pay, for steps of ``h`` from ``t`` on: are `LONG_EXPERIMENT`
-        steps or more left (or is there no stop time), or has this process taken as many
-        in Python already (a sweep of short runs: what plain Python has cost by then is
-        what compiled code costs once)?"""
+        """Does compiling the kernels pay, for steps of ``h`` from ``t`` on? Where the
+        native step is compiled ahead of time it loads without them, and they serve only
+        the steps Python takes: they pay once this process has taken `LONG_EXPERIMENT`
+        of those. Otherwise they also bring the native step: they pay for that many steps
+        left (or no stop time), or once this process has taken as many in Python already
+        (a sweep of short runs: what plain Python has cost by then is what compiled code
+        costs once)."""
+        if self.slave.native_ahead():
+            return Instance.process_steps >= LONG_EXPERIMENT
+        return self._steps_pay(t, h, LONG_EXPERIMENT)
+
+    def _steps_pay(self, t: float, h: float, steps: int) -> bool:
+        """Are ``steps`` steps of ``h`` or more left from ``t`` (or is there no stop
+        time), or has this process taken as many in Python already?"""
         stop = self.stop_time
-        return (stop is None or (stop - t) / h >= LONG_EXPERIMENT
-                or Instance.process_steps >= LONG_EXPERIMENT)
+        return (stop is None or (stop - t) / h >= steps
+                or Instance.process_steps >= steps)
 
     def choose_kernels(self, t: float, h: float) -> None:
         """Compile the model's kernels for this experiment where that pays
-        (`compiled_code_pays`); its steps may then load the native step."""
+        (`compiled_code_pays`); its steps may then load the native step, and so they may
+        where one compiled ahead of time pays (`AHEAD_EXPERIMENT`)."""
         self.kernels_chosen = True
         if self.compiled_code_pays(t, h):
             try:
                 self.compiled_code = self.slave.compile_kernels()
             except Exception as error:  # plain Python, which changes only the speed
                 self.log(f"the model's kernels run as plain Python: {error}", OK)
+        self.native_code = self.compiled_code or (
+            self.slave.native_ahead() and ("scipy.linalg" in sys.modules
+                                           or self._steps_pay(t, h, AHEAD_EXPERIMENT)))
 
     # ----- life cycle -----
     @_fmi_call(ANY)
@@ -637,7 +664,7 @@ class Instance:
         if not (math.isfinite(t) and within_time_tolerance(t, self.time)):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
-        if not self.kernels_chosen:
+        if not self.kernels_chosen or Instance.process_steps == LONG_EXPERIMENT:
             self.choose_kernels(t, h)
         slave = self.slave
         if self.shared.inputs_in_table:  # the table holds the inputs (stepping mode)

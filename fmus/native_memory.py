@@ -11,21 +11,32 @@ exception), which so hands the step to Python too.
 It runs without the GIL in the host's thread, so it touches no Python object; it is
 written not to raise (a division or modulo only by a number checked first), and where it
 still did, numba's wrapper takes the GIL to print the error and returns 0.
+
+`make fmus` also compiles it ahead of time (`build_ahead`), into an extension module a
+process loads without numba (`compile_step` prefers it); see fmus/README.md, "Compiled
+ahead of time".
 """
 from __future__ import annotations
 
+import ctypes
+import importlib.machinery
 import importlib.util
 import os
+import tempfile
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-#: are native steps possible (numba installed and NUMBA_DISABLE_JIT unset or 0)? Known
-#: without importing numba. MAGLEV_NATIVE_STEPS=0 in the environment turns them off:
-#: every doStep then runs in Python (the same results)
-AVAILABLE = (importlib.util.find_spec("numba") is not None
-             and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
-             and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
+#: may compiled native steps run (NUMBA_DISABLE_JIT unset or 0: no compiled code at all
+#: otherwise)? MAGLEV_NATIVE_STEPS=0 in the environment turns them off: every doStep then
+#: runs in Python (the same results)
+ALLOWED = (os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+           and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
+#: can native steps be compiled here (numba installed)? Known without importing numba
+AVAILABLE = ALLOWED and importlib.util.find_spec("numba") is not None
+#: the C symbol of a native step compiled ahead of time (`build_ahead`)
+AHEAD_SYMBOL = "maglev_native_step"
 TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 
@@ -37,6 +48,8 @@ F8: Any = None
 I8: Any = None
 I4: Any = None
 _ADDRESSES: dict[Callable[..., int], int] = {}
+_NAMED: set[Callable[..., int]] = set()  # steps whose names are compiled code
+_AHEAD_MODULES: list[Any] = []  # the loaded modules of `build_ahead`, kept alive
 
 
 def _compiled_names() -> dict[str, Any]:
@@ -66,22 +79,124 @@ def _compiled_names() -> dict[str, Any]:
 
 def compile_step(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]]
                  ) -> int:
-    """The address of ``step`` compiled as a `NativeStep` (cached on disk beside its
-    source, like the kernels; loaded once per process). Before, the names it is written
-    with become compiled code in its module: those above, and ``compiled_names(numba)``
-    (the model's own, after its kernels are compiled)."""
+    """The address of ``step`` compiled as a `NativeStep`, loaded once per process: from
+    the module `build_ahead` made where there is one (no numba needed), else compiled by
+    numba (cached on disk beside its source, like the kernels). Before numba compiles it,
+    the names it is written with become compiled code in its module: those above, and
+    ``compiled_names(numba)`` (the model's own, after its kernels are compiled)."""
     if step not in _ADDRESSES:
-        import numba
-        step.__globals__.update(_compiled_names(), **compiled_names(numba))
-        signature = numba.types.int32(numba.types.CPointer(numba.types.int64),
-                                      numba.types.float64, numba.types.float64)
-        _ADDRESSES[step] = numba.cfunc(signature, cache=True, nopython=True)(step).address
+        address = _load_ahead(step)
+        if address is None:
+            import numba
+            _set_compiled_names(step, compiled_names, numba)
+            address = numba.cfunc(_signature(numba), cache=True, nopython=True)(step).address
+        _ADDRESSES[step] = address
     return _ADDRESSES[step]
+
+
+def _set_compiled_names(step: Callable[..., int],
+                        compiled_names: Callable[[Any], dict[str, Any]], numba: Any) -> None:
+    if step not in _NAMED:  # once: the names are then numba's already
+        step.__globals__.update(_compiled_names(), **compiled_names(numba))
+        _NAMED.add(step)
+
+
+def _signature(numba: Any) -> Any:
+    types = numba.types
+    return types.int32(types.CPointer(types.int64), types.float64, types.float64)
 
 
 def loaded(step: Callable[..., int]) -> bool:
     """Is ``step`` compiled in this process already (`compile_step`)?"""
     return step in _ADDRESSES
+
+
+def loadable(step: Callable[..., int], may_load: bool) -> bool:
+    """May ``step`` be loaded now: is it loaded already, or may it load (``may_load``:
+    it pays) and can it, compiled ahead of time or by numba?"""
+    return loaded(step) or (may_load and (ahead(step) or AVAILABLE))
+
+
+def ahead_path(step: Callable[..., int]) -> Path:
+    """Where `build_ahead` puts ``step``'s module: ``ahead/`` beside the step's source
+    (the build's own persistent copy of its code, fmus/maglev_boot.py)."""
+    source = Path(step.__globals__["__file__"])
+    return (source.parent / "ahead"
+            / f"{source.stem}_ahead{importlib.machinery.EXTENSION_SUFFIXES[0]}")
+
+
+def ahead(step: Callable[..., int]) -> bool:
+    """Is there a module of ``step`` compiled ahead of time (`build_ahead`) to load?"""
+    return ALLOWED and ahead_path(step).is_file()
+
+
+def _load_ahead(step: Callable[..., int]) -> int | None:
+    """The address of ``step`` from its module compiled ahead of time, or None where
+    there is none, or it does not load (then numba compiles it)."""
+    path = ahead_path(step)
+    if not ahead(step):
+        return None
+    try:
+        spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
+        if spec is None:
+            return None
+        module = importlib.util.module_from_spec(spec)  # its init sets up numba's runtime
+        spec.loader.exec_module(module)  # type: ignore[union-attr] # (a file loader)
+        address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL),
+                              ctypes.c_void_p).value
+    except (ImportError, OSError, AttributeError):  # not a loadable module of ours
+        return None
+    _AHEAD_MODULES.append(module)
+    return address
+
+
+def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]]
+                ) -> Path:
+    """Compile ``step`` ahead of time into an extension module at `ahead_path`, which
+    exports it as `AHEAD_SYMBOL` (numba's pycc and a C compiler, `make fmus`): a later
+    process loads it in about a millisecond, without importing numba, where numba's
+    cache costs its import and a load (0.3-0.5 s in all). The same code as
+    `compile_step`'s, so the same bits. Built in a temporary folder and moved into
+    place, so a reader never sees half a module."""
+    import warnings
+
+    import numba
+    with warnings.catch_warnings():  # pycc is pending deprecation (numba 0.57 on), and
+        warnings.simplefilter("ignore")  # no replacement exists yet
+        from numba.pycc import CC, compiler
+
+    _set_compiled_names(step, compiled_names, numba)
+
+    class StepCompiler(compiler.ModuleCompiler):
+        def _cull_exports(self) -> Any:
+            """Also export the step's C wrapper (numba's cfunc ABI), under AHEAD_SYMBOL."""
+            library = super()._cull_exports()
+            wrappers = [fn for fn in library.get_defined_functions()
+                        if fn.name.startswith("cfunc.")
+                        and f"{len(step.__name__)}{step.__name__}B" in fn.name]
+            if len(wrappers) != 1:
+                raise RuntimeError(f"no single C wrapper of {step.__name__}: {wrappers}")
+            wrappers[0].name, wrappers[0].visibility = AHEAD_SYMBOL, "default"
+            return library
+
+    class StepCC(CC):
+        def _compile_object_files(self, build_dir: str) -> tuple[list[str], list[str]]:
+            module = StepCompiler(self._export_entries, self._basename, self._use_nrt,
+                                  cpu_name=self._target_cpu)
+            module.external_init_function = self._init_function
+            obj = os.path.join(build_dir, f"{self._basename}.o")
+            module.write_native_object(obj, wrap=True)
+            return [obj], module.dll_exports
+
+    target = ahead_path(step)
+    target.parent.mkdir(exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as staging:
+        cc = StepCC(target.name.split(".")[0], source_module=step.__module__)
+        cc.output_dir = staging
+        cc.export("step", "i4(i8, f8, f8)")(step)
+        cc.compile()
+        os.replace(os.path.join(staging, target.name), target)
+    return target
 
 
 class Context:

@@ -12,11 +12,12 @@ bitwise as if it had taken the steps itself.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, compile_step, loaded, view,
-                           within_time_tolerance)
+from native_memory import (F8, I4, I8, TAKEN, Context, ahead, build_ahead, compile_step,
+                           loadable, view, within_time_tolerance)
 
 from plant import Plant
 from plant.compiled import compile_kernels
@@ -136,14 +137,24 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
             "substeps_needed": numba.njit(inline="always")(substeps_needed)}
 
 
+def build_native_ahead() -> Path:
+    """Compile the native step ahead of time (`native_memory.build_ahead`; make fmus)."""
+    return build_ahead(_step, _compiled_names)
+
+
 class PlantNative:
     """The context of the plant's native step for one instance, and its way in and out
     of the `Plant`."""
 
     @staticmethod
-    def loaded() -> bool:
-        """Is the native step compiled in this process already?"""
-        return loaded(_step)
+    def loadable(may_load: bool) -> bool:
+        """May the native step be loaded now (`native_memory.loadable`)?"""
+        return loadable(_step, may_load)
+
+    @staticmethod
+    def ahead() -> bool:
+        """Is the native step compiled ahead of time, so that it loads without numba?"""
+        return ahead(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
         self.function = compile_step(_step, _compiled_names)

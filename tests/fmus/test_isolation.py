@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.fmus.conftest import cache_without_ahead
+
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,11 +111,16 @@ def test_compiled_kernels_name_the_module_that_holds_them(plant_fmu, controller_
                                                          tmp_path) -> None:
     """numba stores a kernel's module name with the compiled code it caches and imports
     that module again when a later process loads the cache: the name must lead to the
-    FMU's own module in any host (a host's own `plant`, or none at all)."""
+    FMU's own module in any host (a host's own `plant`, or none at all). The FMUs find
+    only numba's cache here: with their native steps compiled ahead of time, they would
+    compile no kernel in so short a run."""
     (tmp_path / "plant").mkdir()
     (tmp_path / "plant" / "__init__.py").write_text("MARK = 'host plant'\n")
+    env = {**os.environ, **cache_without_ahead(plant_fmu, tmp_path),
+           **cache_without_ahead(controller_fmu, tmp_path)}
     done = subprocess.run([sys.executable, "-c", KERNELS, str(tmp_path), str(plant_fmu),
-                           str(controller_fmu)], capture_output=True, text=True, timeout=600)
+                           str(controller_fmu)], capture_output=True, text=True, timeout=600,
+                          env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     found = json.loads(done.stdout.splitlines()[-1])
     assert any(".plant.model." in k for k in found) and any(".controller." in k for k in found)

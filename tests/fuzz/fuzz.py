@@ -19,8 +19,8 @@ every phase:
 
 A case drives the FMU with fmpy's low-level FMU2Slave and records the status of
 every call: instantiate (loggingOn, log messages collected per call), setupExperiment
-(without a stop time: a long experiment, with compiled kernels and native doSteps; with
---stop-time 1, a short one, whose kernels run as plain Python),
+(without a stop time: a long experiment, with native doSteps; with --stop-time 0.3, a
+short one, fewer than 400 steps, whose kernels run as plain Python),
 [before_init: setReal], enterInitializationMode, [during_init: setReal],
 exitInitializationMode, 20 doSteps, [stepping: setReal], up to 200 more doSteps
 (stopping at the first status worse than Warning), then terminate and freeInstance.
