@@ -25,7 +25,7 @@ $(INSTALLED): pyproject.toml
 fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu $(STEP_LOOP_CACHE)
 
 # the compiled step loop (cosim/compiled_steps.py) in numba's cache beside it, compiled
-# here rather than in the first long run (about 1.5 s)
+# here rather than in the first long run (about 1.5 s), and ahead of time (about 7 s)
 $(STEP_LOOP_CACHE): $(INSTALLED) cosim/compiled_steps.py
 	$(BIN)/python -c "from cosim.compiled_steps import warm_up; warm_up()"
 	touch $@

@@ -18,19 +18,28 @@ while the chunk runs (`cosim.interrupts.Interrupt`) ends it before the next step
 sets it when it runs, which Python FMUs do in every call (FMUs without Python: at the end
 of the chunk).
 
-It runs where numba compiles (installed, NUMBA_DISABLE_JIT unset), every component is a
-`cosim.fmu.Component`, no observer but the recorder watches the run (observers that wrap
-calls need the Python loop) and the run is long enough to pay for loading it (`MIN_STEPS`)
-or it is loaded already; `usable` says so, and otherwise the Python algorithms run.
+It runs where numba compiles or a module of it compiled ahead of time loads (either only
+with NUMBA_DISABLE_JIT unset), every component is a `cosim.fmu.Component`, no observer
+but the recorder watches the run (observers that wrap calls need the Python loop) and
+the run is long enough to pay for loading it from numba's cache (`MIN_STEPS`), or it is
+loaded already or compiled ahead of time; `usable` says so, and otherwise the Python
+algorithms run.
 Compiled code is cached on disk beside this file; `warm_up` (run by `make fmus`) compiles
-it for systems of two FMUs.
+it, then compiles it ahead of time into an extension module beside it (`build_ahead`,
+numba's pycc and the machine's C compiler), which a process loads in a millisecond
+without importing numba. The FMI functions are called by their addresses (`_calls`), so
+one compiled loop serves any number of components.
 """
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import importlib.machinery
 import importlib.util
 import os
-from ctypes import c_double, c_int, c_size_t, c_void_p
+import tempfile
+from ctypes import c_void_p
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -39,10 +48,12 @@ from .fmu import Component
 from .observers import Recorder
 from .wiring import CAST, NUMERIC, Plan
 
-#: can numba compile here (installed, NUMBA_DISABLE_JIT unset or 0)? Known without
-#: importing it: numba is imported only for a run that uses the compiled loop
-COMPILED = (importlib.util.find_spec("numba") is not None
-            and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0"))
+#: may compiled code run here (NUMBA_DISABLE_JIT unset or 0)?
+ALLOWED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+#: can numba compile here (installed, and allowed)? Known without importing it: numba is
+#: imported only for a run that uses the compiled loop and finds no module of it compiled
+#: ahead of time (`build_ahead`)
+COMPILED = ALLOWED and importlib.util.find_spec("numba") is not None
 
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)
@@ -51,27 +62,72 @@ SET, DO_STEP, GET = range(3)
 REAL, INTEGER = NUMERIC.index("Real"), NUMERIC.index("Integer")
 INTERRUPTED = -1  # the status of a chunk ended by Ctrl-C
 
-# the FMI 2.0 prototypes, every pointer as void* (fmi2GetReal ... fmi2SetBoolean, fmi2DoStep)
-_ACCESS = ctypes.CFUNCTYPE(c_int, c_void_p, c_void_p, c_size_t, c_void_p)
-_DO_STEP = ctypes.CFUNCTYPE(c_int, c_void_p, c_double, c_double, c_int)
-
-
-_KERNELS: list[str] = []  # the loop's functions, plain Python until `_compile`
+_KERNELS: dict[str, Callable] = {}  # the loop's functions: plain Python until `_compile`
+_LOADED: list[str] = []  # how `_compile` got them: "ahead" or "numba"
+#: the FMI calls at a C function's address (`_calls`): fmi2DoStep(address, component, t,
+#: h, no_set_prior) and fmi2Get<type> / fmi2Set<type>(address, component, vr, n, values)
+call_do_step: Any = None
+call_access: Any = None
 
 
 def _compiled(function: Callable) -> Callable:
     """Register ``function`` for `_compile`; it stays plain Python until then."""
-    _KERNELS.append(function.__name__)
+    _KERNELS[function.__name__] = function
     return function
 
 
 def _compile() -> None:
-    """Replace the loop's functions by numba's compiled code (cached on disk, without the
-    GIL), once per process."""
-    if not loaded():
-        import numba
-        for name in _KERNELS:
-            globals()[name] = numba.njit(cache=True, nogil=True)(globals()[name])
+    """Replace the loop's functions by compiled code, once per process: the module
+    `build_ahead` made where there is one (it loads in a millisecond, without numba),
+    else numba's (cached on disk, without the GIL)."""
+    if loaded():
+        return
+    ahead = _load_ahead()
+    if ahead is not None:
+        globals()["_run_chunk"] = ahead.run_chunk
+        _LOADED.append("ahead")
+        return
+    import numba
+    _compile_with(numba)
+    _LOADED.append("numba")
+
+
+def _compile_with(numba: Any) -> None:
+    globals().update(_calls(numba))
+    for name, function in _KERNELS.items():
+        globals()[name] = numba.njit(cache=True, nogil=True)(function)
+
+
+def _calls(numba: Any) -> dict[str, Any]:
+    """`call_do_step` and `call_access` (the FMI 2.0 prototypes, every pointer as an
+    address) as numba intrinsics."""
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    pointer, i32, f64 = ir.IntType(8).as_pointer(), ir.IntType(32), ir.DoubleType()
+
+    def call(returns: Any, argument_types: list, *kinds: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            function = builder.inttoptr(args[0], ir.FunctionType(i32, argument_types)
+                                        .as_pointer())
+            return builder.call(function, [builder.inttoptr(a, t) if t == pointer else a
+                                           for a, t in zip(args[1:], argument_types)])
+        return types.int32(types.int64, *kinds), codegen
+
+    @intrinsic
+    def call_do_step(typingctx: Any, address: Any, component: Any, t: Any, h: Any,
+                     no_set_prior: Any) -> Any:
+        return call(i32, [pointer, f64, f64, i32], types.int64, types.float64,
+                    types.float64, types.int32)
+
+    @intrinsic
+    def call_access(typingctx: Any, address: Any, component: Any, vr: Any, n: Any,
+                    values: Any) -> Any:
+        return call(i32, [pointer, pointer, ir.IntType(64), pointer], types.int64,
+                    types.int64, types.int64, types.int64)
+
+    return {"call_do_step": call_do_step, "call_access": call_access}
 
 
 @_compiled
@@ -123,13 +179,13 @@ def _run_chunk(k0: int, k1: int, time_base: tuple[float, float, int, float, int]
             values = reals_at + 8 * at if type_ == REAL else ints_at + 4 * at
             status = 0
             if kind == DO_STEP:
-                status = do_step[c](handles[c], t, h, 1)
+                status = call_do_step(do_step[c], handles[c], t, h, np.int32(1))
             elif kind == SET:
                 _stage(at, n, type_, reals, ints, real_sources if type_ == REAL else int_sources,
                        tables[k - k0])
-                status = set_[3 * c + type_](handles[c], vr, n, values)
+                status = call_access(set_[3 * c + type_], handles[c], vr, n, values)
             elif n > 0:
-                status = get[3 * c + type_](handles[c], vr, n, values)
+                status = call_access(get[3 * c + type_], handles[c], vr, n, values)
             if status > 1:
                 return k, i, status, row
         if due:
@@ -139,50 +195,123 @@ def _run_chunk(k0: int, k1: int, time_base: tuple[float, float, int, float, int]
     return k1, -1, 0, row
 
 
-#: the shortest run that loads the compiled loop: loading it costs about 0.17 s, once per
-#: process, and each step it takes saves about 40 us (62 against 21 us a macro step with
-#: the FMUs' native steps, both measured on the product system, `make bench`), so it pays
-#: from about 4,000 steps on; once loaded, every run uses it
+#: the shortest run that loads the compiled loop from numba's cache: that costs about
+#: 0.17 s, once per process, and each step it takes saves about 40 us (62 against 21 us a
+#: macro step with the FMUs' native steps, both measured on the product system, `make
+#: bench`), so it pays from about 4,000 steps on; once loaded, or where a module of it
+#: compiled ahead of time loads instead (a millisecond), every run uses it
 MIN_STEPS = 4000
 
 
 def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bool:
     """Is `CompiledSteps` for a run of ``n_steps`` of these components and observers
     possible, and does it pay (`MIN_STEPS`)?"""
-    return (COMPILED and all(isinstance(c, Component) for c in components.values())
+    return ((COMPILED or ahead()) and all(isinstance(c, Component) for c in components.values())
             and all(isinstance(o, Recorder) for o in observers)
-            and (n_steps >= MIN_STEPS or loaded()))
+            and (n_steps >= MIN_STEPS or loaded() or ahead()))
 
 
 def _functions(handles: list[int], address: Callable[[int, str], int]) -> tuple:
-    """`_run_chunk`'s functions: the fmi2Component handles, fmi2DoStep of each component,
-    then its fmi2Get<type> and fmi2Set<type>, from ``address(component, name)``."""
+    """`_run_chunk`'s functions, as addresses: the fmi2Component handles, fmi2DoStep of
+    each component, then its fmi2Get<type> and fmi2Set<type>, from ``address(component,
+    name)``."""
     components = range(len(handles))
-    return (np.array(handles, dtype=np.uint64),
-            tuple(_DO_STEP(address(c, "fmi2DoStep")) for c in components),
-            *(tuple(_ACCESS(address(c, f"fmi2{verb}{t}")) for c in components for t in NUMERIC)
-              for verb in ("Get", "Set")))
+    return (np.array(handles, dtype=np.int64),
+            np.array([address(c, "fmi2DoStep") for c in components], dtype=np.int64),
+            *(np.array([address(c, f"fmi2{verb}{t}") for c in components for t in NUMERIC],
+                       dtype=np.int64) for verb in ("Get", "Set")))
 
 
-def warm_up(n_components: int = 2) -> None:
-    """Compile (or load) the loop for systems of ``n_components`` FMUs without running a
-    step: the types of a real run's arguments, the functions of libc's ``abs`` (never
-    called). `make fmus` runs it, so that the first run after installing does not
-    compile (about 1.5 s); each other number of components compiles at its first run."""
-    _compile()
+def _warm_up_arguments() -> tuple:
+    """Arguments of `_run_chunk` of the types a real run's have, for no step (the
+    functions: libc's ``abs``, never called)."""
     address = ctypes.cast(ctypes.CDLL(None).abs, c_void_p).value or 0
-    functions = _functions([0] * n_components, lambda component, name: address)
+    functions = _functions([0, 0], lambda component, name: address)
     index = np.zeros(0, dtype=np.int64)
     program = (np.zeros((0, 7), dtype=np.int64), np.zeros(0, dtype=np.uint32), index,
                index, index, index, index)
-    _run_chunk(0, 0, (0.0, 1.0, 1, 1.0, 1), functions, program, np.zeros(0),
-               np.zeros(0, dtype=np.int32), np.zeros((0, 0)), np.zeros((1, 1)), 0,
-               np.zeros(1, dtype=np.uint8))
+    return (0, 0, (0.0, 1.0, 1, 1.0, 1), functions, program, np.zeros(0),
+            np.zeros(0, dtype=np.int32), np.zeros((0, 0)), np.zeros((1, 1)), 0,
+            np.zeros(1, dtype=np.uint8))
+
+
+def warm_up(ahead: bool = True) -> None:
+    """Compile the loop into numba's cache without running a step, then (``ahead``)
+    ahead of time (`build_ahead`). `make fmus` runs it, so that the first run after
+    installing neither compiles (about 1.5 s) nor imports numba."""
+    import numba
+    _compile_with(numba)
+    if not loaded():
+        _LOADED.append("numba")
+    _run_chunk(*_warm_up_arguments())
+    if ahead:
+        try:
+            build_ahead(numba)
+        except Exception as error:  # no C compiler: numba's cache serves
+            print(f"the step loop is not compiled ahead of time ({type(error).__name__}: "
+                  f"{error})")
 
 
 def loaded() -> bool:
     """Has this process loaded (or compiled) the compiled loop?"""
-    return hasattr(_run_chunk, "signatures")
+    return bool(_LOADED)
+
+
+def ahead_path() -> Path:
+    """Where `build_ahead` puts the loop's module: beside this file, named by a digest
+    of it (a module of an older loop is never loaded)."""
+    here = Path(__file__)
+    digest = hashlib.sha256(here.read_bytes()).hexdigest()[:16]
+    return (here.parent / "__pycache__"
+            / f"compiled_steps_ahead_{digest}{importlib.machinery.EXTENSION_SUFFIXES[0]}")
+
+
+def ahead() -> bool:
+    """Is there a module of the loop compiled ahead of time to load?"""
+    return ALLOWED and ahead_path().is_file()
+
+
+def _load_ahead() -> Any:
+    """The loop's module compiled ahead of time, or None where there is none, it does
+    not load or its `run_chunk` refuses the types of a real run's arguments (then numba
+    compiles the loop)."""
+    path = ahead_path()
+    if not ahead():
+        return None
+    try:
+        spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
+        if spec is None:
+            return None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)  # type: ignore[union-attr] # (a file loader)
+        module.run_chunk(*_warm_up_arguments())  # no step
+    except (ImportError, OSError, AttributeError, TypeError):  # not a module of ours
+        return None
+    return module
+
+
+def build_ahead(numba: Any) -> Path:
+    """Compile `_run_chunk`, as numba compiled it for `warm_up`, ahead of time into an
+    extension module at `ahead_path` (numba's pycc and a C compiler): a later process
+    loads it without numba. It holds the GIL, where numba's releases it; a run calls
+    into the FMUs' Python anyway. Built in a temporary folder and moved into place; the
+    modules of earlier versions of the loop are removed."""
+    import warnings
+    with warnings.catch_warnings():  # pycc is pending deprecation (numba 0.57 on), and
+        warnings.simplefilter("ignore")  # no replacement exists yet
+        from numba.pycc import CC
+    (signature,) = _run_chunk.nopython_signatures  # type: ignore[attr-defined] # numba's
+    target = ahead_path()
+    with tempfile.TemporaryDirectory(dir=target.parent) as staging:
+        cc = CC(target.name.split(".")[0], source_module=__name__)
+        cc.output_dir = staging
+        cc.export("run_chunk", signature)(_KERNELS["_run_chunk"])
+        cc.compile()
+        os.replace(os.path.join(staging, target.name), target)
+    for older in target.parent.glob("compiled_steps_ahead_*"):  # of earlier versions
+        if older != target:
+            older.unlink(missing_ok=True)
+    return target
 
 
 def _program(plan: Plan, values: dict[str, dict], algorithm: str

@@ -3,6 +3,12 @@ FMI calls with the same values, so whole runs are bitwise equal, failures end wi
 same status, message and rows, and a Ctrl-C flag stops it before the next step."""
 from __future__ import annotations
 
+import _ctypes
+import json
+import shutil
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -149,6 +155,8 @@ def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tm
     try:
         assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
         monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
+        assert compiled_steps.usable(components, [], 1)  # compiled ahead of time: a ms
+        monkeypatch.setattr(compiled_steps, "ahead", lambda: False)  # numba's cache only
         assert compiled_steps.usable(components, [], 4000)
         assert not compiled_steps.usable(components, [], 3999)
     finally:
@@ -159,10 +167,54 @@ def test_warming_up_compiles_what_a_run_of_the_product_system_calls(product_syst
                                                                     tmp_path) -> None:
     """`make fmus` warms the cache with `warm_up`: a run of the two FMUs must then find
     its compiled loop there, not compile another one for other argument types."""
-    compiled_steps.warm_up(2)
+    compiled_steps.warm_up(ahead=False)
     warmed = list(compiled_steps._run_chunk.signatures)
     scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
         algorithm="gauss-seidel")))
     result = simulate(load_system(product_system), scenario, stop_time=0.01)
     assert result.completed and len(result.data) == 11
     assert compiled_steps._run_chunk.signatures == warmed
+
+
+AHEAD_RUN = """
+import json, sys
+import numpy as np
+from cosim import compiled_steps
+from cosim.master import simulate
+from cosim.observers import Observer
+from cosim.scenario import load_scenario
+from cosim.system import load_system
+scenario, system = load_scenario(sys.argv[1]), load_system(sys.argv[2])
+compiled = simulate(system, scenario)
+loaded, numba = list(compiled_steps._LOADED), "numba" in sys.modules
+python = simulate(system, scenario, observers=[Observer()])
+print(json.dumps({"loaded": loaded, "numba": numba, "rows": len(compiled.data),
+                  "equal": bool(np.array_equal(compiled.data, python.data, equal_nan=True))}))
+"""
+
+
+def test_a_run_loads_the_loop_compiled_ahead_of_time_without_numba(product_system,
+                                                                  tmp_path) -> None:
+    """`make fmus` also compiles the loop ahead of time: a fresh process's run loads
+    that (numba is never imported: the FMUs run this short scenario as plain Python),
+    and it records the bits of the Python loop."""
+    assert compiled_steps.ahead_path().is_file()
+    scenario = write_scenario(tmp_path, "s", SCENARIO.format(algorithm="jacobi"))
+    done = subprocess.run([sys.executable, "-c", AHEAD_RUN, str(scenario), str(product_system)],
+                          capture_output=True, text=True, timeout=300, check=True)
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result == {"loaded": ["ahead"], "numba": False, "rows": 251, "equal": True}
+
+
+@pytest.mark.parametrize("content", ["garbage", "another module"])
+def test_a_loop_module_that_does_not_load_is_not_used(content, tmp_path, monkeypatch) -> None:
+    """Bytes that are no library, or a library without the loop's init function: numba
+    compiles the loop instead."""
+    path = tmp_path / compiled_steps.ahead_path().name
+    if content == "garbage":
+        path.write_bytes(b"\x7fELF not a library" * 100)
+    else:
+        shutil.copy(_ctypes.__file__, path)  # an extension module of another name
+    monkeypatch.setattr(compiled_steps, "ahead_path", lambda: path)
+    assert compiled_steps.ahead()
+    assert compiled_steps._load_ahead() is None
