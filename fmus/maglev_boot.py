@@ -24,6 +24,7 @@ Where that folder cannot be written, the code runs from the unpack folder.
 """
 from __future__ import annotations
 
+import compileall
 import ctypes
 import hashlib
 import importlib
@@ -76,6 +77,9 @@ def _code_home(resources: Path, digest: str) -> Path:
         staging = Path(tempfile.mkdtemp(prefix=f".fmu-{digest}-", dir=home.parent))
         shutil.copytree(resources, staging, dirs_exist_ok=True,
                         ignore=shutil.ignore_patterns("__pycache__"))
+        # the bytecode too, once, named by where it will be: a host may not write it
+        # (PYTHONDONTWRITEBYTECODE), and compiling the sources costs every process 0.1 s
+        compileall.compile_dir(staging, ddir=str(home), quiet=2)
         (staging / "complete").write_text("")
         try:
             staging.rename(home)
