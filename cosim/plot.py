@@ -16,6 +16,11 @@ from .results import LoadedResult  # noqa: E402
 
 #: units shown in a handier scale
 SCALES = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
+#: a result's plot: the margins around its axes, inches (room for tick labels of up to
+#: 7 characters, the unit and the title), and the gap between axes, as a fraction of an
+#: axis's height. Fixed, so that drawing lays the ticks out once: `fig.tight_layout()`,
+#: which measures every label first, cost 0.2 s of 0.45 s for the 2 m move
+LEFT, RIGHT, BOTTOM, TOP, TITLE, GAP = 0.9, 0.2, 0.5, 0.15, 0.3, 0.12
 
 
 def warm_up() -> None:
@@ -74,8 +79,10 @@ def _draw(result: LoadedResult, groups: dict[str, list[str]], axes: Any, title: 
         ax.legend(loc="best", fontsize="small")
     axes[-1, 0].set_xlabel("time [s]")
     if title:
-        fig.suptitle(title)
-    fig.tight_layout()
+        fig.suptitle(title, y=1.0 - 0.08 / fig.get_figheight(), va="top")
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=LEFT / width, right=1.0 - RIGHT / width, bottom=BOTTOM / height,
+                        top=1.0 - (TOP + (TITLE if title else 0.0)) / height, hspace=GAP)
 
 
 def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:

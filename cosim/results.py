@@ -15,13 +15,15 @@ import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from .errors import UsageError
 from .interrupts import held_interrupts
-from .master import RunResult
+
+if TYPE_CHECKING:  # (only for annotations: the plot worker imports this module, and the
+    from .master import RunResult  # master's imports cost it 60 ms)
 
 KINDS = ("csv", "json", "png")
 
