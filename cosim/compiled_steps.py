@@ -275,9 +275,9 @@ def _load_ahead() -> Any:
     """The loop's module compiled ahead of time, or None where there is none, it does
     not load or its `run_chunk` refuses the types of a real run's arguments (then numba
     compiles the loop)."""
-    path = ahead_path()
     if not ahead():
         return None
+    path = ahead_path()
     try:
         spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
         if spec is None:

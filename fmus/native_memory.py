@@ -133,9 +133,9 @@ def ahead(step: Callable[..., int]) -> bool:
 def _load_ahead(step: Callable[..., int]) -> int | None:
     """The address of ``step`` from its module compiled ahead of time, or None where
     there is none, or it does not load (then numba compiles it)."""
-    path = ahead_path(step)
     if not ahead(step):
         return None
+    path = ahead_path(step)
     try:
         spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
         if spec is None:
