@@ -93,12 +93,12 @@ def _compile() -> None:
 
 
 def _compile_with(numba: Any) -> None:
-    globals().update(_calls(numba))
+    globals().update(_calls())
     for name, function in _KERNELS.items():
         globals()[name] = numba.njit(cache=True, nogil=True)(function)
 
 
-def _calls(numba: Any) -> dict[str, Any]:
+def _calls() -> dict[str, Any]:
     """`call_do_step` and `call_access` (the FMI 2.0 prototypes, every pointer as an
     address) as numba intrinsics."""
     from llvmlite import ir
@@ -107,7 +107,9 @@ def _calls(numba: Any) -> dict[str, Any]:
 
     pointer, i32, f64 = ir.IntType(8).as_pointer(), ir.IntType(32), ir.DoubleType()
 
-    def call(returns: Any, argument_types: list, *kinds: Any) -> Any:
+    def call(argument_types: list, *kinds: Any) -> Any:
+        """The signature and code of a call of the int32 function at the first argument
+        with the others (``kinds``: their numba types; ``argument_types``: the C ones)."""
         def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
             function = builder.inttoptr(args[0], ir.FunctionType(i32, argument_types)
                                         .as_pointer())
@@ -118,14 +120,14 @@ def _calls(numba: Any) -> dict[str, Any]:
     @intrinsic
     def call_do_step(typingctx: Any, address: Any, component: Any, t: Any, h: Any,
                      no_set_prior: Any) -> Any:
-        return call(i32, [pointer, f64, f64, i32], types.int64, types.float64,
-                    types.float64, types.int32)
+        return call([pointer, f64, f64, i32], types.int64, types.float64, types.float64,
+                    types.int32)
 
     @intrinsic
     def call_access(typingctx: Any, address: Any, component: Any, vr: Any, n: Any,
                     values: Any) -> Any:
-        return call(i32, [pointer, pointer, ir.IntType(64), pointer], types.int64,
-                    types.int64, types.int64, types.int64)
+        return call([pointer, pointer, ir.IntType(64), pointer], types.int64, types.int64,
+                    types.int64, types.int64)
 
     return {"call_do_step": call_do_step, "call_access": call_access}
 
