@@ -42,6 +42,7 @@ from ctypes import c_void_p
 from pathlib import Path
 from typing import Any, Callable
 
+import maglev_kernels
 import numpy as np
 
 from .fmu import Component
@@ -49,11 +50,11 @@ from .observers import Recorder
 from .wiring import CAST, NUMERIC, Plan
 
 #: may compiled code run here (NUMBA_DISABLE_JIT unset or 0)?
-ALLOWED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+ALLOWED = maglev_kernels.ALLOWED
 #: can numba compile here (installed, and allowed)? Known without importing it: numba is
 #: imported only for a run that uses the compiled loop and finds no module of it compiled
 #: ahead of time (`build_ahead`)
-COMPILED = ALLOWED and importlib.util.find_spec("numba") is not None
+COMPILED = maglev_kernels.CAN_COMPILE
 
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)

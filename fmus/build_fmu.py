@@ -3,7 +3,8 @@ modelDescription.
 
     python fmus/build_fmu.py [--out fmus]
 
-Each FMU bundles in resources/ its `src/` package, `maglev_boot.py` (which loads that
+Each FMU bundles in resources/ its `src/` package and `maglev_kernels` (the kernel
+registry both models share), `maglev_boot.py` (which loads that
 code as the FMU's own, apart from whatever the host imported), `maglev_fmi.py` and
 `fmu_state.py`, with a requirements.txt of the third-party packages it needs at run
 time, and python.txt: the libpython, home and site-packages of the building
@@ -154,8 +155,9 @@ def build(name: str, out_dir: Path) -> Path:
     table = interface.INPUTS + interface.OUTPUTS + interface.parameter_variables()
     with tempfile.TemporaryDirectory() as tmp:
         stage = Path(tmp)
-        shutil.copytree(ROOT / "src" / package, stage / package,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
+        for bundled in (package, "maglev_kernels"):
+            shutil.copytree(ROOT / "src" / bundled, stage / bundled,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
         glue = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py", "native_memory.py",
                 f"{package}_native.py"]
         for file in glue:
@@ -168,7 +170,7 @@ def build(name: str, out_dir: Path) -> Path:
             glue.append("designs.json")
         built = FmuBuilder.build_FMU(
             FMUS / f"{name}.py", dest=stage / "out",
-            project_files=[stage / package, *(stage / f for f in glue),
+            project_files=[stage / package, stage / "maglev_kernels", *(stage / f for f in glue),
                            stage / "requirements.txt", stage / "python.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         binary = stage / f"{name}.so"

@@ -26,15 +26,14 @@ import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
+import maglev_kernels
 import numpy as np
 
-#: may compiled native steps run (NUMBA_DISABLE_JIT unset or 0: no compiled code at all
-#: otherwise)? MAGLEV_NATIVE_STEPS=0 in the environment turns them off: every doStep then
-#: runs in Python (the same results)
-ALLOWED = (os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
-           and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0")
-#: can native steps be compiled here (numba installed)? Known without importing numba
-AVAILABLE = ALLOWED and importlib.util.find_spec("numba") is not None
+#: may compiled native steps run (`maglev_kernels.ALLOWED`)? MAGLEV_NATIVE_STEPS=0 in the
+#: environment turns them off: every doStep then runs in Python (the same results)
+ALLOWED = maglev_kernels.ALLOWED and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0"
+#: can numba compile them here (`maglev_kernels.CAN_COMPILE`)?
+AVAILABLE = ALLOWED and maglev_kernels.CAN_COMPILE
 #: the C symbol of a native step compiled ahead of time (`build_ahead`)
 AHEAD_SYMBOL = "maglev_native_step"
 TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)

@@ -1,66 +1,13 @@
-"""Compiled per-step kernels: plain Python until `compile_kernels` hands them to numba.
-
-The kernels are the implementation either way: functions of float64 arrays and plain
-numbers, written in the part of numpy that numba compiles, called by the model classes.
-The usual sample is two calls into compiled code (levitation and feed) instead of
-tens of numpy calls on 4-element arrays. (The plant has the same module: each FMU
-bundles only its own package.)
-
-Every process starts with the kernels as plain Python and without importing numba:
-importing numba and loading compiled code from its cache cost about 1 s once per process,
-which a short run (a few hundred steps at 0.7 ms in plain Python) never earns back. The
-FMUs compile where that pays (`fmus/maglev_fmi.py`, LONG_EXPERIMENT), other users call
-`compile_kernels` themselves. The switch is one-way and per process. The two give the
-same bits (tests/cosim/test_compiled.py), so results do not depend on which ran. Without
-numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
-
-Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
-source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
-numba checks only the caller's own file: a kernel that calls a changed kernel of another
-module keeps running the old one from the cache. The FMUs are safe (their cache folder is
-per build, named by a digest of all bundled files); after editing a kernel in the source
-tree, delete ``src/*/__pycache__/*.nb[ic]`` before running the in-tree tests.
-"""
+"""The controller's compiled per-step kernels (`maglev_kernels`): the usual sample is two
+calls into compiled code (levitation and feed) instead of tens of numpy calls on
+4-element arrays."""
 from __future__ import annotations
 
-import importlib.util
-import os
-import sys
-from typing import Any, Callable
+from maglev_kernels import CAN_COMPILE, Kernels
 
-#: the kernels of this package, as defined (plain Python)
-KERNELS: list[Callable[..., Any]] = []
-#: can numba compile here (installed, NUMBA_DISABLE_JIT unset or 0)? Known without importing it
-CAN_COMPILE = (importlib.util.find_spec("numba") is not None
-               and os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0"))
-#: have the kernels been handed to numba in this process (`compile_kernels`)?
-COMPILED = False
+__all__ = ["CAN_COMPILE", "KERNELS", "compile_kernels", "kernel"]
 
-
-def kernel(function: Callable[..., Any]) -> Callable[..., Any]:
-    """Register ``function`` as a kernel; it stays plain Python until `compile_kernels`."""
-    KERNELS.append(function)
-    return function
-
-
-def compile_kernels() -> bool:
-    """Replace every kernel by ``numba.njit(cache=True)`` of it, wherever a module holds
-    it by name (its own module and those that imported it), so that compiled kernels call
-    compiled kernels; return `COMPILED` (False where numba cannot compile)."""
-    global COMPILED
-    if COMPILED or not CAN_COMPILE:
-        return COMPILED
-    import numba
-    if numba.config.DISABLE_JIT:
-        return False
-    compiled = {id(function): numba.njit(cache=True)(function) for function in KERNELS}
-    for module in list(sys.modules.values()):
-        names = getattr(module, "__dict__", None)
-        if not isinstance(names, dict):
-            continue
-        for name, value in list(names.items()):
-            dispatcher = compiled.get(id(value))
-            if dispatcher is not None and dispatcher.py_func is value:
-                names[name] = dispatcher
-    COMPILED = True
-    return True
+#: the controller's kernels
+KERNELS = Kernels()
+kernel = KERNELS.kernel
+compile_kernels = KERNELS.compile

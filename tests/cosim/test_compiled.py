@@ -28,7 +28,7 @@ for model in ("linear", "nonlinear"):  # a feed move (drives, joints), then a li
     out[model] = {k: np.asarray(v, dtype=float).tolist() for k, v in r.items()}
 r = run(0.4, lambda t: {"lev_on": t >= 0.05}, initial="skids")
 out["skids"] = {k: np.asarray(v, dtype=float).tolist() for k, v in r.items()}
-out["compiled"] = [plant.compiled.COMPILED, controller.compiled.COMPILED]
+out["compiled"] = [plant.compiled.KERNELS.compiled, controller.compiled.KERNELS.compiled]
 print(json.dumps(out))
 """
 
