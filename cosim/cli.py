@@ -24,9 +24,10 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, NoReturn, Sequence
 
 # only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
 # handled
@@ -94,7 +95,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                               plot=not args.no_plot, worker=worker)
     finally:
         if worker is not None:
-            worker.close()
+            _close_quietly(worker)
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
                     (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
     at = result.metadata.get("reached_time")
@@ -108,6 +109,17 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
+
+
+def _close_quietly(worker: PlotWorker) -> None:
+    """End the plot worker with Ctrl-C held: the result is written (or the error on its
+    way), so a Ctrl-C now, such as the second of two after a run was interrupted, changes
+    nothing and must not hide the run's own message."""
+    from .interrupts import held_interrupts
+
+    with held_interrupts() as interrupt:
+        interrupt.escalate = False
+        worker.close()
 
 
 def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
@@ -358,5 +370,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
 
 
+def entry(argv: Sequence[str] | None = None) -> NoReturn:
+    """The `maglev` command: `main`, then exit with its code. A Ctrl-C once `main` has
+    returned (while the interpreter shuts down) is ignored: it would end the process by
+    SIGINT instead of that code."""
+    code = main(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -35,7 +35,7 @@ if phase == "start":  # in main(), which has yet to import numpy, fmpy, the FMUs
         print("@phase", file=sys.stderr, flush=True)
         return dispatch(args)
     cli._dispatch = marked_dispatch
-    sys.exit(cli.main(argv))
+    cli.entry(argv)
 
 from cosim import fmu
 instantiate = fmu.Component.instantiate
@@ -55,7 +55,7 @@ if phase == "step":  # (importing it imports numba, which the FMUs would load la
             print("@phase", file=sys.stderr, flush=True)
         advance(self, k0, k1, time_base, interrupted)
     compiled_steps.CompiledSteps.advance = marked_advance
-sys.exit(cli.main(argv))
+cli.entry(argv)
 """
 
 
@@ -197,8 +197,10 @@ def test_write_result_names_and_cleans_up(tmp_path) -> None:
 
 # ----- 3. Ctrl-C: exit 130, status "interrupted", the rows so far, no traceback -----
 
-def interrupt_at(phase: str, out: Path, signals: int = 1) -> subprocess.CompletedProcess:
-    """Run z-step for long under DRIVER and send SIGINT once it reports ``phase``."""
+def interrupt_at(phase: str, out: Path, signals: int = 1, apart: float = 0.03
+                 ) -> subprocess.CompletedProcess:
+    """Run z-step for long under DRIVER and send SIGINT once it reports ``phase`` (and
+    ``signals - 1`` more, ``apart`` seconds after each other)."""
     process = subprocess.Popen(
         [sys.executable, "-c", DRIVER, phase, "run", "z-step", "--stop", "60", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -207,7 +209,7 @@ def interrupt_at(phase: str, out: Path, signals: int = 1) -> subprocess.Complete
         assert first == "@phase\n", first + process.stderr.read()
         for k in range(signals):
             if k:
-                time.sleep(0.3)
+                time.sleep(apart)
             process.send_signal(signal.SIGINT)
         stdout, stderr = process.communicate(timeout=120)
     finally:
@@ -245,9 +247,15 @@ def test_ctrl_c_during_instantiation(product_system, tmp_path) -> None:
     assert "before the first communication point" in done.stderr
 
 
-def test_a_second_ctrl_c_inside_the_fmu_is_still_interrupted_not_fatal(product_system,
-                                                                       tmp_path) -> None:
-    done = interrupt_at("instantiate", tmp_path / "out", signals=2)
+@pytest.mark.parametrize("apart", [0.03, 0.15, 0.2, 0.4])
+def test_a_second_ctrl_c_is_still_interrupted_not_fatal(product_system, tmp_path,
+                                                        apart: float) -> None:
+    """The first Ctrl-C comes while the plant instantiates; the second inside the FMU's
+    instantiation (which takes about 0.1 s), or later, as the run ends, its result is
+    written, the plot worker ends or the interpreter shuts down: each time the run's
+    own message and exit code 130 (the later ones once gave "maglev: interrupted", or an
+    end by SIGINT)."""
+    done = interrupt_at("instantiate", tmp_path / "out", signals=2, apart=apart)
     info, _ = assert_interrupted(done, tmp_path / "out")
     assert info["rows"] == 0 and "fatal" not in info["message"]
 
