@@ -83,7 +83,7 @@ def _compile() -> None:
     else numba's (cached on disk, without the GIL)."""
     if loaded():
         return
-    ahead = _load_ahead()
+    ahead = _ahead_module()
     if ahead is not None:
         globals()["_run_chunk"] = ahead.run_chunk
         _LOADED.append("ahead")
@@ -209,9 +209,10 @@ MIN_STEPS = 4000
 def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bool:
     """Is `CompiledSteps` for a run of ``n_steps`` of these components and observers
     possible, and does it pay (`MIN_STEPS`)?"""
-    return ((COMPILED or ahead()) and all(isinstance(c, Component) for c in components.values())
+    return (all(isinstance(c, Component) for c in components.values())
             and all(isinstance(o, Recorder) for o in observers)
-            and (n_steps >= MIN_STEPS or loaded() or ahead()))
+            and (loaded() or _ahead_module() is not None
+                 or (COMPILED and n_steps >= MIN_STEPS)))
 
 
 def _functions(handles: list[int], address: Callable[[int, str], int]) -> tuple:
@@ -260,18 +261,31 @@ def loaded() -> bool:
     return bool(_LOADED)
 
 
+#: the loop's code: this file and the constants it takes from `cosim.wiring`
+_DIGEST = hashlib.sha256(b"".join(Path(__file__).with_name(name).read_bytes()
+                                  for name in ("compiled_steps.py", "wiring.py"))
+                         ).hexdigest()[:16]
+_AHEAD: list[Any] = []  # `_load_ahead`'s answer, once asked (`_ahead_module`)
+
+
 def ahead_path() -> Path:
     """Where `build_ahead` puts the loop's module: beside this file, named by a digest
-    of it (a module of an older loop is never loaded)."""
-    here = Path(__file__)
-    digest = hashlib.sha256(here.read_bytes()).hexdigest()[:16]
-    return (here.parent / "__pycache__"
-            / f"compiled_steps_ahead_{digest}{importlib.machinery.EXTENSION_SUFFIXES[0]}")
+    of the code it is compiled from (a module of an older loop is never loaded)."""
+    return (Path(__file__).parent / "__pycache__"
+            / f"compiled_steps_ahead_{_DIGEST}{importlib.machinery.EXTENSION_SUFFIXES[0]}")
 
 
 def ahead() -> bool:
     """Is there a module of the loop compiled ahead of time to load?"""
     return ALLOWED and ahead_path().is_file()
+
+
+def _ahead_module() -> Any:
+    """The loop's module compiled ahead of time, loaded once per process (`_load_ahead`;
+    None where there is none or it does not load)."""
+    if not _AHEAD:
+        _AHEAD.append(_load_ahead())
+    return _AHEAD[0]
 
 
 def _load_ahead() -> Any:
@@ -305,6 +319,7 @@ def build_ahead(numba: Any) -> Path:
         from numba.pycc import CC
     (signature,) = _run_chunk.nopython_signatures  # type: ignore[attr-defined] # numba's
     target = ahead_path()
+    target.parent.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as staging:
         cc = CC(target.name.split(".")[0], source_module=__name__)
         cc.output_dir = staging

@@ -156,7 +156,7 @@ def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tm
         assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
         monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
         assert compiled_steps.usable(components, [], 1)  # compiled ahead of time: a ms
-        monkeypatch.setattr(compiled_steps, "ahead", lambda: False)  # numba's cache only
+        monkeypatch.setattr(compiled_steps, "_ahead_module", lambda: None)  # numba's cache only
         assert compiled_steps.usable(components, [], 4000)
         assert not compiled_steps.usable(components, [], 3999)
     finally:
@@ -208,8 +208,9 @@ def test_a_run_loads_the_loop_compiled_ahead_of_time_without_numba(product_syste
 
 @pytest.mark.parametrize("content", ["garbage", "another module"])
 def test_a_loop_module_that_does_not_load_is_not_used(content, tmp_path, monkeypatch) -> None:
-    """Bytes that are no library, or a library without the loop's init function: numba
-    compiles the loop instead."""
+    """Bytes that are no library, or a library without the loop's init function, are
+    passed over (`_load_ahead` gives None): numba's cache serves instead, or the Python
+    loop where numba is not there (`usable`)."""
     path = tmp_path / compiled_steps.ahead_path().name
     if content == "garbage":
         path.write_bytes(b"\x7fELF not a library" * 100)
