@@ -222,8 +222,8 @@ def _stepping(exchange: Exchange, recorder: Recorder, algorithm: str, interrupt:
               ) -> Callable[[int, int], None]:
     """advance(k0, k1): steps k0 .. k1-1, compiled (`cosim.compiled_steps`) where it can
     run and pays, else by the Python algorithm with every observer told of each step."""
-    from . import compiled_steps  # imports numba: only once a run steps (Python FMUs load it
-    # while they instantiate, so importing it with the master would only move the cost)
+    from . import compiled_steps  # (only once a run steps: a run that fails before needs
+    # none of it; it imports numba only where it compiles the loop)
     t0, h, n_steps, stop = time_base
     if compiled_steps.usable(exchange.components, observers, n_steps):
         steps = compiled_steps.CompiledSteps(exchange.plan, exchange.components,

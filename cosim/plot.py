@@ -33,7 +33,7 @@ def warm_up() -> None:
         ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
         ax.set_ylabel("[mm]")
         ax.legend(loc="best", fontsize="small")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.3, bottom=0.3)
         fig.savefig(io.BytesIO(), dpi=110)
     finally:
         plt.close(fig)

@@ -211,7 +211,7 @@ for key, module in list(sys.modules.items()):
     if key.startswith("_maglev_fmu_") and hasattr(module, "build_native_ahead"):
         try:
             print(f"compiled ahead of time: {module.build_native_ahead()}")
-        except Exception as error:  # no C compiler: numba compiles it in each process
+        except Exception as error:  # no C compiler, say: numba's cache serves instead
             print(f"not compiled ahead of time ({type(error).__name__}: {error})")
 """
 

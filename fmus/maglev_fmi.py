@@ -63,14 +63,14 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Intege
 import fmu_state
 from native_memory import within_time_tolerance
 
-#: compiled code pays for at least this many steps (`Instance.compiled_code_pays`): then
-#: the first doStep of an experiment compiles the model's kernels
-#: (`TableSlave.compile_kernels`) and the steps load the native step
-#: (`TableSlave.native_step`); otherwise the kernels run as plain Python and every doStep
-#: here. Measured on feed-2m as whole processes (both FMUs): importing numba and loading
-#: the kernels and native steps from the cache cost about 0.85 s once per process, and
-#: save about 0.48 ms a step (0.54 ms in plain Python against 0.06 ms), so they pay from
-#: about 1,800 steps on
+#: numba's compiled code pays for at least this many steps (`Instance.compiled_code_pays`):
+#: then the first doStep of an experiment compiles the model's kernels
+#: (`TableSlave.compile_kernels`) and, where no native step compiled ahead of time loads,
+#: the steps load the native step from numba's cache (`TableSlave.native_step`);
+#: otherwise the kernels run as plain Python. Measured on feed-2m as whole processes (both
+#: FMUs): importing numba and loading the kernels and native steps from the cache cost
+#: about 0.85 s once per process, and save about 0.48 ms a step (0.54 ms in plain Python
+#: against 0.06 ms), so they pay from about 1,800 steps on
 LONG_EXPERIMENT = 2000
 #: a native step compiled ahead of time (`TableSlave.native_ahead`) pays for at least
 #: this many steps: loading it takes about a millisecond, but its first step imports

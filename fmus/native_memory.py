@@ -49,6 +49,7 @@ I4: Any = None
 _ADDRESSES: dict[Callable[..., int], int] = {}
 _NAMED: set[Callable[..., int]] = set()  # steps whose names are compiled code
 _AHEAD_MODULES: list[Any] = []  # the loaded modules of `build_ahead`, kept alive
+_UNLOADABLE: set[Callable[..., int]] = set()  # steps whose module did not load
 
 
 def _compiled_names() -> dict[str, Any]:
@@ -125,8 +126,9 @@ def ahead_path(step: Callable[..., int]) -> Path:
 
 
 def ahead(step: Callable[..., int]) -> bool:
-    """Is there a module of ``step`` compiled ahead of time (`build_ahead`) to load?"""
-    return ALLOWED and ahead_path(step).is_file()
+    """Is there a module of ``step`` compiled ahead of time (`build_ahead`) to load (and
+    has it not failed to load in this process)?"""
+    return ALLOWED and step not in _UNLOADABLE and ahead_path(step).is_file()
 
 
 def _load_ahead(step: Callable[..., int]) -> int | None:
@@ -144,6 +146,7 @@ def _load_ahead(step: Callable[..., int]) -> int | None:
         address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL),
                               ctypes.c_void_p).value
     except (ImportError, OSError, AttributeError):  # not a loadable module of ours
+        _UNLOADABLE.add(step)  # (not tried again)
         return None
     _AHEAD_MODULES.append(module)
     return address

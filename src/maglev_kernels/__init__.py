@@ -8,8 +8,9 @@ numbers, written in the part of numpy that numba compiles, called by the model c
 Every process starts with the kernels as plain Python and without importing numba:
 importing numba and loading compiled code from its cache cost about 1 s once per process,
 which a short run (a few hundred steps at 0.7 ms in plain Python) never earns back. The
-FMUs compile where that pays (`fmus/maglev_fmi.py`, LONG_EXPERIMENT), other users call
-`compile_kernels` themselves. The switch is one-way and per process. The two give the
+FMUs compile where that pays (`fmus/maglev_fmi.py`, LONG_EXPERIMENT: where their native
+steps are compiled ahead of time, only once the steps Python takes add up), other users
+call `compile_kernels` themselves. The switch is one-way and per process. The two give the
 same bits (tests/cosim/test_compiled.py), so results do not depend on which ran. Without
 numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
 

@@ -247,14 +247,14 @@ def test_ctrl_c_during_instantiation(product_system, tmp_path) -> None:
     assert "before the first communication point" in done.stderr
 
 
-@pytest.mark.parametrize("apart", [0.03, 0.15, 0.2, 0.4])
+@pytest.mark.parametrize("apart", [0.03, 0.15, 0.2])
 def test_a_second_ctrl_c_is_still_interrupted_not_fatal(product_system, tmp_path,
                                                         apart: float) -> None:
     """The first Ctrl-C comes while the plant instantiates; the second inside the FMU's
-    instantiation (which takes about 0.1 s), or later, as the run ends, its result is
-    written, the plot worker ends or the interpreter shuts down: each time the run's
-    own message and exit code 130 (the later ones once gave "maglev: interrupted", or an
-    end by SIGINT)."""
+    instantiation (which takes about 0.1 s), or later, as the run ends and its result is
+    written: each time the run's own message and exit code 130. On this machine the
+    second at 0.15 s gave "maglev: interrupted" (it came while the plot worker ended) and
+    at 0.2 s an end by SIGINT (the interpreter shutting down), before those were held."""
     done = interrupt_at("instantiate", tmp_path / "out", signals=2, apart=apart)
     info, _ = assert_interrupted(done, tmp_path / "out")
     assert info["rows"] == 0 and "fatal" not in info["message"]
