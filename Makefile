@@ -7,7 +7,7 @@ PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py fmus/plant_nativ
 CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py \
 	fmus/controller_native.py
 STEP_LOOP_CACHE := cosim/__pycache__/compiled_steps.warm
-FMU_TOOLS := src/maglev_kernels/__init__.py fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native_memory.py fmus/native/fmi2_python.c
+FMU_TOOLS := $(wildcard src/maglev_kernels/*.py) fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native_memory.py fmus/native/fmi2_python.c
 
 SCENARIO ?= feed-2m
 

@@ -35,15 +35,13 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib.machinery
-import importlib.util
-import os
-import tempfile
 from ctypes import c_void_p
 from pathlib import Path
 from typing import Any, Callable
 
 import maglev_kernels
 import numpy as np
+from maglev_kernels import ahead as ahead_of_time
 
 from .fmu import Component
 from .observers import Recorder
@@ -292,17 +290,11 @@ def _load_ahead() -> Any:
     """The loop's module compiled ahead of time, or None where there is none, it does
     not load or its `run_chunk` refuses the types of a real run's arguments (then numba
     compiles the loop)."""
-    if not ahead():
-        return None
-    path = ahead_path()
+    module = ahead_of_time.load(ahead_path()) if ahead() else None
     try:
-        spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
-        if spec is None:
-            return None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)  # type: ignore[union-attr] # (a file loader)
-        module.run_chunk(*_warm_up_arguments())  # no step
-    except (ImportError, OSError, AttributeError, TypeError):  # not a module of ours
+        if module is not None:
+            module.run_chunk(*_warm_up_arguments())  # no step
+    except (AttributeError, TypeError):  # not a module of ours
         return None
     return module
 
@@ -311,21 +303,11 @@ def build_ahead(numba: Any) -> Path:
     """Compile `_run_chunk`, as numba compiled it for `warm_up`, ahead of time into an
     extension module at `ahead_path` (numba's pycc and a C compiler): a later process
     loads it without numba. It holds the GIL, where numba's releases it; a run calls
-    into the FMUs' Python anyway. Built in a temporary folder and moved into place; the
-    modules of earlier versions of the loop are removed."""
-    import warnings
-    with warnings.catch_warnings():  # pycc is pending deprecation (numba 0.57 on), and
-        warnings.simplefilter("ignore")  # no replacement exists yet
-        from numba.pycc import CC
+    into the FMUs' Python anyway. The modules of earlier versions of the loop are
+    removed."""
     (signature,) = _run_chunk.nopython_signatures  # type: ignore[attr-defined] # numba's
-    target = ahead_path()
-    target.parent.mkdir(exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as staging:
-        cc = CC(target.name.split(".")[0], source_module=__name__)
-        cc.output_dir = staging
-        cc.export("run_chunk", signature)(_KERNELS["_run_chunk"])
-        cc.compile()
-        os.replace(os.path.join(staging, target.name), target)
+    target = ahead_of_time.build(ahead_path(), {"run_chunk": (signature, _KERNELS["_run_chunk"])},
+                                 __name__)
     for older in target.parent.glob("compiled_steps_ahead_*"):  # of earlier versions
         if older != target:
             older.unlink(missing_ok=True)

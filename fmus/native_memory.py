@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import ctypes
 import importlib.machinery
-import importlib.util
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
 import maglev_kernels
 import numpy as np
+from maglev_kernels import ahead as ahead_of_time
 
 #: may compiled native steps run (`maglev_kernels.ALLOWED`)? MAGLEV_NATIVE_STEPS=0 in the
 #: environment turns them off: every doStep then runs in Python (the same results)
@@ -137,12 +136,10 @@ def _load_ahead(step: Callable[..., int]) -> int | None:
     if not ahead(step):
         return None
     path = ahead_path(step)
+    module = ahead_of_time.load(path)
     try:
-        spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
-        if spec is None:
-            return None
-        module = importlib.util.module_from_spec(spec)  # its init sets up numba's runtime
-        spec.loader.exec_module(module)  # type: ignore[union-attr] # (a file loader)
+        if module is None:
+            raise ImportError(path)
         address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL),
                               ctypes.c_void_p).value
     except (ImportError, OSError, AttributeError):  # not a loadable module of ours
@@ -158,18 +155,12 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
     exports it as `AHEAD_SYMBOL` (numba's pycc and a C compiler, `make fmus`): a later
     process loads it in about a millisecond, without importing numba, where numba's
     cache costs its import and a load (0.3-0.5 s in all). The same code as
-    `compile_step`'s, so the same bits. Built in a temporary folder and moved into
-    place, so a reader never sees half a module."""
-    import warnings
-
+    `compile_step`'s, so the same bits."""
     import numba
-    with warnings.catch_warnings():  # pycc is pending deprecation (numba 0.57 on), and
-        warnings.simplefilter("ignore")  # no replacement exists yet
-        from numba.pycc import CC, compiler
-
+    pycc = ahead_of_time.pycc()
     _set_compiled_names(step, compiled_names, numba)
 
-    class StepCompiler(compiler.ModuleCompiler):
+    class StepCompiler(pycc.compiler.ModuleCompiler):
         def _cull_exports(self) -> Any:
             """Also export the step's C wrapper (numba's cfunc ABI), under AHEAD_SYMBOL."""
             library = super()._cull_exports()
@@ -181,7 +172,7 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
             wrappers[0].name, wrappers[0].visibility = AHEAD_SYMBOL, "default"
             return library
 
-    class StepCC(CC):
+    class StepCC(pycc.CC):
         def _compile_object_files(self, build_dir: str) -> tuple[list[str], list[str]]:
             module = StepCompiler(self._export_entries, self._basename, self._use_nrt,
                                   cpu_name=self._target_cpu)
@@ -190,15 +181,8 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
             module.write_native_object(obj, wrap=True)
             return [obj], module.dll_exports
 
-    target = ahead_path(step)
-    target.parent.mkdir(exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as staging:
-        cc = StepCC(target.name.split(".")[0], source_module=step.__module__)
-        cc.output_dir = staging
-        cc.export("step", "i4(i8, f8, f8)")(step)
-        cc.compile()
-        os.replace(os.path.join(staging, target.name), target)
-    return target
+    return ahead_of_time.build(ahead_path(step), {"step": ("i4(i8, f8, f8)", step)},
+                               step.__module__, StepCC)
 
 
 class Context:
