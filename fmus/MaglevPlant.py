@@ -17,8 +17,11 @@ from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 #: the plant's set-up results are kept beside the build's code (maglev_boot's persistent
-#: copy, or the unpack folder where that cannot be written)
-store.STORE = Path(__file__).resolve().parent / "kept"
+#: copy, or the unpack folder where that cannot be written): only in a build (its
+#: slavemodule.txt beside this file), not where this module is imported from fmus/
+BUILD = Path(__file__).resolve().parent
+if (BUILD / "slavemodule.txt").is_file():
+    store.STORE = BUILD / "kept"
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 #: the layout of Plant.snapshot, for an instance that has no model yet

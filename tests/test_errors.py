@@ -15,7 +15,6 @@ import pytest
 import controller
 import cosim
 import plant
-import plant.store
 from controller.errors import ControllerError
 from cosim.errors import CosimError, UsageError
 from cosim.fmu import FmuError
@@ -57,8 +56,6 @@ def test_every_error_of_the_fmi_layer_derives_from_its_base(monkeypatch) -> None
     names = [path.stem for path in sorted(fmus.glob("*.py"))]
     before = set(sys.modules)
     monkeypatch.syspath_prepend(str(fmus))
-    monkeypatch.setattr(plant.store, "STORE", plant.store.STORE)  # the plant's adapter
-    # points it at its build's folder on import: not at fmus/ for the tests after this one
     try:
         modules = [importlib.import_module(name) for name in names]
         base = sys.modules["fmu_state"].FmiLayerError

@@ -17,7 +17,6 @@ from controller import ControllerInputs, ControllerOutputs
 from controller import interface as controller_interface
 from plant import Plant, PlantInputs, PlantParameters
 from plant import interface as plant_interface
-from plant import store
 from plant.losses import iron_drag
 
 FMUS = Path(__file__).resolve().parents[2] / "fmus"
@@ -26,12 +25,10 @@ FMUS = Path(__file__).resolve().parents[2] / "fmus"
 def adapter(name: str) -> Any:
     """An instance of the FMU's slave class, in this process (no FMU is built)."""
     sys.path.insert(0, str(FMUS))
-    kept = store.STORE  # the plant's adapter points it at its build's folder: not fmus/
     try:
         module = __import__(name)
     finally:
         sys.path.remove(str(FMUS))
-        store.STORE = kept
     return getattr(module, name)(instance_name="test")
 
 
