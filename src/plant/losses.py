@@ -34,7 +34,7 @@ def loss_powers(coil_current: np.ndarray, drive_current: np.ndarray, speed: floa
                 periphery_power: float, iron_loss_ref_speed: float) -> np.ndarray:
     """Losses, W: levitation coil copper, electronics, magnet iron, drive copper, drive
     iron, periphery (`power_breakdown` with the numbers)."""
-    v2 = speed * speed / iron_loss_ref_speed ** 2
+    v2 = speed * speed / (iron_loss_ref_speed * iron_loss_ref_speed)
     return np.array([coil_resistance * np.dot(coil_current, coil_current), electronics_power,
                      iron_loss_magnets_ref * v2,
                      2.0 * drive_phase_resistance * np.dot(drive_current, drive_current),

@@ -19,7 +19,8 @@ def reluctance_force(theta: np.ndarray, gap: np.ndarray, k_rel: float, pm_mmf: f
     """F = k (Theta_pm + Theta)^2 / (d + d_pm)^2, N; a gap below zero (pad deflection in
     rail contact) counts as zero: the magnet cannot come closer than touching."""
     mmf = pm_mmf + theta
-    return k_rel * mmf * mmf / (np.maximum(gap, 0.0) + d_pm) ** 2
+    distance = np.maximum(gap, 0.0) + d_pm
+    return k_rel * mmf * mmf / (distance * distance)
 
 
 @kernel

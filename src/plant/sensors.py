@@ -25,7 +25,9 @@ def joint_error_at(track_position: np.ndarray, offset: float, pitch: float, ampl
     """Reading error at rail-track positions (m) from the nearest rail joint, m."""
     phase = np.mod(track_position - offset, pitch)
     distance = np.minimum(phase, pitch - phase)
-    return amplitude * np.exp(-(distance / width) ** 2)
+    relative = distance / width  # (products, not ** 2: Python's float power is libm's pow,
+    # which may differ from x * x in the last bit, and compiled code multiplies)
+    return amplitude * np.exp(-(relative * relative))
 
 
 @kernel
@@ -52,8 +54,9 @@ def last_edge_age(x0: float, v0: float, x1: float, v1: float, dt: float, resolut
     d0, d1 = v0 * dt, v1 * dt
 
     def count_at(tau: float) -> float:
-        h00 = (1.0 + 2.0 * tau) * (1.0 - tau) ** 2
-        h10 = tau * (1.0 - tau) ** 2
+        rest = 1.0 - tau
+        h00 = (1.0 + 2.0 * tau) * (rest * rest)
+        h10 = tau * (rest * rest)
         h01 = tau * tau * (3.0 - 2.0 * tau)
         h11 = tau * tau * (tau - 1.0)
         return np.floor((h00 * x0 + h10 * d0 + h01 * x1 + h11 * d1) / resolution + 0.5)

@@ -1,10 +1,12 @@
 """The kernels of plant and controller compiled by numba and run as plain Python give the
-same closed loop, bit for bit: which of them ran (an FMU compiles only for a long
-experiment) never shows in results."""
+same closed loop, bit for bit: which of them ran (an FMU's native step, compiled, or a
+step Python takes, plain) never shows in results."""
 from __future__ import annotations
 
+import inspect
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -51,3 +53,14 @@ def test_compiled_and_plain_python_kernels_agree() -> None:
             np.testing.assert_array_equal(values, plain[case][name], err_msg=f"{case} {name}")
     assert max(fast["linear"]["x"]) > 0.05  # the feed did move
     assert max(fast["skids"]["d[1]"]) > 5e-3 > fast["skids"]["d[1]"][-1]  # and it lifted
+
+
+def test_kernels_multiply_where_they_square() -> None:
+    """Plain Python computes a float's ``x ** 2`` with libm's pow, which may differ from
+    x * x in the last bit; compiled code multiplies. In the 10 m/s cruise one such value
+    showed (an edge age, 9e-16 s off): kernels write products."""
+    powers = {f"{k.__module__}.{k.__name__}": line.strip()
+              for registry in (plant.compiled.KERNELS, controller.compiled.KERNELS)
+              for k in registry.functions for line in inspect.getsource(k).splitlines()
+              if re.search(r"\*\*\s*\d", line.split("#")[0])}
+    assert powers == {}
