@@ -3,15 +3,14 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
-PLANT_SOURCES := $(wildcard src/plant/*.py) fmus/MaglevPlant.py fmus/plant_native.py
-CONTROLLER_SOURCES := $(wildcard src/controller/*.py) fmus/MaglevController.py \
-	fmus/controller_native.py
-STEP_LOOP_CACHE := cosim/__pycache__/compiled_steps.warm
-FMU_TOOLS := $(wildcard src/maglev_kernels/*.py) fmus/build_fmu.py fmus/maglev_boot.py fmus/maglev_fmi.py fmus/fmu_state.py fmus/native_memory.py fmus/native/fmi2_python.c
+#: what the FMUs, the system archive and the master's compiled step loop are built from
+FMU_SOURCES := $(wildcard src/plant/*.py src/controller/*.py src/maglev_kernels/*.py fmus/*.py) \
+	fmus/native/fmi2_python.c cosim/compiled_steps.py cosim/wiring.py cosim/system/SystemStructure.ssd
+FMUS_BUILT := fmus/.built
 
 SCENARIO ?= feed-2m
 
-.PHONY: install fmus run test test-fast lint docs bench fuzz exits clean
+.PHONY: install fmus run test test-fast cleanroom lint docs bench fuzz exits clean
 
 install: $(INSTALLED)
 
@@ -21,29 +20,26 @@ $(INSTALLED): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,lint]'
 	touch $@
 
-# an FMU is rebuilt only when its sources changed
-fmus: fmus/MaglevPlant.fmu fmus/MaglevController.fmu $(STEP_LOOP_CACHE)
+# the FMUs are rebuilt only when their sources changed: both FMUs, the system archive
+# fmus/MaglevConveyor.ssp, their copies in the product's system folder cosim/system/resources
+# (an unpacked SSP) and the master's compiled step loop (about 2 minutes)
+fmus: $(FMUS_BUILT)
 
-# the compiled step loop (cosim/compiled_steps.py) in numba's cache beside it, compiled
-# here rather than in the first long run (about 1.5 s), and ahead of time (about 7 s)
-$(STEP_LOOP_CACHE): $(INSTALLED) cosim/compiled_steps.py
-	$(BIN)/python -c "from cosim.compiled_steps import warm_up; warm_up()"
+$(FMUS_BUILT): $(INSTALLED) $(FMU_SOURCES)
+	$(BIN)/maglev build-fmus --out fmus
 	touch $@
-
-# the system folder cosim/system holds copies under resources/ (an unpacked SSP)
-fmus/MaglevPlant.fmu: $(INSTALLED) $(PLANT_SOURCES) $(FMU_TOOLS)
-	$(BIN)/python fmus/build_fmu.py MaglevPlant
-	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
-
-fmus/MaglevController.fmu: $(INSTALLED) $(CONTROLLER_SOURCES) $(FMU_TOOLS)
-	$(BIN)/python fmus/build_fmu.py MaglevController
-	mkdir -p cosim/system/resources && cp $@ cosim/system/resources/
 
 run: $(INSTALLED) fmus
 	$(BIN)/maglev run $(SCENARIO)
 
 test: $(INSTALLED) fmus
 	$(BIN)/python -m pytest
+
+# the FMUs as a colleague meets them: built from the installed package in new environments
+# of the oldest and the newest Python here, run where only their requirements are, from
+# read-only folders; and two builds the same bytes (tests/cleanroom, about 10 minutes)
+cleanroom: $(INSTALLED) fmus
+	$(BIN)/python -m pytest -m cleanroom tests/cleanroom
 
 # the unit tests: physics, control law, the master's parts, the docs (no FMU steps)
 test-fast: $(INSTALLED) fmus
@@ -73,4 +69,5 @@ bench: $(INSTALLED) fmus
 	$(BIN)/python benchmarks/run.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu cosim/system/resources results
+	rm -rf $(VENV) build *.egg-info .pytest_cache fmus/*.fmu fmus/*.ssp $(FMUS_BUILT) \
+		cosim/system/resources cosim/__pycache__/compiled_steps_* results

@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -26,7 +28,6 @@ from typing import Any, Callable
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cosim import compiled_steps  # noqa: E402
 from cosim.master import simulate  # noqa: E402
 from cosim.observers import CallTimer, Observer  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
@@ -61,9 +62,9 @@ def ours(step: float, stop: float, repeat: int, algorithm: str = "gauss-seidel",
     system = load_system(PRODUCT_SYSTEM)
     overrides = {"controller.Ts": step}
     observers = [Observer()] if python_loop else []
-    # warm imports and caches (a run long enough to load the compiled loop)
-    simulate(system, scenario, stop_time=compiled_steps.MIN_STEPS * step, step=step,
-             overrides=overrides, observers=observers)
+    # warm imports and the modules compiled ahead of time (FMUs, step loop)
+    simulate(system, scenario, stop_time=100 * step, step=step, overrides=overrides,
+             observers=observers)
     median, times = median_time(lambda: simulate(system, scenario, step=step, stop_time=stop,
                                                  overrides=overrides, algorithm=algorithm,
                                                  observers=observers),
@@ -78,8 +79,12 @@ FMPY_PROCESS = "fmpy simulate_ssp (python -c 'run_fmpy_ssp(...)' on feed-2m)"
 def whole_process(repeat: int) -> dict:
     """What a user waits for: `maglev run` and the other masters as whole processes (start,
     imports, FMU load, initialization, the run, writing), median wall seconds."""
+    fresh = "maglev run feed-2m --no-plot, first run: FMUs copied anew, empty HOME"
+    plain = "maglev run feed-2m --no-plot, doSteps in plain Python (MAGLEV_NATIVE_STEPS=0)"
     commands = {
         "maglev run feed-2m": ["-m", "cosim.cli", "run", SCENARIO, "--quiet"],
+        fresh: ["-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot"],
+        plain: ["-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot"],
         "maglev run feed-2m --no-plot": ["-m", "cosim.cli", "run", SCENARIO, "--quiet",
                                          "--no-plot"],
         "maglev run feed-2m --stop 0.001 --no-plot (fixed cost)": [
@@ -99,9 +104,18 @@ def whole_process(repeat: int) -> dict:
                 target = ([] if command[0] == "-c" else
                           ["--out", str(Path(folder) / "run.npz")] if "cosim.other_masters" in command
                           else ["--out", folder])
+                env = dict(os.environ)
+                if label == fresh:  # nothing of an earlier run to find
+                    shutil.copytree(PRODUCT_SYSTEM, Path(folder) / "system")
+                    (Path(folder) / "home").mkdir()
+                    target += ["--system", str(Path(folder) / "system")]
+                    env.update(HOME=str(Path(folder) / "home"),
+                               XDG_CACHE_HOME=str(Path(folder) / "home" / ".cache"))
+                elif label == plain:
+                    env["MAGLEV_NATIVE_STEPS"] = "0"
                 start = time.perf_counter()
                 subprocess.run([sys.executable, *command, *target], check=True, cwd=ROOT,
-                               capture_output=True, timeout=3600)
+                               capture_output=True, timeout=3600, env=env)
                 times.append(time.perf_counter() - start)
         out[label] = {"wall_s": statistics.median(times), "runs": times}
     return out
@@ -374,7 +388,8 @@ def table(results: dict) -> str:
     for label, r in whole.items():
         rtf = "" if "fixed cost" in label else f" (real-time factor {simulated / r['wall_s']:.1f})"
         target = ("<= 0.5 s" if "fixed cost" in label else
-                  "<= 0.9 s" if label == "maglev run feed-2m" else "")
+                  "<= 0.9 s" if label == "maglev run feed-2m" else
+                  "< 2 s (was 60-95 s of compile)" if "first run" in label else "")
         rows.append(f"| whole process: {label} | {r['wall_s']:.2f} s{rtf} | {target} |")
     ours_process = whole["maglev run feed-2m --no-plot"]["wall_s"]
     libcosim_process = whole["libcosim (python -m cosim.other_masters libcosim feed-2m)"]["wall_s"]

@@ -294,6 +294,13 @@ def cmd_fmu_env(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_build_fmus(args: argparse.Namespace) -> int:
+    from maglev_fmus.build_fmu import main as build
+
+    build(["--out", args.out])
+    return EXIT_OK
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)")
@@ -340,6 +347,10 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+    fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
+                          "the master's compiled step loop for this Python")
+    fmus.add_argument("--out", default="fmus", help="output folder (default: fmus)")
+    fmus.set_defaults(func=cmd_build_fmus)
     env = sub.add_parser("fmu-env", help="print the environment (export lines) a host "
                          "without Python needs to run the FMUs with this Python")
     env.set_defaults(func=cmd_fmu_env)

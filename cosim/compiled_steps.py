@@ -18,28 +18,29 @@ while the chunk runs (`cosim.interrupts.Interrupt`) ends it before the next step
 sets it when it runs, which Python FMUs do in every call (FMUs without Python: at the end
 of the chunk).
 
-It runs where numba compiles or a module of it compiled ahead of time loads (either only
-with NUMBA_DISABLE_JIT unset), every component is a `cosim.fmu.Component`, no observer
-but the recorder watches the run (observers that wrap calls need the Python loop) and
-the run is long enough to pay for loading it from numba's cache (`MIN_STEPS`), or it is
-loaded already or compiled ahead of time; `usable` says so, and otherwise the Python
-algorithms run.
-Compiled code is cached on disk beside this file; `warm_up` (run by `make fmus`) compiles
-it, then compiles it ahead of time into an extension module beside it (`build_ahead`,
-numba's pycc and the machine's C compiler), which a process loads in a millisecond
-without importing numba. The FMI functions are called by their addresses (`_calls`), so
-one compiled loop serves any number of components.
+It runs where its module, compiled when the FMUs are built (`build`: numba's pycc, by
+`maglev build-fmus`), is there for this Python and passes its check, every component is
+a `cosim.fmu.Component` and no observer but the recorder watches the run (observers that
+wrap calls need the Python loop); `usable` says so, and otherwise the Python algorithms
+run, with one log line where the module is missing or fails its check. The module sits
+beside this file, named by a digest of the code it is compiled from (a module of an older
+loop is never loaded), with its size and SHA-256 in a file of the same name ending in
+``.json``, checked before it is loaded (a truncated module would kill the process with
+SIGBUS inside dlopen). No numba is imported where it runs. The FMI functions are called
+by their addresses (`_calls`), so one compiled loop serves any number of components.
 """
 from __future__ import annotations
 
 import ctypes
 import hashlib
 import importlib.machinery
+import json
+import logging
+import os
 from ctypes import c_void_p
 from pathlib import Path
 from typing import Any, Callable
 
-import maglev_kernels
 import numpy as np
 from maglev_kernels import ahead as ahead_of_time
 
@@ -47,12 +48,7 @@ from .fmu import Component
 from .observers import Recorder
 from .wiring import CAST, NUMERIC, Plan
 
-#: may compiled code run here (NUMBA_DISABLE_JIT unset or 0)?
-ALLOWED = maglev_kernels.ALLOWED
-#: can numba compile here (installed, and allowed)? Known without importing it: numba is
-#: imported only for a run that uses the compiled loop and finds no module of it compiled
-#: ahead of time (`build_ahead`)
-COMPILED = maglev_kernels.CAN_COMPILE
+log = logging.getLogger("cosim")
 
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)
@@ -61,8 +57,8 @@ SET, DO_STEP, GET = range(3)
 REAL, INTEGER = NUMERIC.index("Real"), NUMERIC.index("Integer")
 INTERRUPTED = -1  # the status of a chunk ended by Ctrl-C
 
-_KERNELS: dict[str, Callable] = {}  # the loop's functions: plain Python until `_compile`
-_LOADED: list[str] = []  # how `_compile` got them: "ahead" or "numba"
+_KERNELS: dict[str, Callable] = {}  # the loop's functions: plain Python until compiled
+_MODULE: list[Any] = []  # the loop's module, once looked for (`_module`): or None
 #: the FMI calls at a C function's address (`_calls`): fmi2DoStep(address, component, t,
 #: h, no_set_prior) and fmi2Get<type> / fmi2Set<type>(address, component, vr, n, values)
 call_do_step: Any = None
@@ -70,25 +66,9 @@ call_access: Any = None
 
 
 def _compiled(function: Callable) -> Callable:
-    """Register ``function`` for `_compile`; it stays plain Python until then."""
+    """Register ``function`` for `build`; it stays plain Python here."""
     _KERNELS[function.__name__] = function
     return function
-
-
-def _compile() -> None:
-    """Replace the loop's functions by compiled code, once per process: the module
-    `build_ahead` made where there is one (it loads in a millisecond, without numba),
-    else numba's (cached on disk, without the GIL)."""
-    if loaded():
-        return
-    ahead = _ahead_module()
-    if ahead is not None:
-        globals()["_run_chunk"] = ahead.run_chunk
-        _LOADED.append("ahead")
-        return
-    import numba
-    _compile_with(numba)
-    _LOADED.append("numba")
 
 
 def _compile_with(numba: Any) -> None:
@@ -196,21 +176,10 @@ def _run_chunk(k0: int, k1: int, time_base: tuple[float, float, int, float, int]
     return k1, -1, 0, row
 
 
-#: the shortest run that loads the compiled loop from numba's cache: that costs about
-#: 0.17 s, once per process, and each step it takes saves about 40 us (62 against 21 us a
-#: macro step with the FMUs' native steps, both measured on the product system, `make
-#: bench`), so it pays from about 4,000 steps on; once loaded, or where a module of it
-#: compiled ahead of time loads instead (a millisecond), every run uses it
-MIN_STEPS = 4000
-
-
-def usable(components: dict[str, Any], observers: list[Any], n_steps: int) -> bool:
-    """Is `CompiledSteps` for a run of ``n_steps`` of these components and observers
-    possible, and does it pay (`MIN_STEPS`)?"""
+def usable(components: dict[str, Any], observers: list[Any]) -> bool:
+    """Can `CompiledSteps` run these components and observers (and is its module here)?"""
     return (all(isinstance(c, Component) for c in components.values())
-            and all(isinstance(o, Recorder) for o in observers)
-            and (loaded() or _ahead_module() is not None
-                 or (COMPILED and n_steps >= MIN_STEPS)))
+            and all(isinstance(o, Recorder) for o in observers) and _module() is not None)
 
 
 def _functions(handles: list[int], address: Callable[[int, str], int]) -> tuple:
@@ -237,79 +206,77 @@ def _warm_up_arguments() -> tuple:
             np.zeros(1, dtype=np.uint8))
 
 
-def warm_up(ahead: bool = True) -> None:
-    """Compile the loop into numba's cache without running a step, then (``ahead``)
-    ahead of time (`build_ahead`). `make fmus` runs it, so that the first run after
-    installing neither compiles (about 1.5 s) nor imports numba."""
-    import numba
-    _compile_with(numba)
-    if not loaded():
-        _LOADED.append("numba")
-    _run_chunk(*_warm_up_arguments())
-    if ahead:
-        try:
-            build_ahead(numba)
-        except Exception as error:  # no C compiler: numba's cache serves
-            print(f"the step loop is not compiled ahead of time ({type(error).__name__}: "
-                  f"{error})")
-
-
-def loaded() -> bool:
-    """Has this process loaded (or compiled) the compiled loop?"""
-    return bool(_LOADED)
-
-
 #: the loop's code: this file and the constants it takes from `cosim.wiring`
 _DIGEST = hashlib.sha256(b"".join(Path(__file__).with_name(name).read_bytes()
                                   for name in ("compiled_steps.py", "wiring.py"))
                          ).hexdigest()[:16]
-_AHEAD: list[Any] = []  # `_load_ahead`'s answer, once asked (`_ahead_module`)
 
 
-def ahead_path() -> Path:
-    """Where `build_ahead` puts the loop's module: beside this file, named by a digest
-    of the code it is compiled from (a module of an older loop is never loaded)."""
+def module_path() -> Path:
+    """Where `build` puts the loop's module for this Python (its check beside it, with
+    the suffix ``.json``)."""
     return (Path(__file__).parent / "__pycache__"
-            / f"compiled_steps_ahead_{_DIGEST}{importlib.machinery.EXTENSION_SUFFIXES[0]}")
+            / f"compiled_steps_{_DIGEST}{importlib.machinery.EXTENSION_SUFFIXES[0]}")
 
 
-def ahead() -> bool:
-    """Is there a module of the loop compiled ahead of time to load?"""
-    return ALLOWED and ahead_path().is_file()
+def _module() -> Any:
+    """The loop's module, looked for once per process: None where it is not built for
+    this Python, fails its check, does not load or refuses the types of a real run's
+    arguments (then the Python loop runs, and the log says why, once)."""
+    if not _MODULE:
+        module, problem = _load()
+        if problem:
+            log.warning("the Python step loop runs, about %d times slower per step than "
+                        "the compiled one: %s", PYTHON_LOOP_SLOWER, problem)
+        _MODULE.append(module)
+    return _MODULE[0]
 
 
-def _ahead_module() -> Any:
-    """The loop's module compiled ahead of time, loaded once per process (`_load_ahead`;
-    None where there is none or it does not load)."""
-    if not _AHEAD:
-        _AHEAD.append(_load_ahead())
-    return _AHEAD[0]
+#: how many times the Python loop costs the compiled one: a macro step of the product's
+#: 2 m move with the FMUs' native steps took 66 against 24 us (`make bench`)
+PYTHON_LOOP_SLOWER = 3
 
 
-def _load_ahead() -> Any:
-    """The loop's module compiled ahead of time, or None where there is none, it does
-    not load or its `run_chunk` refuses the types of a real run's arguments (then numba
-    compiles the loop)."""
-    module = ahead_of_time.load(ahead_path()) if ahead() else None
+def _load() -> tuple[Any, str]:
+    """The loop's module and '', or None and why not."""
+    path = module_path()
     try:
-        if module is not None:
-            module.run_chunk(*_warm_up_arguments())  # no step
-    except (AttributeError, TypeError):  # not a module of ours
-        return None
-    return module
+        expected = json.loads(path.with_suffix(".json").read_text())
+    except FileNotFoundError:
+        return None, (f"it is not compiled for this Python ({path.name}): `maglev build-fmus` "
+                      f"compiles it")
+    except (OSError, ValueError) as error:
+        return None, f"the check of {path.name} is unreadable ({error})"
+    module, problem = ahead_of_time.load(path, expected)
+    if module is None:
+        return None, problem
+    try:
+        module.run_chunk(*_warm_up_arguments())  # no step
+    except (AttributeError, TypeError):
+        return None, f"{path.name} is not the step loop of this version"
+    return module, ""
 
 
-def build_ahead(numba: Any) -> Path:
-    """Compile `_run_chunk`, as numba compiled it for `warm_up`, ahead of time into an
-    extension module at `ahead_path` (numba's pycc and a C compiler): a later process
-    loads it without numba. It holds the GIL, where numba's releases it; a run calls
-    into the FMUs' Python anyway. The modules of earlier versions of the loop are
-    removed."""
-    (signature,) = _run_chunk.nopython_signatures  # type: ignore[attr-defined] # numba's
-    target = ahead_of_time.build(ahead_path(), {"run_chunk": (signature, _KERNELS["_run_chunk"])},
-                                 __name__)
-    for older in target.parent.glob("compiled_steps_ahead_*"):  # of earlier versions
-        if older != target:
+def build() -> Path:
+    """Compile the loop ahead of time into its module at `module_path`, with its check
+    beside it (numba's pycc and a C compiler; `maglev build-fmus`, in a process started
+    with PYTHONHASHSEED fixed): the signature is the one numba's JIT compiles for a real
+    run's argument types. The modules of earlier versions of the loop are removed."""
+    import numba
+    globals().update(_calls())
+    jit = {name: numba.njit(nogil=True)(function) for name, function in _KERNELS.items()}
+    globals().update(jit)
+    jit["_run_chunk"](*_warm_up_arguments())
+    (signature,) = jit["_run_chunk"].nopython_signatures
+    target = module_path()
+    check = target.with_suffix(".json")
+    check.unlink(missing_ok=True)
+    ahead_of_time.build(target, {"run_chunk": (signature, _KERNELS["_run_chunk"])}, __name__)
+    partial = check.with_name(f".{check.name}.partial")
+    partial.write_text(json.dumps(ahead_of_time.digest(target.read_bytes())))
+    os.replace(partial, check)
+    for older in target.parent.glob("compiled_steps_*"):  # of earlier versions
+        if older not in (target, check):
             older.unlink(missing_ok=True)
     return target
 
@@ -388,7 +355,6 @@ class CompiledSteps:
 
     def __init__(self, plan: Plan, components: dict[str, Any], values: dict[str, dict],
                  recorder: Recorder, algorithm: str) -> None:
-        _compile()
         self.components = [components[c] for c in plan.order]
         self.recorder = recorder
         self.functions = _functions([c.handle for c in self.components],
@@ -404,7 +370,7 @@ class CompiledSteps:
         for j, (table, cast) in enumerate(self.tables):
             tables[:, j] = [cast(table.at(t0 + k * h)) for k in range(k0, k1)]
         recorder = self.recorder
-        done, failed, status, recorder.rows = _run_chunk(
+        done, failed, status, recorder.rows = _module().run_chunk(
             k0, k1, (t0, h, n_steps, stop, recorder.every), self.functions, self.program,
             self.reals, self.ints, tables, recorder.data, recorder.rows, interrupted)
         end = stop if done == n_steps else t0 + done * h

@@ -3,7 +3,7 @@
 `simulate` is one straight sequence (as in FMPy's custom-input example): load and check
 (`cosim.wiring`), names to value references once, instantiate and initialize
 (`cosim.algorithms.initialize`), loop with the chosen algorithm (`GaussSeidel` or
-`Jacobi`; the same calls compiled by `cosim.compiled_steps` where that can run and pays),
+`Jacobi`; the same calls compiled by `cosim.compiled_steps` where its module is built),
 record (`cosim.observers.Recorder`), terminate in `finally`.
 
 - Time is an integer step counter: t_k = t0 + k h with h = (stop - t0) / n, so the last
@@ -221,11 +221,11 @@ def _stepping(exchange: Exchange, recorder: Recorder, algorithm: str, interrupt:
               time_base: tuple[float, float, int, float], observers: list[Observer]
               ) -> Callable[[int, int], None]:
     """advance(k0, k1): steps k0 .. k1-1, compiled (`cosim.compiled_steps`) where it can
-    run and pays, else by the Python algorithm with every observer told of each step."""
+    run, else by the Python algorithm with every observer told of each step."""
     from . import compiled_steps  # (only once a run steps: a run that fails before needs
-    # none of it; it imports numba only where it compiles the loop)
+    # none of it)
     t0, h, n_steps, stop = time_base
-    if compiled_steps.usable(exchange.components, observers, n_steps):
+    if compiled_steps.usable(exchange.components, observers):
         steps = compiled_steps.CompiledSteps(exchange.plan, exchange.components,
                                              exchange.values, recorder, algorithm)
         return lambda k0, k1: steps.advance(k0, k1, time_base, interrupt.flag)

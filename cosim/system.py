@@ -82,6 +82,11 @@ def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
                                   f"system connector; only component-to-component connections run")
         connections.append(Connection(c.startElement, c.startConnector, c.endElement,
                                       c.endConnector))
+    missing = [c.source.name for c in components if not c.source.is_file()]
+    if missing and path.resolve() == PRODUCT_SYSTEM.resolve():
+        raise SystemFileError(f"the product's FMUs are not built here ({', '.join(missing)} "
+                              f"missing in {PRODUCT_SYSTEM / 'resources'}): `maglev "
+                              f"build-fmus` builds them (`make fmus` in a checkout)")
     spec = SystemSpec(description.name or ssd.stem, path, components, connections, scratch)
     names = [c.name for c in components]
     if len(set(names)) != len(names):

@@ -11,7 +11,6 @@ from maglev_fmi import WARNING, Shared, TableSlave
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
-from controller.compiled import compile_kernels
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
@@ -44,8 +43,7 @@ class MaglevController(TableSlave):
     author = "maglev-cosim"
     description = "Levitation and propulsion controller of the maglev conveyor vehicle"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
-    compile_kernels = staticmethod(compile_kernels)
-    native_ahead = staticmethod(ControllerNative.ahead)
+    native_problem = staticmethod(ControllerNative.problem)
 
     def __init__(self, **kwargs: Any) -> None:
         if kwargs.get("resources"):  # the design of the default parameters, made at build
@@ -142,12 +140,11 @@ class MaglevController(TableSlave):
                                      items["out.fault_message"]))
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]
 
-    def native_step(self, time: float, shared: Shared, may_load: bool
-                    ) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
         if self.model is None or not self.steps_per_sample:
             return None  # (after a step: the native step keeps its steps per sample)
         if self.native is None:
-            if not ControllerNative.loadable(may_load):
+            if ControllerNative.address() is None:
                 return None
             self.native = ControllerNative(shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])

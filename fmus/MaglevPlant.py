@@ -11,17 +11,16 @@ from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
 from plant import store
-from plant.compiled import compile_kernels
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
 from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
-#: the plant's set-up results are kept beside the build's code (maglev_boot's persistent
-#: copy, or the unpack folder where that cannot be written): only in a build (its
-#: slavemodule.txt beside this file), not where this module is imported from fmus/
+#: the plant's set-up results for its default parameters, computed when the FMU was
+#: built (resources/kept/): read, never written, in a build (its slavemodule.txt beside
+#: this file), not where this module is imported from fmus/
 BUILD = Path(__file__).resolve().parent
 if (BUILD / "slavemodule.txt").is_file():
-    store.STORE = BUILD / "kept"
+    store.STORE, store.KEEP = BUILD / "kept", False
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 #: the layout of Plant.snapshot, for an instance that has no model yet
@@ -39,8 +38,7 @@ class MaglevPlant(TableSlave):
     author = "maglev-cosim"
     description = "Magnetically levitated conveyor vehicle (plant)"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
-    compile_kernels = staticmethod(compile_kernels)
-    native_ahead = staticmethod(PlantNative.ahead)
+    native_problem = staticmethod(PlantNative.problem)
 
     def __init__(self, **kwargs: Any) -> None:
         self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))
@@ -87,13 +85,31 @@ class MaglevPlant(TableSlave):
         self.model.restore(items)
         self._take(self.model.outputs)
 
-    def native_step(self, time: float, shared: Shared, may_load: bool
-                    ) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
         if self.model is None or self.model.last_stepper is None:
             return None  # (after a step: the native step continues with its step size)
         if self.native is None:
-            if not PlantNative.loadable(may_load):
+            if PlantNative.address() is None:
                 return None
             self.native = PlantNative(shared.tables, shared.reference_of)
         self.native.load(self.model, time)
         return self.native.function, self.native.context.address
+
+
+def keep_set_up_results() -> int:
+    """Compute the set-up results of the default parameters into kept/, at build time
+    (fmus/build_fmu.py, in the FMU's folder): the rest on the skids and the steppers of
+    the first steps from either initial condition, so that an FMU started so needs
+    neither scipy.optimize nor the matrix exponentials. The number of files kept."""
+    store.KEEP = True
+    try:
+        for initial in range(len(CHOICES["initial_condition"])):
+            slave = MaglevPlant(instance_name="build", resources=str(BUILD))
+            slave.values["initial_condition"] = initial
+            if slave.build():
+                raise RuntimeError(f"the default parameters do not build: {slave.build()}")
+            for k in range(3):
+                slave.advance(k * 1e-3, 1e-3)
+    finally:
+        store.KEEP = False
+    return len(list((BUILD / "kept").glob("*.npz")))

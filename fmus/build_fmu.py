@@ -1,57 +1,85 @@
-"""Build MaglevPlant.fmu and MaglevController.fmu: pythonfmu, our binary, a clean
-modelDescription.
+"""Build MaglevPlant.fmu, MaglevController.fmu and the system archive: compiled here,
+self-contained, checked where they run, the same bytes in every build.
 
-    python fmus/build_fmu.py [--out fmus]
+    maglev build-fmus [--out DIR]             (an installed package)
+    python fmus/build_fmu.py [--out DIR]      (a checkout: builds the checkout's code)
+    python fmus/build_fmu.py MaglevPlant ...  (only these FMUs)
 
-Each FMU bundles in resources/ its `src/` package and `maglev_kernels` (the kernel
-registry both models share), `maglev_boot.py` (which loads that
-code as the FMU's own, apart from whatever the host imported), `maglev_fmi.py` and
-`fmu_state.py`, with a requirements.txt of the third-party packages it needs at run
-time, and python.txt: the libpython, home and site-packages of the building
-interpreter, which the binary uses in a host that has no Python of its own. pythonfmu's builder writes
-the modelDescription from the slave class; its binary is replaced by ours,
-fmus/native/fmi2_python.c compiled with `cc` (why: fmus/README.md). The build then
-writes units (with SI base units) and declared ranges on the variables, output
-dependencies (no direct feedthrough: outputs change only in doStep), InitialUnknowns
-and a DefaultExperiment, and fails unless fmpy's validate_fmu reports nothing.
+For each FMU, in a folder laid out as the FMU (`_assemble`):
+1. resources/: the model's package and `maglev_kernels` (the kernel registry both models
+   share), `maglev_boot.py` (which checks the files and loads the code as the FMU's own,
+   apart from whatever the host imported), `maglev_fmi.py`, `fmu_state.py`,
+   `native_memory.py`, the model's native step, and `requirements.txt`: the packages a
+   host's Python needs (numba is not one);
+2. pythonfmu's builder writes the modelDescription from the slave class; its binary is
+   replaced by ours, `native/fmi2_python.c` (why: fmus/README.md), linked against the
+   symbol versions of glibc 2.17;
+3. in a process of its own (`COMPILE`), the model's native step is compiled ahead of time
+   with numba's pycc into binaries/linux64/ (named by this Python's ABI tag), the
+   plant's set-up results of its default parameters are computed into resources/kept/,
+   and all Python code is byte-compiled (hash-checked .pyc);
+4. resources/manifest.json lists every file with its size and SHA-256; the GUID is
+   derived from it and the modelDescription; resources/python.txt (where this Python
+   is: a hint for hosts without one) is the one file that depends on the machine;
+5. the modelDescription gets units, declared ranges, output dependencies,
+   InitialUnknowns and a DefaultExperiment, and the zip fixed time stamps and a fixed
+   entry order; the build fails unless fmpy's validate_fmu reports nothing.
+
+With both FMUs, it also writes the system archive (`MaglevConveyor.ssp`: the product's
+system file with the two FMUs) and compiles the master's step loop
+(`cosim.compiled_steps.build`).
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+import uuid
 import zipfile
 from pathlib import Path
 
 from lxml import etree
 
-ROOT = Path(__file__).resolve().parents[1]
-FMUS = ROOT / "fmus"
-sys.path[:0] = [str(ROOT / "src"), str(FMUS)]
-
-from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loaded)
+FMUS = Path(__file__).resolve().parent
+if (FMUS.parent / "src" / "plant").is_dir():  # a checkout: build its own code
+    sys.path.insert(0, str(FMUS.parent / "src"))
 
 import controller.interface  # noqa: E402
-from cosim.fmu_env import python_txt  # noqa: E402
+import maglev_kernels  # noqa: E402
 import plant.interface  # noqa: E402
+from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loaded)
 
 #: the inputs the outputs depend on at initialization (besides the parameters): the
 #: plant's initial state depends on the payload only (commands act from the first step
 #: on); the controller's outputs are its first sample of all its inputs
 INITIAL_INPUTS = {"plant": ("payload_mass", "payload_x", "payload_y"), "controller": None}
 
-#: the FMUs: script, bundled package, run-time requirements, interface tables
+#: the FMUs: bundled package, what a host's Python needs, interface tables
 COMPONENTS = {
-    "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2", "numba>=0.60,<0.70"],
-                    plant.interface),
-    "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2", "numba>=0.60,<0.70",
+    "MaglevPlant": ("plant", ["numpy>=1.24,<3", "scipy>=1.10,<2"], plant.interface),
+    "MaglevController": ("controller", ["numpy>=1.24,<3", "scipy>=1.10,<2",
                                         "control>=0.10,<0.11", "threadpoolctl>=3,<4"],
                          controller.interface),
 }
+GLUE = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py", "native_memory.py"]
+PLATFORM = "linux64"
+SYSTEM_ARCHIVE = "MaglevConveyor.ssp"
+#: the namespace of the GUIDs derived from an FMU's content (uuid5)
+GUID_NAMESPACE = uuid.UUID("5a0d1e4c-8f1b-4b8e-9c61-6d61676c6576")
+#: the zip entries' time stamp: $SOURCE_DATE_EPOCH where set (reproducible-builds.org),
+#: else the earliest a zip can hold
+ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+#: the files of an FMU that are not in its manifest: the modelDescription and guid.txt
+#: (which carry the GUID derived from the manifest), the manifest itself, and python.txt
+#: (the one file that depends on the machine)
+UNLISTED = ("modelDescription.xml", "resources/guid.txt", "resources/manifest.json",
+            "resources/python.txt")
 
 #: SI base-unit exponents (kg, m, s, A, rad) of the units the tables use
 BASE_UNITS = {
@@ -69,6 +97,10 @@ BASE_UNITS = {
 SCHEMA_ORDER = ["ModelExchange", "CoSimulation", "UnitDefinitions", "TypeDefinitions",
                 "LogCategories", "DefaultExperiment", "VendorAnnotations", "ModelVariables",
                 "ModelStructure"]
+
+
+class BuildError(SystemExit):
+    """The FMUs cannot be built here; the message says why and what to do."""
 
 
 def _insert(root: etree._Element, element: etree._Element) -> None:
@@ -101,7 +133,7 @@ def postprocess(model_description: bytes, table: list, initial_inputs: tuple | N
         if real is not None:
             unit = v.unit or "1"
             if unit not in BASE_UNITS:
-                raise SystemExit(f"{v.name}: unit {unit!r} has no entry in BASE_UNITS")
+                raise BuildError(f"{v.name}: unit {unit!r} has no entry in BASE_UNITS")
             real.set("unit", unit)
             used.add(unit)
     units = etree.Element("UnitDefinitions")
@@ -132,38 +164,76 @@ def postprocess(model_description: bytes, table: list, initial_inputs: tuple | N
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-NATIVE = FMUS / "native" / "fmi2_python.c"
-
-
 def compile_binary(target: Path) -> None:
-    """Our FMI binary for this platform (linux64), with the system's C compiler."""
+    """Our FMI binary for linux64 with the system's C compiler, from a copy of its source
+    beside ``target`` (so that no path of this machine is in it), asking for the
+    symbol versions of glibc 2.17 (see the source)."""
     compiler = os.environ.get("CC", "cc")
+    source = target.parent / "fmi2_python.c"
+    shutil.copy(FMUS / "native" / "fmi2_python.c", source)
     command = [compiler, "-shared", "-fPIC", "-O2", "-Wall", "-Wno-format-truncation",
-               "-o", str(target), str(NATIVE), "-ldl", "-lpthread"]
+               "-o", target.name, source.name,
+               "-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0"]
     try:
-        subprocess.run(command, check=True)
+        subprocess.run(command, check=True, cwd=target.parent)
     except (OSError, subprocess.CalledProcessError) as error:
-        raise SystemExit(f"compiling {NATIVE.name} failed ({error}); a C compiler (`cc`, or "
-                         f"$CC) is needed to build the FMUs") from None
+        raise BuildError(f"compiling fmi2_python.c failed ({error}); a C compiler (`cc`, "
+                         f"or $CC) is needed to build the FMUs") from None
+    finally:
+        source.unlink()
 
 
-def build(name: str, out_dir: Path) -> Path:
-    """Build, post-process and validate one FMU; return its path."""
-    from fmpy.validation import validate_fmu
+#: the build's compiling process (step 3 of the module docstring), in the FMU's folder
+#: ``sys.argv[1]``, on its own code: a fresh process with PYTHONHASHSEED fixed, so that
+#: every build compiles the same bytes
+COMPILE = """
+import compileall, py_compile, sys
+from pathlib import Path
+root = Path(sys.argv[1]); resources = root / "resources"
+sys.path.insert(0, str(resources))
+slave = __import__((resources / "slavemodule.txt").read_text().strip())
+native = __import__(sys.argv[2])
+print(f"compiled ahead of time: {native.build_native_ahead(root).relative_to(root)}")
+if hasattr(slave, "keep_set_up_results"):
+    print(f"kept set-up results: {slave.keep_set_up_results()}")
+compileall.compile_dir(resources, ddir="resources", quiet=2,
+                       invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH)
+"""
 
+
+def reproducible_environment() -> dict[str, str]:
+    """The environment of a compiling process: the same bytes in every build (a fixed
+    string hash seed; numba reads and writes no cache)."""
+    env = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONDONTWRITEBYTECODE": "1"}
+    env.pop("NUMBA_CACHE_DIR", None)
+    env.pop("NUMBA_DISABLE_JIT", None)
+    return env
+
+
+def _compile(root: Path, package: str) -> None:
+    """Step 3 of the module docstring, in the FMU's folder ``root``."""
+    try:
+        subprocess.run([sys.executable, "-c", COMPILE, str(root), f"{package}_native"],
+                       check=True, env=reproducible_environment())
+    except subprocess.CalledProcessError as error:
+        raise BuildError(f"compiling the native step of {package} failed ({error}): numba's "
+                         f"pycc needs numba, setuptools (Python 3.12 on) and a C "
+                         f"compiler") from None
+
+
+def _assemble(name: str, tree: Path) -> None:
+    """Steps 1 to 3 of the module docstring: the FMU's files in ``tree``."""
     package, requirements, interface = COMPONENTS[name]
-    table = interface.INPUTS + interface.OUTPUTS + interface.parameter_variables()
     with tempfile.TemporaryDirectory() as tmp:
         stage = Path(tmp)
         for bundled in (package, "maglev_kernels"):
-            shutil.copytree(ROOT / "src" / bundled, stage / bundled,
+            source = Path(sys.modules[bundled].__file__).parent  # type: ignore[arg-type]
+            shutil.copytree(source, stage / bundled,
                             ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
-        glue = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py", "native_memory.py",
-                f"{package}_native.py"]
+        glue = [*GLUE, f"{package}_native.py"]
         for file in glue:
             shutil.copy(FMUS / file, stage / file)
         (stage / "requirements.txt").write_text("\n".join(requirements) + "\n")
-        (stage / "python.txt").write_text(python_txt())
         if package == "controller":  # instances with the default parameters skip the design
             from controller import ControllerParameters, store
             store.write(stage / "designs.json", [ControllerParameters()])
@@ -171,74 +241,147 @@ def build(name: str, out_dir: Path) -> Path:
         built = FmuBuilder.build_FMU(
             FMUS / f"{name}.py", dest=stage / "out",
             project_files=[stage / package, stage / "maglev_kernels", *(stage / f for f in glue),
-                           stage / "requirements.txt", stage / "python.txt"],
+                           stage / "requirements.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
-        binary = stage / f"{name}.so"
-        compile_binary(binary)
-        final = stage / f"{name}.fmu"
-        with zipfile.ZipFile(built) as src, zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as dst:
-            for info in src.infolist():
-                if info.filename.startswith("binaries/"):
-                    continue  # pythonfmu's binary: replaced by ours
-                data = src.read(info.filename)
-                if info.filename == "modelDescription.xml":
-                    data = postprocess(data, table, INITIAL_INPUTS[package])
-                    guid = etree.fromstring(data).get("guid")
-                dst.writestr(info, data)
-            dst.write(binary, f"binaries/linux64/{name}.so")
-            dst.writestr("resources/guid.txt", guid + "\n")  # checked at instantiation
-        problems = validate_fmu(str(final))
-        if problems:
-            raise SystemExit(f"{name}.fmu does not validate:\n" + "\n".join(problems))
+        with zipfile.ZipFile(built) as archive:
+            archive.extractall(tree)
+    shutil.rmtree(tree / "binaries")  # pythonfmu's binary: replaced by ours
+    binaries = tree / "binaries" / PLATFORM
+    binaries.mkdir(parents=True)
+    compile_binary(binaries / f"{name}.so")
+    table = interface.INPUTS + interface.OUTPUTS + interface.parameter_variables()
+    description = tree / "modelDescription.xml"
+    description.write_bytes(postprocess(description.read_bytes(), table, INITIAL_INPUTS[package]))
+    _compile(tree, package)
+
+
+def _files(tree: Path) -> list[str]:
+    """The files under ``tree``, as zip entry names, in a fixed order."""
+    return sorted(p.relative_to(tree).as_posix() for p in tree.rglob("*") if p.is_file())
+
+
+def _seal(tree: Path) -> str:
+    """Step 4 of the module docstring: manifest, GUID and python.txt in ``tree``; the
+    GUID."""
+    listed = {name: maglev_kernels.ahead.digest((tree / name).read_bytes())
+              for name in _files(tree) if name not in UNLISTED}
+    manifest = json.dumps({"format": "maglev-fmu-manifest/1", "files": listed}, indent=1,
+                          sort_keys=True).encode()
+    (tree / "resources" / "manifest.json").write_bytes(manifest)
+    description = tree / "modelDescription.xml"
+    root = etree.fromstring(description.read_bytes())
+    root.set("guid", "")
+    if "SOURCE_DATE_EPOCH" in os.environ:
+        stamp = time.gmtime(int(os.environ["SOURCE_DATE_EPOCH"]))
+        root.set("generationDateAndTime", time.strftime("%Y-%m-%dT%H:%M:%SZ", stamp))
+    else:  # optional in FMI 2.0, and a build's time would make every build differ
+        root.attrib.pop("generationDateAndTime", None)
+    unsealed = etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+    guid = "{%s}" % uuid.uuid5(GUID_NAMESPACE, hashlib.sha256(manifest + unsealed).hexdigest())
+    root.set("guid", guid)
+    description.write_bytes(etree.tostring(root, xml_declaration=True, encoding="UTF-8",
+                                           pretty_print=True))
+    (tree / "resources" / "guid.txt").write_text(guid + "\n")  # checked at instantiation
+    from cosim.fmu_env import python_txt
+    (tree / "resources" / "python.txt").write_text(python_txt())
+    return guid
+
+
+def zip_reproducibly(entries: dict[str, bytes], target: Path) -> None:
+    """``entries`` (name: bytes) as a zip at ``target``: names in order, a fixed time
+    stamp, modes 0755 for shared libraries and 0644 for the rest; written beside it and
+    renamed, so that a reader never sees half an archive."""
+    stamp = ZIP_TIME
+    if "SOURCE_DATE_EPOCH" in os.environ:
+        stamp = max(ZIP_TIME, time.gmtime(int(os.environ["SOURCE_DATE_EPOCH"]))[:6])
+    partial = target.with_name(f".{target.name}.partial")
+    with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=stamp)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # Unix: the modes below count
+            info.external_attr = (0o100755 if name.endswith(".so") else 0o100644) << 16
+            archive.writestr(info, entries[name])
+    os.replace(partial, target)
+
+
+def build(name: str, out_dir: Path) -> Path:
+    """Build, seal and validate one FMU into ``out_dir``; return its path."""
+    from fmpy.validation import validate_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / name
+        _assemble(name, tree)
+        _seal(tree)
         out_dir.mkdir(parents=True, exist_ok=True)
         target = out_dir / f"{name}.fmu"
-        shutil.copy(final, target)
+        zip_reproducibly({n: (tree / n).read_bytes() for n in _files(tree)}, target)
+    problems = validate_fmu(str(target))
+    if problems:
+        raise BuildError(f"{name}.fmu does not validate:\n" + "\n".join(problems))
     return target
 
 
-WARM = """
-import sys
-from cosim.fmu import Component
-# no stop time: a long experiment, whose first doStep compiles the kernels and whose
-# second is the binary's native step; the second instance initializes with them compiled
-for instance in ("warm", "again"):
-    c = Component(sys.argv[1], instance)
-    c.instantiate(); c.setup(0.0); c.exit_initialization()
-    c.do_step(0.0, 1e-3); c.do_step(1e-3, 1e-3)
-    c.terminate_and_free()
-# then its native step ahead of time, into the build's persistent copy of its code
-for key, module in list(sys.modules.items()):
-    if key.startswith("_maglev_fmu_") and hasattr(module, "build_native_ahead"):
-        try:
-            print(f"compiled ahead of time: {module.build_native_ahead()}")
-        except Exception as error:  # no C compiler, say: numba's cache serves instead
-            print(f"not compiled ahead of time ({type(error).__name__}: {error})")
-"""
+def system_archive(fmus: list[Path], out_dir: Path) -> Path:
+    """The product's system file with ``fmus`` under resources/, as an .ssp archive."""
+    import cosim.system
+    ssd = Path(cosim.system.PRODUCT_SYSTEM) / "SystemStructure.ssd"
+    entries = {"SystemStructure.ssd": ssd.read_bytes(),
+               **{f"resources/{fmu.name}": fmu.read_bytes() for fmu in fmus}}
+    target = out_dir / SYSTEM_ARCHIVE
+    zip_reproducibly(entries, target)
+    return target
 
 
-def warm(fmu: Path) -> float:
-    """Instantiate and step ``fmu`` in a fresh process, so that numba compiles its kernels
-    into the persistent cache (maglev_boot.py), then compile its native step ahead of
-    time there; the seconds it took."""
+def product_system(fmus: list[Path]) -> str:
+    """Copy ``fmus`` into the product's system folder (what `maglev run` runs by default:
+    an unpacked SSP with the FMUs under resources/); what was done."""
+    import cosim.system
+    folder = Path(cosim.system.PRODUCT_SYSTEM) / "resources"
+    try:
+        folder.mkdir(exist_ok=True)
+        for fmu in fmus:
+            if fmu.resolve() != (folder / fmu.name).resolve():
+                shutil.copy(fmu, folder / fmu.name)
+    except OSError as error:
+        return (f"the product's system folder cannot take the FMUs ({error}): run them with "
+                f"`maglev run SCENARIO --system {fmus[0].parent / SYSTEM_ARCHIVE}`")
+    return f"copied the FMUs into {folder} (`maglev run`'s default system)"
+
+
+def step_loop() -> str:
+    """Compile the master's step loop (`cosim.compiled_steps.build`) in a compiling
+    process; what it says."""
+    done = subprocess.run([sys.executable, "-c", "from cosim.compiled_steps import build; "
+                           "print(build())"], env=reproducible_environment(),
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+        return f"the master's step loop is not compiled ({last}): runs use its Python loop"
+    return f"compiled the master's step loop: {done.stdout.strip()}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="maglev build-fmus",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("fmus"),
+                        help="output folder (default: fmus)")
+    parser.add_argument("names", nargs="*", metavar="NAME",
+                        help=f"only these FMUs ({', '.join(COMPONENTS)}; default: both, the "
+                             f"system archive and the master's step loop)")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.names) - set(COMPONENTS))
+    if unknown:
+        parser.error(f"no FMU named {', '.join(unknown)} (there are {', '.join(COMPONENTS)})")
     started = time.perf_counter()
-    subprocess.run([sys.executable, "-c", WARM, str(fmu)], check=True)
-    return time.perf_counter() - started
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=FMUS, help="output folder")
-    parser.add_argument("--no-warm", action="store_true",
-                        help="do not run the new FMUs once to compile their kernels")
-    parser.add_argument("names", nargs="*", default=list(COMPONENTS), help="FMUs to build")
-    args = parser.parse_args()
-    for name in args.names:
-        built = build(name, args.out)
-        if args.no_warm:
-            print(f"built {built}")
-        else:
-            print(f"built {built} (two instances, compiling into the cache: "
-                  f"{warm(built):.1f} s)")
+    built = []
+    for name in args.names or list(COMPONENTS):
+        built.append(build(name, args.out))
+        print(f"built {built[-1]} ({time.perf_counter() - started:.0f} s)", flush=True)
+    if not args.names:
+        print(f"built {system_archive(built, args.out)}")
+        print(product_system(built))
+        print(step_loop())
 
 
 if __name__ == "__main__":

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, ahead, build_ahead, compile_step,
-                           loadable, view, within_time_tolerance)
+from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, step_address, view,
+                           within_time_tolerance)
 
 from controller.compiled import compile_kernels
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
@@ -60,7 +60,7 @@ NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(2,
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
-    """The native step (compiled by `compile_step`): `TAKEN`, or why Python is to take it."""
+    """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
     c = view(context_address, N_SLOTS, I8)
     scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
     if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
@@ -142,18 +142,18 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
 
 
 def _compiled_names(numba: Any) -> dict[str, Any]:
-    """The names of this module `_step` calls, compiled (`compile_step`), after the
+    """The names of this module `_step` calls, compiled (`build_ahead`), after the
     controller's kernels."""
-    if not compile_kernels():
+    if not compile_kernels(cache=False):
         raise RuntimeError("numba does not compile the controller's kernels here")
     return {"LEVITATION_RECORD": numba.from_dtype(LEVITATION_LAW_DTYPE),
             "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
             "_sample": numba.njit(_sample)}
 
 
-def build_native_ahead() -> Path:
-    """Compile the native step ahead of time (`native_memory.build_ahead`; make fmus)."""
-    return build_ahead(_step, _compiled_names)
+def build_native_ahead(root: Path) -> Path:
+    """Compile the native step into the FMU at ``root`` (`native_memory.build_ahead`)."""
+    return build_ahead(_step, _compiled_names, root)
 
 
 #: the state items the native sample changes, and the context arrays that hold them
@@ -171,18 +171,19 @@ class ControllerNative:
     out of the slave's state items."""
 
     @staticmethod
-    def loadable(may_load: bool) -> bool:
-        """May the native step be loaded now (`native_memory.loadable`)?"""
-        return loadable(_step, may_load)
+    def address() -> int | None:
+        """The native step, loaded once per process, or None: doSteps run in Python
+        (`native_memory.step_address`; `problem` says why)."""
+        return step_address(_step)
 
     @staticmethod
-    def ahead() -> bool:
-        """Is the native step compiled ahead of time, so that it loads without numba?"""
-        return ahead(_step)
+    def problem() -> str:
+        """Why doSteps run in Python ('' where the native step loaded)."""
+        return problem(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
                  real_outputs: list[str]) -> None:
-        self.function = compile_step(_step, _compiled_names)
+        self.function = step_address(_step)
         c = self.context = Context(N_SLOTS)
         self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
         self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))

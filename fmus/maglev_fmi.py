@@ -63,23 +63,10 @@ from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Intege
 import fmu_state
 from native_memory import within_time_tolerance
 
-#: numba's compiled code pays for at least this many steps (`Instance.compiled_code_pays`):
-#: then the first doStep of an experiment compiles the model's kernels
-#: (`TableSlave.compile_kernels`) and, where no native step compiled ahead of time loads,
-#: the steps load the native step from numba's cache (`TableSlave.native_step`);
-#: otherwise the kernels run as plain Python. Measured on feed-2m as whole processes (both
-#: FMUs): importing numba and loading the kernels and native steps from the cache cost
-#: about 0.85 s once per process, and save about 0.48 ms a step (0.54 ms in plain Python
-#: against 0.06 ms), so they pay from about 1,800 steps on
-LONG_EXPERIMENT = 2000
-#: a native step compiled ahead of time (`TableSlave.native_ahead`) pays for at least
-#: this many steps: loading it takes about a millisecond, but its first step imports
-#: scipy.linalg (numba's BLAS comes from there), 0.16 s, where a native step saves about
-#: 0.48 ms; so it loads for an experiment with that many steps left (or no stop time),
-#: once the process has taken as many in Python, or where scipy.linalg is imported already
-AHEAD_EXPERIMENT = 400
-
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+#: how many times slower the doSteps run in plain Python than natively: a macro step of
+#: the product's 2 m move (both FMUs, in process) took 557 against 24 us (`make bench`)
+PLAIN_PYTHON_SLOWER = 20
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
             ERROR: "logStatusError", FATAL: "logStatusFatal"}
@@ -378,27 +365,18 @@ class TableSlave(Fmi2Slave):
         """A getter for output ``name`` that cannot raise."""
         raise NotImplementedError
 
-    @staticmethod
-    def compile_kernels() -> bool:
-        """Hand the model's kernels to numba for this process (they start as plain
-        Python); False where they stay plain Python. Override where the model has any."""
-        return False
-
-    @staticmethod
-    def native_ahead() -> bool:
-        """Is the model's native step compiled ahead of time, so that it loads without
-        numba (`native_memory.build_ahead`)? Override where the model has one."""
-        return False
-
-    def native_step(self, time: float, shared: Shared, may_load: bool
-                    ) -> tuple[int, int] | None:
+    def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
         """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
         continues from the model as it is now, ``time`` being the end of the last step:
         the addresses of the compiled step and of its context, or None (doSteps run
-        here). Without ``may_load`` (a native step does not pay for this experiment:
-        `Instance.choose_kernels`), only one loaded in this process already is offered.
-        Override where the model has one."""
+        here). Override where the model has one."""
         return None
+
+    @staticmethod
+    def native_problem() -> str:
+        """Why the model's native step does not load here ('' where it does, or where
+        the model has none). Override where the model has one."""
+        return ""
 
     def native_pull(self) -> float:
         """Take over the results of the native steps taken since the last call into the
@@ -499,8 +477,8 @@ ANY = PHASES
 class Instance:
     """One FMU instance as the binary sees it (see the module docstring)."""
 
-    #: doSteps taken in Python by the instances of this FMU in this process
-    process_steps = 0
+    #: has an instance of this build logged why its native step does not load here?
+    native_problem_logged = False
 
     def __init__(self, factory: Callable[[], TableSlave], name: str, guid: str,
                  log: Callable[[int, str, str], None], logging_on: bool) -> None:
@@ -518,13 +496,9 @@ class Instance:
         self.phase = INSTANTIATED
         self.failure = ""
         self.start_time = 0.0
-        self.stop_time: float | None = None  # of the experiment, if the host gave one
         self.time = 0.0  # end of the last step
         self.last_good_time = 0.0
         self.last_step_size = 0.0
-        self.kernels_chosen = False  # at the first doStep (`choose_kernels`): and ...
-        self.compiled_code = False  # ... compiled, for this experiment? ...
-        self.native_code = False  # ... and may its steps load the native step?
         self.plans: dict[tuple[str, bytes], Access] = {}
         self.variables: dict[tuple[str, int], Any] = {}
         for vr, var in self.slave.vars.items():
@@ -558,12 +532,17 @@ class Instance:
         if self.phase != STEPPING:
             return
         try:
-            offer = self.slave.native_step(self.time, self.shared, self.native_code)
+            offer = self.slave.native_step(self.time, self.shared)
         except Exception as error:  # no native steps, which changes only the speed
             self.log(f"doSteps run in Python: {error}", OK)
             return
         if offer is not None:
             layout.step, layout.context = offer
+        elif not Instance.native_problem_logged and self.slave.native_problem():
+            Instance.native_problem_logged = True  # once per build and process
+            self.log(f"doSteps run in plain Python, with the same results but about "
+                     f"{PLAIN_PYTHON_SLOWER} times slower: {self.slave.native_problem()}; "
+                     f"`maglev build-fmus` builds the FMUs for the Python at hand", WARNING)
 
     def sync(self) -> None:
         """Take over what the binary's native steps did (before any other call here)."""
@@ -576,39 +555,6 @@ class Instance:
             layout.fast, layout.step = 0, None
             self.fail(f"internal error taking over the native steps: {error}")
             raise
-
-    def compiled_code_pays(self, t: float, h: float) -> bool:
-        """Does compiling the kernels pay, for steps of ``h`` from ``t`` on? Where the
-        native step is compiled ahead of time it loads without them, and they serve only
-        the steps Python takes: they pay once this process has taken `LONG_EXPERIMENT`
-        of those. Otherwise they also bring the native step: they pay for that many steps
-        left (or no stop time), or once this process has taken as many in Python already
-        (a sweep of short runs: what plain Python has cost by then is what compiled code
-        costs once)."""
-        if self.slave.native_ahead():
-            return Instance.process_steps >= LONG_EXPERIMENT
-        return self._steps_pay(t, h, LONG_EXPERIMENT)
-
-    def _steps_pay(self, t: float, h: float, steps: int) -> bool:
-        """Are ``steps`` steps of ``h`` or more left from ``t`` (or is there no stop
-        time), or has this process taken as many in Python already?"""
-        stop = self.stop_time
-        return (stop is None or (stop - t) / h >= steps
-                or Instance.process_steps >= steps)
-
-    def choose_kernels(self, t: float, h: float) -> None:
-        """Compile the model's kernels for this experiment where that pays
-        (`compiled_code_pays`); its steps may then load the native step, and so they may
-        where one compiled ahead of time pays (`AHEAD_EXPERIMENT`)."""
-        self.kernels_chosen = True
-        if self.compiled_code_pays(t, h):
-            try:
-                self.compiled_code = self.slave.compile_kernels()
-            except Exception as error:  # plain Python, which changes only the speed
-                self.log(f"the model's kernels run as plain Python: {error}", OK)
-        self.native_code = self.compiled_code or (
-            self.slave.native_ahead() and ("scipy.linalg" in sys.modules
-                                           or self._steps_pay(t, h, AHEAD_EXPERIMENT)))
 
     # ----- life cycle -----
     @_fmi_call(ANY)
@@ -623,7 +569,6 @@ class Instance:
             raise FmiError(f"start time {start!r} and stop time {stop!r} must be finite "
                            f"with stop >= start")
         self.start_time = self.time = self.last_good_time = float(start)
-        self.stop_time = float(stop) if stop_defined else None
 
     @_fmi_call((INSTANTIATED,))
     def enter_initialization_mode(self) -> None:
@@ -664,8 +609,6 @@ class Instance:
         if not (math.isfinite(t) and within_time_tolerance(t, self.time)):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
-        if not self.kernels_chosen or Instance.process_steps == LONG_EXPERIMENT:
-            self.choose_kernels(t, h)
         slave = self.slave
         if self.shared.inputs_in_table:  # the table holds the inputs (stepping mode)
             slave.table_inputs = self.shared.input_fields
@@ -685,7 +628,6 @@ class Instance:
         self.last_good_time = self.time
         self.last_step_size = h
         self.python_steps += 1
-        Instance.process_steps += 1
         return OK
 
     def last_successful_time(self) -> float:

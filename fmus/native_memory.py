@@ -1,58 +1,119 @@
 """Memory for a doStep the FMU's binary takes without Python (fmi2_python.c `NativeStep`).
 
-A model's step compiled as a C function (a numba ``cfunc``) of
-``(int64* context, double t, double h) -> int32``: ``context`` holds the addresses of
-the arrays it works on, which the Python side owns and keeps alive (`Context`), and
-`view` turns an address back into an array inside compiled code. The function returns
-`TAKEN` when it took the step and anything else to hand the call to Python, having
-changed nothing then. `TAKEN` is not 0: a cfunc that raises returns 0 (numba prints the
-exception), which so hands the step to Python too.
+A model's step compiled as a C function of ``(int64* context, double t, double h) ->
+int32``: ``context`` holds the addresses of the arrays it works on, which the Python
+side owns and keeps alive (`Context`), and `view` turns an address back into an array
+inside compiled code. The function returns `TAKEN` when it took the step and anything
+else to hand the call to Python, having changed nothing then. `TAKEN` is not 0: a
+compiled function that raises returns 0, which so hands the step to Python too.
 
 It runs without the GIL in the host's thread, so it touches no Python object; it is
-written not to raise (a division or modulo only by a number checked first), and where it
-still did, numba's wrapper takes the GIL to print the error and returns 0.
+written not to raise (a division or modulo only by a number checked first).
 
-`make fmus` also compiles it ahead of time (`build_ahead`), into an extension module a
-process loads without numba (`compile_step` prefers it); see fmus/README.md, "Compiled
-ahead of time".
+The step is compiled when the FMU is built, never where it runs (`build_ahead`: numba's
+pycc, into an extension module under ``binaries/linux64/`` named by the building
+Python's ABI tag, listed with its size and SHA-256 in ``resources/manifest.json``). At
+run time `step_address` loads that module once per process, after checking it against
+the manifest, without importing numba. Where it cannot (another Python, a module that
+fails its check or does not load), every doStep runs in plain Python, with the same
+results, and `problem` says why.
 """
 from __future__ import annotations
 
 import ctypes
 import importlib.machinery
+import json
 import os
 from pathlib import Path
 from typing import Any, Callable
 
-import maglev_kernels
 import numpy as np
 from maglev_kernels import ahead as ahead_of_time
 
-#: may compiled native steps run (`maglev_kernels.ALLOWED`)? MAGLEV_NATIVE_STEPS=0 in the
-#: environment turns them off: every doStep then runs in Python (the same results)
-ALLOWED = maglev_kernels.ALLOWED and os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0"
-#: can numba compile them here (`maglev_kernels.CAN_COMPILE`)?
-AVAILABLE = ALLOWED and maglev_kernels.CAN_COMPILE
-#: the C symbol of a native step compiled ahead of time (`build_ahead`)
+#: may native steps run? MAGLEV_NATIVE_STEPS=0 in the environment turns them off: every
+#: doStep then runs in Python (the same results)
+ALLOWED = os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0"
+#: the C symbol of a native step in its module (`build_ahead`)
 AHEAD_SYMBOL = "maglev_native_step"
 TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
+#: this Python's extension modules end so (the ABI tag: cpython-311-x86_64-linux-gnu)
+EXTENSION = importlib.machinery.EXTENSION_SUFFIXES[0]
+#: the FMU's unpacked folder: this file is resources/native_memory.py
+FMU_ROOT = Path(__file__).resolve().parent.parent
+MODULES = "binaries/linux64"  # where the modules are, in the FMU
 
-#: what a native step is written with: `compile_step` sets these names in the step's
+#: what a native step is written with: `build_ahead` sets these names in the step's
 #: module to numba's ``view`` (the array of a shape at an address, no copy), its types
-#: float64, int64, int32 and a compiled `within_time_tolerance` (numba is imported there)
+#: float64, int64, int32 and a compiled `within_time_tolerance`
 view: Any = None
 F8: Any = None
 I8: Any = None
 I4: Any = None
-_ADDRESSES: dict[Callable[..., int], int] = {}
-_NAMED: set[Callable[..., int]] = set()  # steps whose names are compiled code
-_AHEAD_MODULES: list[Any] = []  # the loaded modules of `build_ahead`, kept alive
-_UNLOADABLE: set[Callable[..., int]] = set()  # steps whose module did not load
+_ADDRESSES: dict[Callable[..., int], int | None] = {}  # per step, once loaded (or not)
+_PROBLEMS: dict[Callable[..., int], str] = {}  # why a step did not load
+_MODULES: list[Any] = []  # the loaded modules, kept alive
+
+
+def module_path(step: Callable[..., int], root: Path = FMU_ROOT, extension: str = EXTENSION
+                ) -> Path:
+    """Where the module of ``step`` (a function of ``plant_native.py``, say) is in the
+    FMU at ``root``, for the Python of ``extension``."""
+    stem = Path(step.__globals__["__file__"]).stem
+    return root / MODULES / f"{stem}_ahead{extension}"
+
+
+def step_address(step: Callable[..., int]) -> int | None:
+    """The address of ``step`` compiled ahead of time, loaded once per process, or None
+    where it does not load here (`problem` says why)."""
+    if step not in _ADDRESSES:
+        _ADDRESSES[step] = _load(step)
+    return _ADDRESSES[step]
+
+
+def problem(step: Callable[..., int]) -> str:
+    """Why ``step`` runs in Python ('' where it loaded or native steps are turned off)."""
+    step_address(step)
+    return _PROBLEMS.get(step, "")
+
+
+def _load(step: Callable[..., int]) -> int | None:
+    if not ALLOWED:
+        return None
+    path = module_path(step)
+    name = f"{MODULES}/{path.name}"
+    try:
+        manifest = json.loads((FMU_ROOT / "resources" / "manifest.json").read_text())
+        expected = manifest["files"].get(name)
+    except (OSError, ValueError, KeyError, AttributeError) as error:
+        _PROBLEMS[step] = f"resources/manifest.json is unreadable ({error})"
+        return None
+    if expected is None:
+        stem = name[:-len(EXTENSION)]
+        built = sorted(_tag(n[len(stem):]) for n in manifest["files"] if n.startswith(stem))
+        _PROBLEMS[step] = (f"the FMU carries its native step for {', '.join(built) or 'no'} "
+                           f"Python, not for this one ({_tag(EXTENSION)})")
+        return None
+    module, why = ahead_of_time.load(path, expected)
+    if module is None:
+        _PROBLEMS[step] = why
+        return None
+    try:
+        address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL), ctypes.c_void_p).value
+    except (OSError, AttributeError):
+        _PROBLEMS[step] = f"{path.name} has no native step ({AHEAD_SYMBOL})"
+        return None
+    _MODULES.append(module)
+    return address
+
+
+def _tag(extension: str) -> str:
+    """The ABI tag of an extension module's suffix (cpython-311-x86_64-linux-gnu)."""
+    return extension.strip(".").removesuffix(".so")
 
 
 def _compiled_names() -> dict[str, Any]:
-    """The names `compile_step` sets (see above)."""
+    """The names `build_ahead` sets (see above)."""
     import numba
     from numba import types
     from numba.extending import intrinsic
@@ -76,89 +137,16 @@ def _compiled_names() -> dict[str, Any]:
             "within_time_tolerance": numba.njit(inline="always")(within_time_tolerance)}
 
 
-def compile_step(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]]
-                 ) -> int:
-    """The address of ``step`` compiled as a `NativeStep`, loaded once per process: from
-    the module `build_ahead` made where there is one (no numba needed), else compiled by
-    numba (cached on disk beside its source, like the kernels). Before numba compiles it,
-    the names it is written with become compiled code in its module: those above, and
-    ``compiled_names(numba)`` (the model's own, after its kernels are compiled)."""
-    if step not in _ADDRESSES:
-        address = _load_ahead(step)
-        if address is None:
-            import numba
-            _set_compiled_names(step, compiled_names, numba)
-            address = numba.cfunc(_signature(numba), cache=True, nopython=True)(step).address
-        _ADDRESSES[step] = address
-    return _ADDRESSES[step]
-
-
-def _set_compiled_names(step: Callable[..., int],
-                        compiled_names: Callable[[Any], dict[str, Any]], numba: Any) -> None:
-    if step not in _NAMED:  # once: the names are then numba's already
-        step.__globals__.update(_compiled_names(), **compiled_names(numba))
-        _NAMED.add(step)
-
-
-def _signature(numba: Any) -> Any:
-    types = numba.types
-    return types.int32(types.CPointer(types.int64), types.float64, types.float64)
-
-
-def loaded(step: Callable[..., int]) -> bool:
-    """Is ``step`` compiled in this process already (`compile_step`)?"""
-    return step in _ADDRESSES
-
-
-def loadable(step: Callable[..., int], may_load: bool) -> bool:
-    """May ``step`` be loaded now: is it loaded already, or may it load (``may_load``:
-    it pays) and can it, compiled ahead of time or by numba?"""
-    return loaded(step) or (may_load and (ahead(step) or AVAILABLE))
-
-
-def ahead_path(step: Callable[..., int]) -> Path:
-    """Where `build_ahead` puts ``step``'s module: ``ahead/`` beside the step's source
-    (the build's own persistent copy of its code, fmus/maglev_boot.py)."""
-    source = Path(step.__globals__["__file__"])
-    return (source.parent / "ahead"
-            / f"{source.stem}_ahead{importlib.machinery.EXTENSION_SUFFIXES[0]}")
-
-
-def ahead(step: Callable[..., int]) -> bool:
-    """Is there a module of ``step`` compiled ahead of time (`build_ahead`) to load (and
-    has it not failed to load in this process)?"""
-    return ALLOWED and step not in _UNLOADABLE and ahead_path(step).is_file()
-
-
-def _load_ahead(step: Callable[..., int]) -> int | None:
-    """The address of ``step`` from its module compiled ahead of time, or None where
-    there is none, or it does not load (then numba compiles it)."""
-    if not ahead(step):
-        return None
-    path = ahead_path(step)
-    module = ahead_of_time.load(path)
-    try:
-        if module is None:
-            raise ImportError(path)
-        address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL),
-                              ctypes.c_void_p).value
-    except (ImportError, OSError, AttributeError):  # not a loadable module of ours
-        _UNLOADABLE.add(step)  # (not tried again)
-        return None
-    _AHEAD_MODULES.append(module)
-    return address
-
-
-def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]]
-                ) -> Path:
-    """Compile ``step`` ahead of time into an extension module at `ahead_path`, which
-    exports it as `AHEAD_SYMBOL` (numba's pycc and a C compiler, `make fmus`): a later
-    process loads it in about a millisecond, without importing numba, where numba's
-    cache costs its import and a load (0.3-0.5 s in all). The same code as
-    `compile_step`'s, so the same bits."""
+def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]],
+                root: Path) -> Path:
+    """Compile ``step`` into an extension module at `module_path` in the FMU at ``root``,
+    exporting its C wrapper as `AHEAD_SYMBOL` (numba's pycc and a C compiler: the FMU's
+    build, in a process of its own). Before numba compiles it, the names it is written
+    with become compiled code in its module: those above, and ``compiled_names(numba)``
+    (the model's own: its kernels, compiled)."""
     import numba
     pycc = ahead_of_time.pycc()
-    _set_compiled_names(step, compiled_names, numba)
+    step.__globals__.update(_compiled_names(), **compiled_names(numba))
 
     class StepCompiler(pycc.compiler.ModuleCompiler):
         def _cull_exports(self) -> Any:
@@ -181,7 +169,7 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
             module.write_native_object(obj, wrap=True)
             return [obj], module.dll_exports
 
-    return ahead_of_time.build(ahead_path(step), {"step": ("i4(i8, f8, f8)", step)},
+    return ahead_of_time.build(module_path(step, root), {"step": ("i4(i8, f8, f8)", step)},
                                step.__module__, StepCC)
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, ahead, build_ahead, compile_step,
-                           loadable, view, within_time_tolerance)
+from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, step_address, view,
+                           within_time_tolerance)
 
 from plant import Plant
 from plant.compiled import compile_kernels
@@ -76,7 +76,7 @@ def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
-    """The native step (compiled by `compile_step`): `TAKEN`, or why Python is to take it."""
+    """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
     c = view(context_address, N_SLOTS, I8)
     scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
     usual = _usual(c, scalars, counts, t, h)
@@ -128,18 +128,18 @@ def _step(context_address: Any, t: float, h: float) -> int:
 
 
 def _compiled_names(numba: Any) -> dict[str, Any]:
-    """The names of this module `_step` calls, compiled (`compile_step`), after the
+    """The names of this module `_step` calls, compiled (`build_ahead`), after the
     plant's kernels."""
-    if not compile_kernels():
+    if not compile_kernels(cache=False):
         raise RuntimeError("numba does not compile the plant's kernels here")
     return {"LAW_RECORD": numba.from_dtype(LAW_DTYPE), "_usual": numba.njit(_usual),
             "near_limits": numba.njit(inline="always")(near_limits),  # the plant's own
             "substeps_needed": numba.njit(inline="always")(substeps_needed)}
 
 
-def build_native_ahead() -> Path:
-    """Compile the native step ahead of time (`native_memory.build_ahead`; make fmus)."""
-    return build_ahead(_step, _compiled_names)
+def build_native_ahead(root: Path) -> Path:
+    """Compile the native step into the FMU at ``root`` (`native_memory.build_ahead`)."""
+    return build_ahead(_step, _compiled_names, root)
 
 
 class PlantNative:
@@ -147,17 +147,18 @@ class PlantNative:
     of the `Plant`."""
 
     @staticmethod
-    def loadable(may_load: bool) -> bool:
-        """May the native step be loaded now (`native_memory.loadable`)?"""
-        return loadable(_step, may_load)
+    def address() -> int | None:
+        """The native step, loaded once per process, or None: doSteps run in Python
+        (`native_memory.step_address`; `problem` says why)."""
+        return step_address(_step)
 
     @staticmethod
-    def ahead() -> bool:
-        """Is the native step compiled ahead of time, so that it loads without numba?"""
-        return ahead(_step)
+    def problem() -> str:
+        """Why doSteps run in Python ('' where the native step loaded)."""
+        return problem(_step)
 
     def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
-        self.function = compile_step(_step, _compiled_names)
+        self.function = step_address(_step)
         c = self.context = Context(N_SLOTS)
         self.state, self.end_force = c.put(STATE, np.zeros(N_STATE)), c.put(END_FORCE, np.zeros(7))
         self.gap_range, self.scalars = c.put(GAP_RANGE, np.zeros(3)), c.put(SCALARS, np.zeros(N_SCALARS))

@@ -51,9 +51,11 @@ def test_input_errors_are_value_errors_and_fmu_errors_runtime_errors() -> None:
 
 
 def test_every_error_of_the_fmi_layer_derives_from_its_base(monkeypatch) -> None:
-    """The FMUs' own modules (bundled as top-level modules, so imported from fmus/)."""
+    """The FMUs' own modules (bundled as top-level modules, so imported from fmus/; the
+    build is not bundled)."""
     fmus = Path(__file__).resolve().parents[1] / "fmus"
-    names = [path.stem for path in sorted(fmus.glob("*.py"))]
+    names = [path.stem for path in sorted(fmus.glob("*.py"))
+             if path.stem not in ("__init__", "build_fmu")]
     before = set(sys.modules)
     monkeypatch.syspath_prepend(str(fmus))
     try:

@@ -6,9 +6,12 @@
  * carries the calls across:
  *
  * - Python is borrowed from the host when the host already runs it (fmpy, libcosimpy);
- *   otherwise (a C host) the libpython named in resources/python.txt is loaded with
- *   RTLD_GLOBAL and initialized once, with the interpreter's home and site-packages
- *   recorded there at build time (PYTHONHOME in the environment wins).
+ *   otherwise (a C host) a libpython is loaded with RTLD_GLOBAL and initialized once:
+ *   the one MAGLEV_LIBPYTHON names (with PYTHONHOME and PYTHONPATH as the environment
+ *   sets them: what `maglev fmu-env` prints), else the build's hint in
+ *   resources/python.txt (libpython, home and site-packages of the interpreter that
+ *   built the FMU). When neither loads, the log names each place tried and the
+ *   variables to set, and fmi2Instantiate returns NULL.
  * - The binary resolves every Python C-API function it uses at run time (dlsym), so it
  *   loads in any host: no undefined Python symbols at load time.
  * - Every Python call holds the GIL (PyGILState_Ensure/Release) and owns its references
@@ -29,12 +32,26 @@
  */
 #include <dlfcn.h>
 #include <pthread.h>
+#include <unistd.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* glibc 2.34 moved dlopen, dlsym, dlerror and pthread_once from libdl and libpthread
+ * into libc under new symbol versions, and a binary linked against those does not load
+ * on an older glibc. Every glibc still defines the old versions, so the binary asks for
+ * those; with libdl.so.2 and libpthread.so.0 among its NEEDED libraries (the build links
+ * them with --no-as-needed) a glibc as old as 2.17 (manylinux2014) finds them there.
+ * tests/fmus/test_portable.py reads the versions the binary needs. */
+#if defined(__x86_64__) && defined(__GLIBC__)
+__asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
+__asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
+__asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
+__asm__(".symver pthread_once,pthread_once@GLIBC_2.2.5");
+#endif
 
 /* ---- FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h) ---- */
 typedef void* fmi2Component;
@@ -165,28 +182,87 @@ static char* read_line(FILE* file, char* buffer, size_t size) {
 
 static char resources_of_first[4096] = "";  /* resources folder whose python.txt is used */
 
+/* Append to python_problem (what was tried and why it failed). */
+static void tried(const char* format, ...) {
+    size_t used = strlen(python_problem);
+    va_list arguments;
+    va_start(arguments, format);
+    if (used + 1 < sizeof python_problem)
+        vsnprintf(python_problem + used, sizeof python_problem - used, format, arguments);
+    va_end(arguments);
+}
+
+/* Is `home` the home of the Python that `library` holds: does it have that version's
+ * standard library? Py_InitializeEx aborts the process without one. */
+static int home_fits(void* library, const char* home) {
+    const char* (*version)(void) = (const char* (*)(void))dlsym(library, "Py_GetVersion");
+    int major = 0, minor = 0;
+    char os_py[4200];
+    if (version == NULL || sscanf(version(), "%d.%d", &major, &minor) != 2)
+        return 0;
+    snprintf(os_py, sizeof os_py, "%s/lib/python%d.%d/os.py", home, major, minor);
+    return access(os_py, R_OK) == 0;
+}
+
+/* A libpython loaded for a host without Python, or NULL with python_problem saying
+ * where it looked; `config` is then positioned after the hint's home line when the
+ * hint's libpython is the one loaded (its site-packages follow), else NULL. */
+static void* load_python(FILE** config) {
+    char hint[4096], home[4096], path[4200];
+    const char* chosen = getenv("MAGLEV_LIBPYTHON");
+    const char* user_home = getenv("PYTHONHOME");
+    snprintf(python_problem, sizeof python_problem,
+             "fmi2Instantiate: the host runs no Python, and none could be loaded. Tried: ");
+    if (chosen != NULL && chosen[0] != '\0') {
+        void* library = dlopen(chosen, RTLD_NOW | RTLD_GLOBAL);
+        if (library != NULL && (user_home == NULL || home_fits(library, user_home)))
+            return library;
+        if (library != NULL)
+            tried("MAGLEV_LIBPYTHON=%s with PYTHONHOME=%s: that home has no standard library "
+                  "of this Python; ", chosen, user_home);
+        else
+            tried("MAGLEV_LIBPYTHON=%s: %s; ", chosen, dlerror());
+    } else {
+        tried("MAGLEV_LIBPYTHON: not set; ");
+    }
+    snprintf(path, sizeof path, "%s/python.txt", resources_of_first);
+    *config = fopen(path, "r");
+    if (*config == NULL || read_line(*config, hint, sizeof hint) == NULL
+            || read_line(*config, home, sizeof home) == NULL) {
+        tried("the build's hint %s: missing or incomplete; ", path);
+    } else {
+        void* library = dlopen(hint, RTLD_NOW | RTLD_GLOBAL);
+        const char* use_home = user_home != NULL ? user_home : home;
+        if (library != NULL && home_fits(library, use_home)) {
+            if (user_home == NULL)
+                setenv("PYTHONHOME", home, 0);
+            return library;
+        }
+        if (library != NULL)
+            tried("the build's libpython %s (resources/python.txt) with home %s: that home has "
+                  "no standard library of this Python; ", hint, use_home);
+        else
+            tried("the build's libpython %s (resources/python.txt): %s; ", hint, dlerror());
+    }
+    if (*config != NULL) {
+        fclose(*config);
+        *config = NULL;
+    }
+    tried("set MAGLEV_LIBPYTHON (a libpython3.x.so of Python 3.10 to 3.13), PYTHONHOME (its "
+          "prefix) and PYTHONPATH (site-packages holding the FMU's resources/requirements.txt);"
+          " `maglev fmu-env` prints them for the Python it runs in");
+    return NULL;
+}
+
 static void start_python(void) {
     void* library = RTLD_DEFAULT;
-    char path[4096], home[4096];
     FILE* config = NULL;
+    char path[4096];
     if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") == NULL) {  /* a host without Python */
-        snprintf(path, sizeof path, "%s/python.txt", resources_of_first);
-        config = fopen(path, "r");
-        if (config == NULL || read_line(config, path, sizeof path) == NULL) {
-            snprintf(python_problem, sizeof python_problem,
-                     "the host has no Python and %s/python.txt (libpython to load) is missing",
-                     resources_of_first);
-            if (config) fclose(config);
+        library = load_python(&config);
+        if (library == NULL)
             return;
-        }
-        const char* chosen = getenv("MAGLEV_LIBPYTHON");
-        library = dlopen(chosen ? chosen : path, RTLD_NOW | RTLD_GLOBAL);
-        if (library == NULL) {
-            snprintf(python_problem, sizeof python_problem, "cannot load libpython %s: %s",
-                     chosen ? chosen : path, dlerror());
-            fclose(config);
-            return;
-        }
+        python_problem[0] = '\0';
     }
     py.IsInitialized = resolve(library, "Py_IsInitialized");
     py.InitializeEx = resolve(library, "Py_InitializeEx");
@@ -208,11 +284,10 @@ static void start_python(void) {
         return;
     }
     if (!py.IsInitialized()) {
-        if (config != NULL && read_line(config, home, sizeof home) != NULL && home[0] != '\0')
-            setenv("PYTHONHOME", home, 0);  /* the user's PYTHONHOME wins */
         py.InitializeEx(0);  /* no signal handlers: the host owns them */
         python_initialized_here = 1;
         PyObject* site = py.ImportModule("site");
+        /* the hint's site-packages, where its libpython is the one loaded */
         while (site != NULL && config != NULL && read_line(config, path, sizeof path) != NULL) {
             if (path[0] == '\0') continue;
             PyObject* done = py.CallMethod(site, "addsitedir", "(s)", path);

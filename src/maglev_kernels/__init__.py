@@ -5,21 +5,19 @@ beside its model's).
 The kernels are the implementation either way: functions of float64 arrays and plain
 numbers, written in the part of numpy that numba compiles, called by the model classes.
 
-Every process starts with the kernels as plain Python and without importing numba:
-importing numba and loading compiled code from its cache cost about 1 s once per process,
-which a short run (a few hundred steps at 0.7 ms in plain Python) never earns back. The
-FMUs compile where that pays (`fmus/maglev_fmi.py`, LONG_EXPERIMENT: where their native
-steps are compiled ahead of time, only once the steps Python takes add up), other users
-call `compile_kernels` themselves. The switch is one-way and per process. The two give the
-same bits (tests/cosim/test_compiled.py), so results do not depend on which ran. Without
-numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
+Every process starts with the kernels as plain Python and without importing numba. The
+FMUs never compile them where they run: their build compiles each model's native step,
+which calls the kernels, ahead of time (`ahead`, `fmus/native_memory.py`), and the steps
+Python takes run the kernels as plain Python. Users in process (the twin, the
+benchmarks) call `compile_kernels` themselves. The switch is one-way and per process.
+The two give the same bits (tests/cosim/test_compiled.py), so results do not depend on
+which ran. Without numba, or with NUMBA_DISABLE_JIT=1, the kernels stay plain Python.
 
-Compiled code is cached on disk (``cache=True``: in the ``__pycache__`` beside the
-source, or under NUMBA_CACHE_DIR), so only the first run after a change compiles.
-numba checks only the caller's own file: a kernel that calls a changed kernel of another
-module keeps running the old one from the cache. The FMUs are safe (their cache folder is
-per build, named by a digest of all bundled files); after editing a kernel in the source
-tree, delete ``src/*/__pycache__/*.nb[ic]`` before running the in-tree tests.
+In process, compiled code is cached on disk (``cache=True``: in the ``__pycache__``
+beside the source, or under NUMBA_CACHE_DIR), so only the first run after a change
+compiles. numba checks only the caller's own file: a kernel that calls a changed kernel
+of another module keeps running the old one from the cache; after editing a kernel in
+the source tree, delete ``src/*/__pycache__/*.nb[ic]`` before running the in-tree tests.
 """
 from __future__ import annotations
 
@@ -46,17 +44,18 @@ class Kernels:
         self.functions.append(function)
         return function
 
-    def compile(self) -> bool:
-        """Replace every kernel by ``numba.njit(cache=True)`` of it, wherever a module
+    def compile(self, cache: bool = True) -> bool:
+        """Replace every kernel by ``numba.njit(cache=cache)`` of it, wherever a module
         holds it by name (its own module and those that imported it), so that compiled
         kernels call compiled kernels; return `compiled` (False where numba cannot
-        compile)."""
+        compile). A build compiles without ``cache``: it must neither read code compiled
+        before nor leave any behind."""
         if self.compiled or not CAN_COMPILE:
             return self.compiled
         import numba
         if numba.config.DISABLE_JIT:
             return False
-        compiled = {id(function): numba.njit(cache=True)(function)
+        compiled = {id(function): numba.njit(cache=cache)(function)
                     for function in self.functions}
         for module in list(sys.modules.values()):
             names = getattr(module, "__dict__", None)

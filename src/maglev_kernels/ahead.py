@@ -1,48 +1,130 @@
-"""Extension modules compiled ahead of time with numba's pycc: built into place, and
-loaded without numba (`fmus/native_memory.py` for the FMUs' native steps,
-`cosim/compiled_steps.py` for the master's step loop)."""
+"""Extension modules compiled ahead of time with numba's pycc: built reproducibly when
+the FMUs are built, and checked and loaded without numba when they run (the FMUs' native
+steps, `fmus/native_memory.py`; the master's step loop, `cosim/compiled_steps.py`).
+
+A module is loaded only after its size and SHA-256 match what its build recorded
+(`check`): a truncated extension module maps segments past the end of its file, and
+the first touch of them kills the process with SIGBUS inside dlopen, which no Python
+code can catch; dlopen itself refuses only files whose headers are broken.
+"""
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import importlib.util
+import itertools
 import os
+import sys
 import tempfile
 import types
 import warnings
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 
-def load(path: Path) -> types.ModuleType | None:
+def digest(data: bytes) -> dict[str, Any]:
+    """What a manifest records of a file's bytes: size and SHA-256."""
+    return {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def check(path: Path, expected: dict[str, Any]) -> str:
+    """'' if the file at ``path`` has the size and SHA-256 of ``expected`` (`digest`),
+    else what is wrong with it."""
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        return f"{path.name} cannot be read ({error.strerror or error})"
+    if len(data) != expected.get("size"):
+        return (f"{path.name} is {len(data)} bytes where its build wrote "
+                f"{expected.get('size')} (cut short or replaced)")
+    if hashlib.sha256(data).hexdigest() != expected.get("sha256"):
+        return f"{path.name} is not the file its build wrote (its SHA-256 differs)"
+    return ""
+
+
+def load(path: Path, expected: dict[str, Any]) -> tuple[types.ModuleType | None, str]:
     """The extension module at ``path`` (importing it runs its init, which sets up
-    numba's runtime in it), or None where that is no module that loads here."""
+    numba's runtime in it) once it passes `check`; else None and why not."""
+    problem = check(path, expected)
+    if problem:
+        return None, problem
     try:
         spec = importlib.util.spec_from_file_location(path.name.split(".")[0], path)
         if spec is None or spec.loader is None:
-            return None
+            return None, f"{path.name} is not an extension module of this Python"
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
-    except (ImportError, OSError):
-        return None
-    return module
+    except (ImportError, OSError) as error:
+        return None, f"{path.name} does not load here ({error})"
+    return module, ""
 
 
 def pycc() -> Any:
     """numba.pycc, imported without its warning: it is pending deprecation (numba 0.57
-    on), and no replacement exists yet."""
+    on), and no replacement exists yet. On Python 3.12 and later it needs setuptools."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import numba.pycc
     return numba.pycc
 
 
+@contextlib.contextmanager
+def reproducible() -> Iterator[None]:
+    """numba compiling the same bytes in every build of the same code (with the same
+    Python, numba and compiler, in a process started with PYTHONHASHSEED fixed):
+
+    - array expressions are named by ``hash(expr)``, an object address: they are
+      numbered in compile order instead;
+    - the file names of compiled functions (ours and numba's own) are written into the
+      module with every exception a compiled function can raise: they are made relative
+      to the folder on ``sys.path`` that holds them, so that neither a clone's nor a
+      virtual environment's path is part of the module;
+    - the C helpers pycc compiles (numba's own sources) get no debug information, and
+      their ``__FILE__`` is relative to the folder that holds numba.
+    """
+    import numba
+    from numba.core import bytecode
+    from numba.np.ufunc import array_exprs  # type: ignore[attr-defined]
+
+    counter = itertools.count()
+    roots = sorted((str(Path(p).resolve()) for p in sys.path if p), key=len, reverse=True)
+    original = bytecode.FunctionIdentity.from_function.__func__  # type: ignore[attr-defined]
+
+    def relative(path: str) -> str:
+        for root in roots:
+            if path.startswith(root + os.sep):
+                return os.path.relpath(path, root)
+        return os.path.basename(path)
+
+    def from_function(cls: type, pyfunc: Callable[..., Any]) -> Any:
+        identity = original(cls, pyfunc)
+        identity.filename = relative(identity.filename)
+        return identity
+
+    saved_cflags = os.environ.get("CFLAGS")
+    array_exprs.hash = lambda _: next(counter)  # type: ignore[attr-defined]
+    bytecode.FunctionIdentity.from_function = classmethod(from_function)  # type: ignore[assignment]
+    site = Path(numba.__file__).resolve().parent.parent
+    os.environ["CFLAGS"] = f"{saved_cflags or ''} -g0 -ffile-prefix-map={site}{os.sep}=".strip()
+    try:
+        yield
+    finally:
+        del array_exprs.hash  # type: ignore[attr-defined]
+        bytecode.FunctionIdentity.from_function = classmethod(original)  # type: ignore[assignment]
+        if saved_cflags is None:
+            del os.environ["CFLAGS"]
+        else:
+            os.environ["CFLAGS"] = saved_cflags
+
+
 def build(target: Path, exports: dict[str, tuple[Any, Callable[..., Any]]], source_module: str,
           compiler: Any = None) -> Path:
     """Compile ``exports`` (name: (signature, function)) into the extension module at
-    ``target`` with pycc's ``CC`` (or ``compiler``, a subclass of it). Built in a
-    temporary folder beside ``target`` and moved into place, so that a reader never sees
-    half a module."""
+    ``target`` with pycc's ``CC`` (or ``compiler``, a subclass of it), `reproducible`.
+    Built in a temporary folder beside ``target`` and moved into place, so that a reader
+    never sees half a module."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent) as staging:
+    with reproducible(), tempfile.TemporaryDirectory(dir=target.parent) as staging:
         cc = (compiler or pycc().CC)(target.name.split(".")[0], source_module=source_module)
         cc.output_dir = staging
         for name, (signature, function) in exports.items():

@@ -7,20 +7,26 @@ later process reads them (about 1 ms) instead of importing scipy (0.17 s for
 scipy.linalg, 0.3-0.6 s for scipy.optimize) and computing them again. Read back, they
 are the computed arrays bit for bit. A file that does not hold finite float64 arrays of
 the expected shapes is computed again and replaced; where `STORE` cannot be written,
-nothing is kept. The FMU keeps them beside its build's code (the build's cache folder).
+nothing is kept. The FMU carries those of its default parameters, written when it is
+built, and only reads them (`KEEP` off): it writes nothing where it runs. The files of one
+computation are the same bytes in every build (no time stamps), so that builds are
+reproducible.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 import tempfile
+import zipfile
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 #: the folder of the kept results, or None: nothing is kept (computed every time)
 STORE: Path | None = None
+#: are results computed where none was found written to `STORE`?
+KEEP = True
 #: at most this many files are kept (about 30 kB each): a sweep over the plant's
 #: parameters makes new ones for each run, and beyond this they are computed, not kept
 MAX_FILES = 2000
@@ -42,7 +48,8 @@ def get(key: bytes, shapes: dict[str, tuple[int, ...]],
     except Exception:  # none kept, or unreadable: computed again
         pass
     computed = compute()
-    _keep(path, computed)
+    if KEEP:
+        _keep(path, computed)
     return computed
 
 
@@ -64,8 +71,18 @@ def _keep(path: Path, arrays: dict[str, np.ndarray]) -> None:
             return
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as f:
             temporary = Path(f.name)
-            np.savez(f, **arrays)  # type: ignore[arg-type]  # (numpy stubs: allow_pickle)
+            _write_npz(f, arrays)
         os.replace(temporary, path)
     except OSError:
         if temporary is not None:
             temporary.unlink(missing_ok=True)
+
+
+def _write_npz(file: Any, arrays: dict[str, np.ndarray]) -> None:
+    """What ``np.savez`` writes, but with a fixed time stamp on each entry (savez stamps
+    the time of writing), in name order."""
+    with zipfile.ZipFile(file, "w", zipfile.ZIP_STORED) as archive:
+        for name in sorted(arrays):
+            entry = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with archive.open(entry, "w") as member:
+                np.lib.format.write_array(member, np.asarray(arrays[name]), allow_pickle=False)

@@ -1,10 +1,9 @@
 """The product system under a C host of our own (tests/fmus/cosim_host.c, built with cc,
-started with an empty environment but our MAGLEV_CACHE_DIR): Gauss-Seidel in C equals our
+started with an empty environment): Gauss-Seidel in C equals our
 master bit for bit, also for FMUs built elsewhere, with the environment `maglev fmu-env`
 prints."""
 from __future__ import annotations
 
-import os
 import re
 import shlex
 import subprocess
@@ -32,13 +31,6 @@ step = 0.001
 "controller.z_ref" = 0.0005
 """
 TYPES = {"Real": "R", "Integer": "I", "Boolean": "B"}
-
-
-def own_variables() -> dict[str, str]:
-    """The C host's environment beside what it is given: only ours, MAGLEV_CACHE_DIR, where
-    this run sets it (a CI run with a cache of its own), so that the FMUs find what `make
-    fmus` compiled there."""
-    return {k: v for k, v in os.environ.items() if k == "MAGLEV_CACHE_DIR"}
 
 
 def c_host_run(tmp_path: Path, python_txt: str | None = None) -> tuple[Any, Path, Path]:
@@ -93,25 +85,32 @@ def test_a_c_host_running_both_fmus_equals_our_master_bitwise(product_system,
                                                               tmp_path) -> None:
     ours, host, plan = c_host_run(tmp_path)
     done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
-                          env=own_variables())
+                          env={})
     assert_equal_to_ours(done, ours)
 
 
 def test_fmus_built_elsewhere_run_with_the_environment_fmu_env_prints(product_system,
                                                                       tmp_path) -> None:
-    """python.txt names a Python this machine does not have: the host fails with that
-    reason; with `maglev fmu-env`'s variables it runs, equal to our master."""
+    """python.txt names a Python this machine does not have: the host fails, and the log
+    names each place the binary tried (MAGLEV_LIBPYTHON, then the build's hint) and the
+    variables to set; with `maglev fmu-env`'s variables it runs, equal to our master."""
     elsewhere = "/opt/elsewhere/lib/libpython3.99.so\n/opt/elsewhere\n/opt/elsewhere/site\n"
     ours, host, plan = c_host_run(tmp_path, python_txt=elsewhere)
-    failed = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
-                            timeout=300, env=own_variables())
-    assert failed.returncode != 0
-    assert "cannot load libpython /opt/elsewhere/lib/libpython3.99.so" in failed.stderr
+    for env, tried in (({}, "MAGLEV_LIBPYTHON: not set"),
+                       ({"MAGLEV_LIBPYTHON": "/opt/other/libpython3.98.so"},
+                        "MAGLEV_LIBPYTHON=/opt/other/libpython3.98.so: /opt/other/libpython3.98.so")):
+        failed = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                                timeout=300, env=env)
+        assert failed.returncode != 0
+        assert tried in failed.stderr, failed.stderr
+        assert ("the build's libpython /opt/elsewhere/lib/libpython3.99.so "
+                "(resources/python.txt)") in failed.stderr
+        assert "set MAGLEV_LIBPYTHON" in failed.stderr and "maglev fmu-env" in failed.stderr
 
     printed = subprocess.run([sys.executable, "-m", "cosim.cli", "fmu-env"], check=True,
                              capture_output=True, text=True).stdout
     env = dict(shlex.split(line)[1].split("=", 1) for line in printed.splitlines())
     assert set(env) == {"MAGLEV_LIBPYTHON", "PYTHONHOME", "PYTHONPATH"}
     done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
-                          env={**env, **own_variables()})
+                          env=env)
     assert_equal_to_ours(done, ours)

@@ -8,11 +8,13 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cosim import compiled_steps
+from maglev_kernels.ahead import digest
 from cosim.master import load_components, release_components, simulate
 from cosim.algorithms import Exchange, initialize
 from cosim.observers import Observer, Recorder
@@ -21,8 +23,7 @@ from cosim.system import load_system
 from cosim.wiring import Plan, default_record, start_values
 from tests.cosim.conftest import LOAD_OFF_THE_PLATFORM, write_scenario
 
-pytestmark = [pytest.mark.slow,  # FMUs
-              pytest.mark.skipif(not compiled_steps.COMPILED, reason="numba does not compile")]
+pytestmark = pytest.mark.slow  # FMUs
 
 # scenario tables: a Boolean (lev_on: the lift-off from the skids) and a Real interpolated;
 # the connections pass Reals and Integers (comm); Booleans are recorded (contact, fault)
@@ -45,12 +46,6 @@ interpolation = "linear"
 """
 
 
-@pytest.fixture(autouse=True)
-def compiled_on_short_runs(monkeypatch) -> None:
-    """These runs are shorter than what pays for loading the compiled loop."""
-    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 1)
-
-
 def python_loop() -> list[Observer]:
     """Observers that make the master run the Python algorithms (any beside the recorder)."""
     return [Observer()]
@@ -70,6 +65,7 @@ def test_whole_runs_are_bitwise_those_of_the_python_loop(product_system, tmp_pat
                                                           output_interval) -> None:
     compiled, python = both_loops(product_system, SCENARIO.format(algorithm=algorithm),
                                   tmp_path, output_interval=output_interval)
+    assert compiled_steps._module() is not None  # (the first run was the compiled loop's)
     assert compiled.completed and python.completed
     assert compiled.names == python.names and len(compiled.names) > 60
     np.testing.assert_array_equal(compiled.data, python.data)
@@ -137,85 +133,84 @@ def test_a_ctrl_c_flag_stops_the_loop_before_the_next_step(product_system, tmp_p
 def test_only_fmpy_components_and_the_recorder_are_run_compiled(product_system) -> None:
     components = load_components(load_system(product_system), None)
     try:
-        assert compiled_steps.usable(components, [Recorder.__new__(Recorder)], 10)
-        assert not compiled_steps.usable(components, [Observer()], 10)
-        assert not compiled_steps.usable({**components, "fake": object()}, [], 10)
+        assert compiled_steps.usable(components, [Recorder.__new__(Recorder)])
+        assert not compiled_steps.usable(components, [Observer()])
+        assert not compiled_steps.usable({**components, "fake": object()}, [])
     finally:
         release_components(components, None)
 
 
-def test_short_runs_load_the_compiled_loop_only_where_it_pays(product_system, tmp_path,
-                                                              monkeypatch) -> None:
-    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
-        algorithm="jacobi")))
-    simulate(load_system(product_system), scenario, stop_time=0.002)  # MIN_STEPS is 1 here
-    assert compiled_steps.loaded()
-    monkeypatch.setattr(compiled_steps, "MIN_STEPS", 4000)
-    components = load_components(load_system(product_system), None)
-    try:
-        assert compiled_steps.usable(components, [], 1)  # loaded already: it costs nothing
-        monkeypatch.setattr(compiled_steps, "loaded", lambda: False)
-        assert compiled_steps.usable(components, [], 1)  # compiled ahead of time: a ms
-        monkeypatch.setattr(compiled_steps, "_ahead_module", lambda: None)  # numba's cache only
-        assert compiled_steps.usable(components, [], 4000)
-        assert not compiled_steps.usable(components, [], 3999)
-    finally:
-        release_components(components, None)
-
-
-def test_warming_up_compiles_what_a_run_of_the_product_system_calls(product_system,
-                                                                    tmp_path) -> None:
-    """`make fmus` warms the cache with `warm_up`: a run of the two FMUs must then find
-    its compiled loop there, not compile another one for other argument types."""
-    compiled_steps.warm_up(ahead=False)
-    warmed = list(compiled_steps._run_chunk.signatures)
-    scenario = load_scenario(write_scenario(tmp_path, "s", SCENARIO.format(
-        algorithm="gauss-seidel")))
-    result = simulate(load_system(product_system), scenario, stop_time=0.01)
-    assert result.completed and len(result.data) == 11
-    assert compiled_steps._run_chunk.signatures == warmed
-
-
-AHEAD_RUN = """
-import json, sys
+FRESH_RUN = """
+import json, logging, sys
 import numpy as np
 from cosim import compiled_steps
+from maglev_kernels.ahead import digest
 from cosim.master import simulate
 from cosim.observers import Observer
 from cosim.scenario import load_scenario
 from cosim.system import load_system
+if len(sys.argv) > 3:  # the module at another place
+    compiled_steps.module_path = lambda: __import__("pathlib").Path(sys.argv[3])
+warnings = []
+logging.getLogger("cosim").addHandler(type("H", (logging.Handler,), {
+    "emit": lambda self, record: warnings.append(record.getMessage())})())
 scenario, system = load_scenario(sys.argv[1]), load_system(sys.argv[2])
 compiled = simulate(system, scenario)
-loaded, numba = list(compiled_steps._LOADED), "numba" in sys.modules
+loaded, numba = compiled_steps._module() is not None, "numba" in sys.modules
 python = simulate(system, scenario, observers=[Observer()])
 print(json.dumps({"loaded": loaded, "numba": numba, "rows": len(compiled.data),
+                  "warnings": warnings,
                   "equal": bool(np.array_equal(compiled.data, python.data, equal_nan=True))}))
 """
 
 
-def test_a_run_loads_the_loop_compiled_ahead_of_time_without_numba(product_system,
-                                                                  tmp_path) -> None:
-    """`make fmus` also compiles the loop ahead of time: a fresh process's run loads
-    that (numba is never imported: the FMUs run this short scenario as plain Python),
-    and it records the bits of the Python loop."""
-    assert compiled_steps.ahead_path().is_file()
+def fresh_run(product_system, tmp_path, *module: Path) -> dict:
+    """A run in a fresh process (the loop's module at ``module``, if given), and one of
+    the Python loop: what it loaded, whether it imported numba, what it warned."""
     scenario = write_scenario(tmp_path, "s", SCENARIO.format(algorithm="jacobi"))
-    done = subprocess.run([sys.executable, "-c", AHEAD_RUN, str(scenario), str(product_system)],
-                          capture_output=True, text=True, timeout=300, check=True)
-    result = json.loads(done.stdout.strip().splitlines()[-1])
-    assert result == {"loaded": ["ahead"], "numba": False, "rows": 251, "equal": True}
+    done = subprocess.run([sys.executable, "-c", FRESH_RUN, str(scenario), str(product_system),
+                           *map(str, module)], capture_output=True, text=True, timeout=300,
+                          check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("content", ["garbage", "another module"])
-def test_a_loop_module_that_does_not_load_is_not_used(content, tmp_path, monkeypatch) -> None:
-    """Bytes that are no library, or a library without the loop's init function, are
-    passed over (`_load_ahead` gives None): numba's cache serves instead, or the Python
-    loop where numba is not there (`usable`)."""
-    path = tmp_path / compiled_steps.ahead_path().name
-    if content == "garbage":
-        path.write_bytes(b"\x7fELF not a library" * 100)
-    else:
-        shutil.copy(_ctypes.__file__, path)  # an extension module of another name
-    monkeypatch.setattr(compiled_steps, "ahead_path", lambda: path)
-    assert compiled_steps.ahead()
-    assert compiled_steps._load_ahead() is None
+def test_a_run_loads_the_loop_compiled_with_the_fmus_without_numba(product_system,
+                                                                  tmp_path) -> None:
+    """`maglev build-fmus` compiles the loop: a fresh process's run loads its module
+    (numba is never imported) and records the bits of the Python loop."""
+    assert compiled_steps.module_path().is_file()
+    result = fresh_run(product_system, tmp_path)
+    assert result == {"loaded": True, "numba": False, "rows": 251, "warnings": [],
+                      "equal": True}
+
+
+def _truncated(path: Path, built: Path) -> None:
+    path.write_bytes(built.read_bytes()[:len(built.read_bytes()) // 3])
+    shutil.copy(built.with_suffix(".json"), path.with_suffix(".json"))
+
+
+def _foreign(path: Path, built: Path) -> None:  # an extension module of another name,
+    shutil.copy(_ctypes.__file__, path)  # with a check that agrees
+    path.with_suffix(".json").write_text(json.dumps(digest(path.read_bytes())))
+
+
+def _missing(path: Path, built: Path) -> None:
+    pass
+
+
+@pytest.mark.parametrize("damage, reason", [(_truncated, "cut short"),
+                                            (_foreign, "does not load here"),
+                                            (_missing, "not compiled for this Python")],
+                         ids=["truncated", "foreign", "missing"])
+def test_a_loop_module_that_does_not_fit_gives_the_python_loop_and_one_line(
+        product_system, tmp_path, damage, reason) -> None:
+    """Cut short (dlopen would die of SIGBUS: it is never loaded), another extension
+    module, or none: the Python loop runs, with one warning naming the reason, and the
+    same bits."""
+    path = tmp_path / "loop" / compiled_steps.module_path().name
+    path.parent.mkdir()
+    damage(path, compiled_steps.module_path())
+    result = fresh_run(product_system, tmp_path, path)
+    assert not result["loaded"] and result["equal"] and result["rows"] == 251
+    assert len(result["warnings"]) == 1 and reason in result["warnings"][0], result["warnings"]
+    assert "the Python step loop runs" in result["warnings"][0]

@@ -1,6 +1,9 @@
 """The SSP system file: read with fmpy.ssp, connections checked before anything runs."""
+import shutil
+
 import pytest
 
+import cosim.system
 from cosim.fmu import Component
 from cosim.system import SystemFileError, check_connections, load_system
 from tests.cosim.conftest import interface_links
@@ -70,3 +73,15 @@ def test_archive_and_ssd_file_work_too(product_system, tmp_path) -> None:
     for path in (archive, product_system / "SystemStructure.ssd"):
         system = load_system(path)
         assert all(c.source.is_file() for c in system.components)
+
+
+def test_the_product_system_without_its_fmus_says_how_to_build_them(tmp_path,
+                                                                    monkeypatch) -> None:
+    """An installed package before `maglev build-fmus`: the product's system file, no FMUs."""
+    folder = tmp_path / "system"
+    folder.mkdir()
+    shutil.copy(cosim.system.PRODUCT_SYSTEM / "SystemStructure.ssd", folder)
+    monkeypatch.setattr(cosim.system, "PRODUCT_SYSTEM", folder)
+    with pytest.raises(SystemFileError, match=r"the product's FMUs are not built here "
+                       r"\(MaglevPlant.fmu, MaglevController.fmu missing .*`maglev build-fmus`"):
+        load_system(folder)

@@ -3,12 +3,11 @@ from __future__ import annotations
 
 import json
 import os
-import runpy
-import shutil
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -34,25 +33,15 @@ def controller_fmu() -> Path:
     return fmu_path("MaglevController")
 
 
-def maglev_cache() -> Path:
-    """The persistent folder of the FMUs' builds (maglev_boot.py `cache_root`)."""
-    boot = runpy.run_path(str(ROOT / "fmus" / "maglev_boot.py"))
-    return boot["cache_root"]()
-
-
-def cache_without_ahead(fmu: Path, tmp_path: Path) -> dict[str, str]:
-    """The environment of a driver process whose FMU finds only numba's cache: a copy of
-    the build's persistent folder (maglev_boot.py) without the native step compiled ahead
-    of time, as on a machine where `make fmus` had no C compiler. Several FMUs may share
-    the folder: one call each, with the same ``tmp_path``."""
-    resources = tmp_path / f"unpacked-{fmu.stem}"
+def rewritten(fmu: Path, target: Path, change: Callable[[dict[str, bytes]], None]) -> Path:
+    """A copy of ``fmu`` at ``target`` whose entries (name: bytes) ``change`` changed."""
     with zipfile.ZipFile(fmu) as archive:
-        archive.extractall(resources)
-    boot = runpy.run_path(str(resources / "resources" / "maglev_boot.py"))
-    name = f"fmu-{boot['_digest'](resources / 'resources')}"
-    copy = tmp_path / "cache" / name
-    shutil.copytree(boot["cache_root"]() / name, copy, ignore=shutil.ignore_patterns("ahead"))
-    return {"MAGLEV_CACHE_DIR": str(copy.parent)}
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    change(entries)
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+    return target
 
 
 def drive(program: str, spec: dict, tmp_path: Path, env: dict | None = None) -> dict:

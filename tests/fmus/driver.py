@@ -354,8 +354,8 @@ def interleaved(spec: dict) -> dict:
     """`replay`, with calls that reach the FMU's Python before the steps named in
     ``spec["calls"]`` (step index -> call): a state round trip, a refused set, a get of a
     parameter, a doStep off the communication point (refused). The log's count of the
-    doSteps the binary took is in the result, and whether the process imported numba and
-    scipy."""
+    doSteps the binary took is in the result, the warnings the FMU logged, and whether
+    the process imported numba and scipy."""
     c, t, rows, done = start(spec), 0.0, [], 0
     calls = {int(k): call for k, call in spec.get("calls", {}).items()}
     steps = spec["steps"]
@@ -365,25 +365,12 @@ def interleaved(spec: dict) -> dict:
         done = k
         if k in calls:
             reach_python(c, spec, calls[k], t, steps[k]["h"])
+    warnings = list(c.warnings)
     c.terminate_and_free()
     taken = [line for line in c.log if "doSteps were taken" in line]
     return {"rows": rows, "native": int(taken[-1].split()[2]) if taken else None,
-            "numba": "numba" in sys.modules, "scipy": "scipy" in sys.modules}
-
-
-def sweep(spec: dict) -> dict:
-    """`replay` ``spec["runs"]`` times in this process, each run a new instance: per run
-    its rows, the count of the doSteps the binary took and whether numba was imported
-    by then."""
-    runs = []
-    for k in range(spec["runs"]):
-        c = start(spec, f"run{k}")
-        rows, _ = run_steps(c, spec["steps"], spec["record"])
-        c.terminate_and_free()
-        taken = [line for line in c.log if "doSteps were taken" in line]
-        runs.append({"rows": rows, "native": int(taken[-1].split()[2]),
-                     "numba": "numba" in sys.modules, "scipy": "scipy" in sys.modules})
-    return {"runs": runs}
+            "warnings": warnings, "numba": "numba" in sys.modules,
+            "scipy": "scipy" in sys.modules}
 
 
 if __name__ == "__main__":

@@ -2,14 +2,17 @@
 as the Python steps, bit for bit, whatever calls reach Python in between."""
 from __future__ import annotations
 
-import importlib.machinery
-import shutil
+import hashlib
+import json
+import zipfile
+from importlib.machinery import EXTENSION_SUFFIXES
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
 from tests.fmus import test_controller_fmu, test_plant_fmu
-from tests.fmus.conftest import cache_without_ahead, drive, maglev_cache
+from tests.fmus.conftest import drive, rewritten
 
 pytestmark = pytest.mark.slow  # FMUs in other processes
 
@@ -52,74 +55,72 @@ def test_calls_reaching_python_between_native_steps_change_nothing(case, tmp_pat
     assert 0 < interleaved["native"] <= plain["native"]
 
 
-@pytest.fixture(params=["ahead of time", "numba's cache"])
-def compiled(request, case, tmp_path) -> dict:
-    """Where the driver's FMU finds its compiled code: the native step compiled ahead of
-    time (`make fmus`), or only numba's cache (where no C compiler built that); the
-    environment of the driver and the variant."""
-    env = {} if request.param == "ahead of time" else cache_without_ahead(case["fmu"], tmp_path)
-    return {"env": env, "ahead": request.param == "ahead of time"}
-
-
-def test_a_short_experiment_runs_plain_python_and_a_long_one_compiled_code(case, compiled,
-                                                                          tmp_path) -> None:
-    """Loading compiled code costs more than a short experiment would save. With a stop
-    time 300 steps ahead (fewer than AHEAD_EXPERIMENT, 400, and LONG_EXPERIMENT, 2000),
-    the kernels run as plain Python, numba is never imported and every step runs in
-    Python; with one further ahead, the binary takes the steps: the native step compiled
-    ahead of time needs no numba, numba's cache does. The same bits all along."""
+def test_every_experiment_takes_native_steps_and_imports_no_numba(case, tmp_path) -> None:
+    """A native step is taken whenever its module loaded and the step qualifies: with a
+    stop time 300 steps ahead as without one. numba is never imported, and a short and
+    a long experiment of the same inputs give the same rows."""
     steps = case["steps"]
-    short = {**case, "steps": steps[:300], "stop": 300 * H}
-    short_run = drive("interleaved", short, tmp_path, compiled["env"])
-    long = drive("interleaved", {**case, "stop": (2001 + len(steps)) * H}, tmp_path,
-                 compiled["env"])
-    assert short_run["native"] == 0 and not short_run["numba"]
-    assert long["native"] > 0.5 * len(steps) and long["numba"] != compiled["ahead"]
-    assert short_run["rows"] == long["rows"][:300]
-    # the plant's integrator matrices are kept per build: a later process reads them
-    again = drive("interleaved", short, tmp_path, compiled["env"])
-    assert not again["scipy"] and again["rows"] == short_run["rows"]
+    short = drive("interleaved", {**case, "steps": steps[:300], "stop": 300 * H}, tmp_path)
+    long = drive("interleaved", case, tmp_path)
+    assert short["native"] > 0 and long["native"] > 0.5 * len(steps)  # (the plant's first
+    # 300 steps lift it off the skids, in contact: most of those run in Python)
+    assert not short["numba"] and not long["numba"]
+    assert short["warnings"] == [] == long["warnings"]
+    assert short["rows"] == long["rows"][:300]
 
 
-def test_a_process_of_many_short_experiments_loads_compiled_code_once_they_add_up(
-        case, compiled, tmp_path) -> None:
-    """A sweep of short runs: once the process has taken as many steps in plain Python as
-    would pay for compiled code (AHEAD_EXPERIMENT, 400, for the native step compiled
-    ahead of time; LONG_EXPERIMENT, 2000, for numba's cache), the next runs load it and
-    the binary takes their steps. The same bits all along."""
-    size = 300 if compiled["ahead"] else 400
-    steps = case["steps"][:size]
-    runs = drive("sweep", {**case, "steps": steps, "stop": size * H, "runs": 7}, tmp_path,
-                 compiled["env"])["runs"]
-    plain = 2 if compiled["ahead"] else 5
-    assert [r["native"] == 0 for r in runs] == [True] * plain + [False] * (7 - plain)
-    assert [r["numba"] for r in runs] == [False] * plain + [not compiled["ahead"]] * (7 - plain)
-    alone = drive("interleaved", {**case, "steps": steps}, tmp_path)  # no stop time: long
-    assert runs[-1]["native"] == alone["native"] > 0
-    assert all(r["rows"] == alone["rows"] for r in runs)
+def _module_entry(fmu: Path) -> str:
+    """The zip entry of the FMU's native step for this Python."""
+    stem = "plant_native" if "Plant" in fmu.name else "controller_native"
+    return f"binaries/linux64/{stem}_ahead{EXTENSION_SUFFIXES[0]}"
 
 
-@pytest.mark.parametrize("content", ["garbage", "another module"])
-def test_a_module_compiled_ahead_of_time_that_does_not_load_falls_back_to_numba(
-        case, content, tmp_path) -> None:
-    """The module at the native step's place is bytes that are no library, or the other
-    FMU's module (a library without this step's init function): the FMU compiles with
-    numba instead, and the results are the same bits."""
-    env = cache_without_ahead(case["fmu"], tmp_path)
-    home = next(Path(env["MAGLEV_CACHE_DIR"]).iterdir())
-    step_module = "plant_native" if (home / "plant_native.py").is_file() else "controller_native"
-    other = "controller_native" if step_module == "plant_native" else "plant_native"
-    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    (home / "ahead").mkdir()
-    target = home / "ahead" / f"{step_module}_ahead{suffix}"
-    if content == "garbage":
-        target.write_bytes(b"\x7fELF not a library" * 100)
-    else:
-        built = sorted(maglev_cache().glob(f"fmu-*/ahead/{other}_ahead{suffix}"),
-                       key=lambda path: path.stat().st_mtime)
-        shutil.copy(built[-1], target)
-    fallback = drive("interleaved", case, tmp_path, env)
-    ahead = drive("interleaved", case, tmp_path)
-    assert fallback["numba"] and not ahead["numba"]
-    assert fallback["native"] == ahead["native"] > 0.5 * len(case["steps"])
-    assert fallback["rows"] == ahead["rows"]
+def _damaged(fmu: Path, other: Path, damage: str) -> Callable[[dict[str, bytes]], None]:
+    """What ``damage`` does to the entries of ``fmu`` (``other``: the other FMU)."""
+    entry = _module_entry(fmu)
+
+    def change(entries: dict[str, bytes]) -> None:
+        module = entries[entry]
+        manifest = json.loads(entries["resources/manifest.json"])
+        if damage == "truncated":
+            entries[entry] = module[:len(module) // 2]
+        elif damage == "bit-flipped":
+            middle = len(module) // 2
+            entries[entry] = module[:middle] + bytes([module[middle] ^ 0x04]) + module[middle + 1:]
+        elif damage.startswith("foreign"):  # the other FMU's module at this one's place
+            with zipfile.ZipFile(other) as archive:
+                entries[entry] = archive.read(_module_entry(other))
+            if damage == "foreign, with a manifest that agrees":
+                manifest["files"][entry] = {"size": len(entries[entry]), "sha256":
+                                            hashlib.sha256(entries[entry]).hexdigest()}
+        else:  # "for another Python": the FMU carries a module for CPython 3.99 only
+            renamed = entry.replace(EXTENSION_SUFFIXES[0], ".cpython-399-x86_64-linux-gnu.so")
+            entries[renamed] = entries.pop(entry)
+            manifest["files"][renamed] = manifest["files"].pop(entry)
+        entries["resources/manifest.json"] = json.dumps(manifest).encode()
+    return change
+
+
+DAMAGES = {"truncated": "cut short", "bit-flipped": "SHA-256 differs", "foreign": "replaced",
+           "foreign, with a manifest that agrees": "does not load here",
+           "for another Python": "cpython-399-x86_64-linux-gnu Python, not for this one"}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_native_step_that_does_not_fit_gives_plain_python_one_warning_and_the_same_bits(
+        case, damage, plant_fmu, controller_fmu, tmp_path) -> None:
+    """The module of the native step inside the FMU is cut short, has a flipped bit, is
+    the other FMU's (with the manifest unchanged, or made to agree), or is there only
+    for another Python: the FMU runs every doStep in plain Python, logs one warning
+    naming the reason, and gives the native run's bits. No crash: a truncated module is
+    never handed to dlopen (it would die of SIGBUS)."""
+    other = controller_fmu if case["fmu"] == plant_fmu else plant_fmu
+    damaged = rewritten(case["fmu"], tmp_path / case["fmu"].name,
+                        _damaged(case["fmu"], other, damage))
+    plain = drive("interleaved", {**case, "fmu": damaged}, tmp_path)
+    native = drive("interleaved", case, tmp_path)
+    assert plain["native"] == 0 and native["native"] > 0.5 * len(case["steps"])
+    assert plain["rows"] == native["rows"]
+    assert len(plain["warnings"]) == 1, plain["warnings"]
+    assert "doSteps run in plain Python" in plain["warnings"][0]
+    assert DAMAGES[damage] in plain["warnings"][0], plain["warnings"][0]

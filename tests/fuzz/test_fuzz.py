@@ -13,8 +13,6 @@ from types import ModuleType
 
 import pytest
 
-from tests.fmus.conftest import cache_without_ahead
-
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 HERE = Path(__file__).resolve().parent
@@ -32,22 +30,16 @@ def _load_fuzz() -> ModuleType:
 fuzz = _load_fuzz()
 
 
-@pytest.mark.parametrize("stop_time, numba_cache_only", [(None, False), (None, True),
-                                                     (0.3, False)],
-                         ids=["compiled ahead of time", "numba's cache", "plain Python"])
-def test_fuzz_subset_finds_nothing(stop_time: float | None, numba_cache_only: bool,
-                                   tmp_path, monkeypatch) -> None:
-    """Each way the FMUs step: a long experiment (no stop time) takes native doSteps,
-    compiled ahead of time (`make fmus`), or from numba's cache where there is no such
-    module (a copy of the builds' folders without them); a short one (fewer than 400
-    steps ahead) runs the kernels as plain Python."""
-    if numba_cache_only:  # the cases' processes inherit the environment
-        copies = [cache_without_ahead(fmu, tmp_path) for fmu in fuzz.DEFAULT_FMUS]
-        monkeypatch.setenv("MAGLEV_CACHE_DIR", copies[0]["MAGLEV_CACHE_DIR"])
+@pytest.mark.parametrize("native", [True, False], ids=["native steps", "plain Python"])
+def test_fuzz_subset_finds_nothing(native: bool, monkeypatch) -> None:
+    """Both ways the FMUs step: the binary's native doSteps (compiled when the FMUs were
+    built), and every doStep in Python (MAGLEV_NATIVE_STEPS=0, as on a Python the FMUs
+    carry no native step for)."""
+    if not native:  # the cases' processes inherit the environment
+        monkeypatch.setenv("MAGLEV_NATIVE_STEPS", "0")
     missing = [str(f) for f in fuzz.DEFAULT_FMUS if not f.exists()]
     assert not missing, f"FMUs not built (run `make fmus`): {missing}"
-    summary = fuzz.run(fuzz.DEFAULT_FMUS, subset=True, jobs=2, timeout=30.0,
-                       stop_time=stop_time)
+    summary = fuzz.run(fuzz.DEFAULT_FMUS, subset=True, jobs=2, timeout=30.0)
     counts = summary["total"]
     assert summary["cases"] > 0
     assert not any(counts.values()), (

@@ -1,4 +1,6 @@
 """The step integrator against closed forms and against solve_ivp on the plant's rhs."""
+import zipfile
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -88,6 +90,25 @@ def test_a_folder_that_cannot_be_written_or_is_full_keeps_nothing(tmp_path, monk
     for h in (1e-3, 2e-3, 3e-3):
         ExponentialQuadrature(-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), h)
     assert len(list((tmp_path / "full").iterdir())) == 2
+
+
+def test_kept_files_are_the_same_bytes_every_time_and_a_read_only_store_writes_none(
+        tmp_path, monkeypatch) -> None:
+    """The FMUs carry the set-up results of their default parameters (reproducible
+    builds: no time stamps in the files) and only read them where they run."""
+    args = (-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), 1e-3)
+    for folder in ("first", "second"):
+        monkeypatch.setattr(store, "STORE", tmp_path / folder)
+        ExponentialQuadrature(*args)
+    (first,), (second,) = ((tmp_path / f).iterdir() for f in ("first", "second"))
+    assert first.name == second.name and first.read_bytes() == second.read_bytes()
+    with zipfile.ZipFile(first) as archive:  # (np.savez stamps the time of writing)
+        assert {entry.date_time for entry in archive.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+    monkeypatch.setattr(store, "STORE", tmp_path / "read-only")
+    monkeypatch.setattr(store, "KEEP", False)
+    scheme = ExponentialQuadrature(*args)
+    np.testing.assert_array_equal(scheme.corrector, np.load(first)["corrector"])
+    assert not (tmp_path / "read-only").exists()
 
 
 def _npz(**arrays: np.ndarray) -> bytes:
