@@ -36,6 +36,11 @@ would set it again at t0, so a factor must not name a variable the scenario tabu
 
 A run is identified by a hash of the system (its .ssd and FMU bytes), the scenario (as
 parsed) and every value it sets: the same run in another sweep has the same id.
+
+A design has at most ``max_runs`` runs (`MAX_RUNS` unless `load_study` is told
+otherwise), counted from the file before anything is drawn: a grid's size is the product
+of its lists' lengths and ranges' ``num``. Metric options are checked against the types
+of the metric's keywords (a number where it takes a float, text for ``variable``).
 """
 from __future__ import annotations
 
@@ -43,6 +48,8 @@ import hashlib
 import itertools
 import json
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +65,8 @@ STUDIES = Path(__file__).resolve().parent / "studies"
 DESIGNS = ("grid", "random", "lhs")
 DISTRIBUTIONS = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                  "truncnorm": ("mean", "std", "low", "high")}
+#: the largest design `load_study` accepts unless told otherwise (`maglev sweep --max-runs`)
+MAX_RUNS = 1_000_000
 
 
 class StudyError(UsageError):
@@ -142,6 +151,13 @@ class Study:
     stop_time: float | None = None
     step: float | None = None
 
+    @property
+    def size(self) -> int:
+        """The number of runs (nothing drawn)."""
+        if self.design == "grid":
+            return math.prod(len(f.values) for f in self.factors)
+        return self.samples
+
     def values(self) -> list[dict[str, Any]]:
         """The factor values of every run, in run order."""
         names = [f.variable for f in self.factors]
@@ -208,7 +224,7 @@ def _number(where: str, value: Any) -> float:
     return float(value)
 
 
-def _factor(where: str, variable: str, spec: Any, design: str) -> Factor:
+def _factor(where: str, variable: str, spec: Any, design: str, max_runs: int) -> Factor:
     if "." not in variable:
         raise StudyError(f"{where}: {variable!r} is not 'component.variable'")
     if isinstance(spec, list):
@@ -218,21 +234,32 @@ def _factor(where: str, variable: str, spec: Any, design: str) -> Factor:
             if not isinstance(v, (bool, int, float, str)):
                 raise StudyError(f"{where}: {v!r} is not a value")
         return Factor(variable, tuple(spec))
-    if not isinstance(spec, dict):
-        raise StudyError(f"{where}: expected a list, a range or a distribution, got {spec!r}")
+    if not isinstance(spec, dict) or not ({"range", "distribution"} & set(spec)):
+        known = {"num", *(k for keys in DISTRIBUTIONS.values() for k in keys)}
+        unknown = (f"; unknown key(s) {', '.join(sorted(set(spec) - known))}"
+                   if isinstance(spec, dict) and set(spec) - known else "")
+        raise StudyError(f"{where}: expected a list, {{ range = [low, high], num = N }} or "
+                         f"{{ distribution = \"uniform\", ... }}, got {spec!r}{unknown}")
     if "range" in spec:
-        return _range_factor(where, variable, spec, design)
+        return _range_factor(where, variable, spec, design, max_runs)
     return _distribution_factor(where, variable, spec, design)
 
 
-def _range_factor(where: str, variable: str, spec: dict, design: str) -> Factor:
+def _range_factor(where: str, variable: str, spec: dict, design: str, max_runs: int
+                  ) -> Factor:
     if design != "grid":
         raise StudyError(f"{where}: a range belongs to a grid design; in a {design} "
                          f"design use distribution = \"uniform\"")
+    unknown = sorted(set(spec) - {"range", "num"})
+    if unknown:
+        raise StudyError(f"{where}: a range takes range and num; unknown {', '.join(unknown)}")
     ends, num = spec["range"], spec.get("num")
     if (not isinstance(ends, list) or len(ends) != 2 or isinstance(num, bool)
             or not isinstance(num, int) or num < 2):
         raise StudyError(f"{where}: range needs two ends and num >= 2, got {spec!r}")
+    if num > max_runs:  # before linspace allocates it
+        raise StudyError(f"{where}: num = {num} values alone exceed the cap of {max_runs} "
+                         f"runs (--max-runs)")
     low, high = (_number(f"{where}.range", e) for e in ends)
     return Factor(variable, tuple(float(v) for v in np.linspace(low, high, num)))
 
@@ -265,8 +292,9 @@ RESERVED_COLUMNS = {"run_id", "index", "status", "message", "wall_seconds"}
 
 
 def load_study(name_or_path: str | Path, folder: Path = STUDIES,
-               scenarios: Path = SCENARIOS) -> Study:
-    """A study by name (a file in ``folder``) or by path."""
+               scenarios: Path = SCENARIOS, max_runs: int = MAX_RUNS) -> Study:
+    """A study by name (a file in ``folder``) or by path; a design of more than
+    ``max_runs`` runs is refused before anything is drawn."""
     path, data = read_toml(name_or_path, folder, "study", StudyError)
     where = path.name
     unknown = sorted(set(data) - KNOWN_KEYS)
@@ -274,11 +302,19 @@ def load_study(name_or_path: str | Path, folder: Path = STUDIES,
         raise StudyError(f"{where}: unknown key(s) {', '.join(unknown)}")
     scenario = _study_scenario(where, path, data, scenarios)
     design, samples, seed = _design(where, data)
+    if design != "grid" and samples > max_runs:
+        raise StudyError(f"{where}: samples = {samples} exceeds the cap of {max_runs} runs "
+                         f"(--max-runs)")
     factors = data.get("factors", {})
     if not isinstance(factors, dict) or not factors:
         raise StudyError(f"{where}: needs at least one factor in [factors]")
-    parsed = tuple(_factor(f"{where}: factor {v}", v, spec, design)
+    parsed = tuple(_factor(f"{where}: factor {v}", v, spec, design, max_runs)
                    for v, spec in factors.items())
+    if design == "grid" and math.prod(len(f.values) for f in parsed) > max_runs:
+        sizes = " x ".join(str(len(f.values)) for f in parsed)
+        raise StudyError(f"{where}: the grid has {sizes} = "
+                         f"{math.prod(len(f.values) for f in parsed)} runs, more than the cap "
+                         f"of {max_runs} (--max-runs)")
     tabulated = {t.variable for t in scenario.inputs} & set(factors)
     if tabulated:
         raise StudyError(f"{where}: factor(s) {', '.join(sorted(tabulated))} are tabulated "
@@ -330,11 +366,44 @@ def _metric_specs(where: str, metrics: Any, factors: set[str]) -> list[MetricSpe
             raise StudyError(f"{where}: metric {column}: expected {{ metric = \"name\", ... }}")
         options = {k: v for k, v in spec.items() if k != "metric"}
         try:
-            check_options(spec["metric"], options)
+            found = check_options(spec["metric"], options)
         except MetricError as error:
             raise StudyError(f"{where}: metric {column}: {error}") from None
+        hints = typing.get_type_hints(found.function)
+        for key, value in options.items():
+            if not _fits(value, hints.get(key, Any)):
+                raise StudyError(f"{where}: metric {column}: option {key} takes "
+                                 f"{_described(hints[key])}, got {value!r}")
         specs.append(MetricSpec(column, spec["metric"], options))
     clash = sorted((RESERVED_COLUMNS | factors) & set(metrics))
     if clash:
         raise StudyError(f"{where}: metric column name(s) {', '.join(clash)} are taken")
     return specs
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    """Whether a TOML value fits a metric keyword's annotation (float: any number but a
+    boolean or NaN; int: an integer; str; tuple[X, ...] and list[X]: a list of X; unions)."""
+    origin = typing.get_origin(hint)
+    if hint is Any:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, h) for h in typing.get_args(hint))
+    if origin in (tuple, list):
+        item = typing.get_args(hint)[0] if typing.get_args(hint) else Any
+        return isinstance(value, list) and all(_fits(v, item) for v in value)
+    if hint is float:
+        return (isinstance(value, (int, float)) and not isinstance(value, bool)
+                and not math.isnan(value))
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint) if isinstance(hint, type) else True
+
+
+def _described(hint: Any) -> str:
+    """What a metric keyword takes, in words."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (tuple, list) or (args and all(
+            typing.get_origin(a) in (tuple, list) for a in args)):
+        return "a list of numbers"
+    return {float: "a number", int: "an integer", str: "a text"}.get(hint, str(hint))

@@ -57,6 +57,21 @@ def test_shipped_studies_load_with_their_runs() -> None:
     ('scenario = "nowhere"\n[factors]\n"plant.k_theta" = [0.16]\n' + METRIC,
      "scenario: unknown scenario 'nowhere'"),
     (HEAD + 'step = -1\n[factors]\n"plant.k_theta" = [0.16]\n' + METRIC, "step must be > 0"),
+    (HEAD + '[factors]\n"plant.k_theta" = { rnage = [0.1, 0.2], num = 3 }\n' + METRIC,
+     "expected a list, { range = .low, high., num = N } or .*; unknown key.s. rnage$"),
+    (HEAD + '[factors]\n"plant.k_theta" = { range = [0.1, 0.2], num = 3, step = 1 }\n' + METRIC,
+     "a range takes range and num; unknown step"),
+    (HEAD + '[factors]\n"plant.k_theta" = [0.16]\n[metrics]\nx = { metric = "min_gap", '
+     'start = "zero" }\n', "metric x: option start takes a number, got 'zero'"),
+    (HEAD + '[factors]\n"plant.k_theta" = [0.16]\n[metrics]\nx = { metric = "min_gap", '
+     'start = true }\n', "metric x: option start takes a number, got True"),
+    (HEAD + '[factors]\n"plant.k_theta" = [0.16]\n[metrics]\nx = { metric = "min_gap", '
+     'stop = nan }\n', "metric x: option stop takes a number, got nan"),
+    (HEAD + '[factors]\n"plant.k_theta" = [0.16]\n[metrics]\nx = { metric = "mean", '
+     'variable = 3 }\n', "metric x: option variable takes a text, got 3"),
+    (HEAD + '[factors]\n"plant.k_theta" = [0.16]\n[metrics]\nx = { metric = "joint_peak_ratio", '
+     'variable = "plant.z", first_joint = 0.1, joint_pitch = 0.5, sensors = "front" }\n',
+     "option sensors takes a list of numbers, got 'front'"),
 ])
 def test_bad_study_files_name_the_problem(tmp_path, text: str, match: str) -> None:
     with pytest.raises(StudyError, match=match):
@@ -120,3 +135,33 @@ def test_run_ids_name_system_scenario_and_values(tmp_path) -> None:
     fixed = load_study(study(tmp_path, text.replace("0.1\n", "0.2\n") + METRIC, "d"))
     assert set(ids).isdisjoint(r.run_id for r in fixed.runs("system-1"))
     assert s.overrides(s.runs("x")[1]) == {"plant.payload_y": 0.1, "plant.k_theta": 0.16}
+
+
+@pytest.mark.parametrize("text, match", [
+    (HEAD + 'design = "lhs"\nsamples = 1000000000\n[factors]\n"plant.k_theta" = { distribution '
+     '= "uniform", low = 0.1, high = 0.2 }\n', "samples = 1000000000 exceeds the cap of 1000000 "
+     "runs"),
+    (HEAD + '[factors]\n"plant.k_theta" = { range = [0.1, 0.2], num = 10000000000 }\n',
+     "num = 10000000000 values alone exceed the cap of 1000000 runs"),
+    (HEAD + '[factors]\n' + "".join(f'"plant.p{k}" = {{ range = [0.0, 1.0], num = 100 }}\n'
+                                   for k in range(5)),
+     "the grid has 100 x 100 x 100 x 100 x 100 = 10000000000 runs, more than the cap of 1000000"),
+])
+def test_designs_over_the_cap_are_refused_before_anything_is_drawn(tmp_path, monkeypatch,
+                                                                    text: str, match: str) -> None:
+    import cosim.study
+
+    def no_drawing(*args, **kwargs):
+        raise AssertionError("drawn")
+    monkeypatch.setattr(cosim.study.np, "linspace", lambda low, high, num: (
+        no_drawing() if num > 1000 else np.arange(num) * 0.0))
+    monkeypatch.setattr(cosim.study.Study, "values", no_drawing)
+    with pytest.raises(StudyError, match=match):
+        load_study(study(tmp_path, text + METRIC))
+
+
+def test_the_cap_can_be_moved(tmp_path) -> None:
+    text = HEAD + '[factors]\n"plant.k_theta" = [0.15, 0.16, 0.17]\n' + METRIC
+    assert load_study(study(tmp_path, text), max_runs=3).size == 3
+    with pytest.raises(StudyError, match="the grid has 3 = 3 runs, more than the cap of 2"):
+        load_study(study(tmp_path, text), max_runs=2)
