@@ -1,9 +1,12 @@
 """`maglev`: run scenarios, sweep studies, list them, validate FMUs and system, plot results.
 
-Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged);
-2 bad input (unknown scenario, bad file, bad option, unknown variable to plot or record,
-an `--out` folder that cannot be written), with one line on stderr and nothing written;
-130 Ctrl-C; 141 the reader of the output went away (`maglev list | head -1`).
+Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged), or
+no run of a sweep completed; 2 bad input (unknown scenario, bad file, bad option, unknown
+variable to plot or record, a study that does not fit the system, a design over
+`--max-runs`, a table of another study in a sweep's `--out`, an `--out` folder that cannot
+be written), with one line on stderr and nothing written; 3 could not write (a full disk
+while a result or a sweep's table was written: one line saying what was kept); 130
+Ctrl-C; 141 the reader of the output went away (`maglev list | head -1`).
 
 `run` checks everything it can (options, files, the `--out` folder, the variables to set,
 plot and record) before any FMU is instantiated. A completed run writes
@@ -31,20 +34,31 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, NoReturn, Sequence
 
 # only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
 # handled
-from .errors import UsageError
+from .errors import CosimError, UsageError
 from .scenario import ALGORITHMS, Scenario, list_scenarios, load_scenario
 
 if TYPE_CHECKING:
     from .master import RunResult
     from .plot_worker import PlotWorker
 
-EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FMU_FAILED, EXIT_BAD_INPUT, EXIT_CANNOT_WRITE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a closed pipe
 RESULTS = Path("results")
+EXITS = """exit codes:
+  0    success
+  1    an FMU stopped the run (partial results kept), or no run of a sweep completed
+  2    bad input: one line on stderr, nothing written
+  3    could not write (a full disk): one line saying what was kept
+  130  Ctrl-C
+  141  the reader of the output went away"""
 
 
 class BadInput(UsageError):
     """Reported as one line on stderr with exit code 2."""
+
+
+class CannotWrite(CosimError):
+    """A result could not be written (a full disk): one line on stderr, exit code 3."""
 
 
 class Interrupted(Exception):
@@ -184,7 +198,7 @@ def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True,
             raise Interrupted("interrupted again while the partial result was written; "
                               "nothing of this run was written") from None
     except OSError as error:
-        raise BadInput(f"cannot write the result into {out}: {error}") from None
+        raise CannotWrite(f"cannot write the result into {out}: {error}") from None
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -257,10 +271,13 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .results import ResultFolderError, check_folder
-    from .study import load_study
-    from .sweep import summary_lines, sweep
+    from .study import MAX_RUNS, load_study
+    from .sweep import SweepWriteError, summary_lines, sweep
 
-    study = load_study(args.study)
+    max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
+    if max_runs < 1:
+        raise BadInput(f"--max-runs must be >= 1, got {max_runs}")
+    study = load_study(args.study, max_runs=max_runs)
     if args.workers is not None and args.workers < 1:
         raise BadInput(f"--workers must be >= 1, got {args.workers}")
     if args.scheduler and (args.workers or args.serial):
@@ -270,9 +287,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
-    summary = sweep(study, out, workers=args.workers, scheduler=args.scheduler,
-                    serial=args.serial, resume=args.resume, keep_series=args.keep_series,
-                    system_path=args.system, progress=not args.quiet)
+    try:
+        summary = sweep(study, out, workers=args.workers, scheduler=args.scheduler,
+                        serial=args.serial, resume=args.resume, keep_series=args.keep_series,
+                        system_path=args.system, progress=not args.quiet)
+    except SweepWriteError as error:
+        raise CannotWrite(str(error)) from None
     print("\n".join(summary_lines(study, summary)))
     print(f"table   {out / 'runs.csv'}\nmeta    {out / 'study.json'}")
     if summary.interrupted:
@@ -281,6 +301,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_INTERRUPTED
     print(f"plot    {out / 'summary.png'}")
+    if summary.rows and all(r["status"] != "completed" for r in summary.rows):
+        print("maglev: no run of the sweep completed (the table's messages say why)",
+              file=sys.stderr)
+        return EXIT_FMU_FAILED
     return EXIT_OK
 
 
@@ -303,9 +327,11 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
-                                "conveyor vehicle (plant and controller FMUs on an SSP system)")
+                                "conveyor vehicle (plant and controller FMUs on an SSP system)",
+                                epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a scenario")
+    run = sub.add_parser("run", help="run a scenario", epilog=EXITS,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("scenario", help="scenario name (see `maglev list`) or .toml path")
     run.add_argument("--param", action="append", default=[], metavar="COMP.NAME=VALUE",
                      help="override a parameter or input start value (repeatable)")
@@ -332,7 +358,8 @@ def parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default="report")
     report.add_argument("--quiet", action="store_true")
     report.set_defaults(func=cmd_report)
-    sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask")
+    sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask",
+                        epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
     sw.add_argument("study", help="study name (see `maglev list`) or .toml path")
     sw.add_argument("--workers", type=int, help="local worker processes (default: one per "
                     "core)")
@@ -345,6 +372,9 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--keep-series", action="store_true",
                     help="also write each run's time series (series/RUN_ID.csv)")
     sw.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
+    sw.add_argument("--max-runs", type=int, metavar="N",
+                    help="refuse a design of more than N runs before drawing it (default: "
+                    "one million)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
@@ -379,6 +409,9 @@ def _dispatch(args: argparse.Namespace) -> int:
     except UsageError as error:  # bad arguments, files, names or values: one line
         print(f"maglev: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except CannotWrite as error:  # a full disk: one line saying what was kept
+        print(f"maglev: error: {error}", file=sys.stderr)
+        return EXIT_CANNOT_WRITE
 
 
 def entry(argv: Sequence[str] | None = None) -> NoReturn:

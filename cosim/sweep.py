@@ -43,6 +43,7 @@ import logging
 import math
 import os
 import platform
+import re
 import shutil
 import signal
 import sys
@@ -50,7 +51,7 @@ import tempfile
 import threading
 import time as clock
 import zipfile
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -59,16 +60,29 @@ from typing import Any, Callable, Iterator
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from .errors import CosimError
 from .fmu import KeptInstances
 from .master import ConfigurationError, RunResult, simulate
 from .metrics import METRICS, MetricError
 from .study import Run, Study, StudyError, scenario_digest
 from .system import PRODUCT_SYSTEM, SystemFileError, SystemSpec, load_system
+from .wiring import step_count
 
 TABLE, METADATA, FIGURE = "runs.csv", "study.json", "summary.png"
+#: where rows that `--resume` could not trust go, as they were, with why
+SET_ASIDE = "runs.set-aside.txt"
 TEXT = ("run_id", "status", "message")  # the table's columns that are never numbers
+#: the statuses a row can have: a run's ("completed", "failed", "lost") or the FMI status
+#: that stopped it
+STATUSES = ("completed", "failed", "lost", "discard", "error", "fatal", "pending",
+            "interrupted")
 #: statuses of rows that --resume runs again
-RETRIED = ("lost",)
+RETRIED = ("lost", "interrupted")
+
+
+class SweepWriteError(CosimError):
+    """A file of the sweep could not be written (a full disk, a folder gone read-only); the
+    message says what was kept."""
 
 
 # ----- the system as bytes, for workers anywhere -----
@@ -80,6 +94,29 @@ class SystemBundle:
     archive: bytes
     guids: dict[str, str]
     outputs: frozenset[str]  # "component.variable" of the numeric outputs
+    #: per component, what the checks before the first run need of each variable
+    variables: dict[str, dict[str, "Variable"]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A model variable as its modelDescription declares it."""
+
+    type: str
+    causality: str
+    unit: str = ""
+    minimum: float | None = None
+    maximum: float | None = None
+
+    @classmethod
+    def of(cls, v: Any) -> "Variable":
+        """From fmpy's ModelVariable."""
+        def bound(text: Any) -> float | None:
+            try:
+                return None if text is None else float(text)
+            except ValueError:
+                return None
+        return cls(v.type, v.causality, v.unit or "", bound(v.min), bound(v.max))
 
 
 def bundle(system: SystemSpec) -> SystemBundle:
@@ -92,7 +129,7 @@ def bundle(system: SystemSpec) -> SystemBundle:
     ssd = (path if path.suffix == ".ssd" else root / "SystemStructure.ssd").read_bytes()
     digest = hashlib.sha256(ssd)
     buffer = io.BytesIO()
-    guids, outputs = {}, set()
+    guids, outputs, variables = {}, set(), {}
     with zipfile.ZipFile(buffer, "w") as z:
         z.writestr("SystemStructure.ssd", ssd)
         for spec in system.components:
@@ -112,7 +149,9 @@ def bundle(system: SystemSpec) -> SystemBundle:
             guids[spec.name] = description.guid
             outputs |= {f"{spec.name}.{v.name}" for v in description.modelVariables
                         if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")}
-    return SystemBundle(digest.hexdigest(), buffer.getvalue(), guids, frozenset(outputs))
+            variables[spec.name] = {v.name: Variable.of(v) for v in description.modelVariables}
+    return SystemBundle(digest.hexdigest(), buffer.getvalue(), guids, frozenset(outputs),
+                        variables)
 
 
 def check_recorded(system: SystemBundle, study: Study) -> None:
@@ -123,6 +162,92 @@ def check_recorded(system: SystemBundle, study: Study) -> None:
             if name not in system.outputs:
                 raise StudyError(f"metric {m.column} reads {name}, which is not a numeric "
                                  f"output of the system")
+
+
+def check_study(system: SystemBundle, study: Study, runs: list[Run]) -> None:
+    """What every run would refuse, refused once before any run (StudyError naming the
+    study file and the setting): the outputs the metrics read; each fixed parameter and
+    factor names a parameter or input of the system and takes the given values (their
+    type and the declared range; a distribution's drawn values); the step divides the
+    run."""
+    where = study.path.name
+    check_recorded(system, study)
+    scenario = study.scenario
+    try:
+        step_count(scenario.start_time, study.stop_time or scenario.stop_time,
+                   study.step or scenario.step)
+    except ConfigurationError as error:
+        raise StudyError(f"{where}: {error}") from None
+    for name, value in study.parameters.items():
+        _check_values(system, f"{where}: parameter {name}", name, [value])
+    for f in study.factors:
+        label = f"{where}: factor {f.variable}"
+        if f.distribution:
+            variable = _settable(system, label, f.variable)
+            if variable.type != "Real":
+                raise StudyError(f"{label}: a {f.distribution} distribution draws Real values, "
+                                 f"and {f.variable} is {_an(variable.type)}: give a list")
+        if f.distribution:  # Real numbers by construction: only their range
+            _check_values(system, label, f.variable, [r.factors[f.variable] for r in runs],
+                          typed=False)
+        else:
+            _check_values(system, label, f.variable, list(f.values))
+
+
+def _settable(system: SystemBundle, where: str, name: str) -> Variable:
+    component, _, short = name.partition(".")
+    if component not in system.variables:
+        raise StudyError(f"{where}: the system has no component {component!r} (components: "
+                         f"{', '.join(system.variables)})")
+    variable = system.variables[component].get(short)
+    if variable is None:
+        raise StudyError(f"{where}: {component} has no variable {short!r}")
+    if variable.causality not in ("parameter", "input"):
+        raise StudyError(f"{where}: {name} is {_an(variable.causality)}; only parameters and "
+                         f"inputs take values")
+    return variable
+
+
+#: what a TOML value must be for a variable of each type (a float for an Integer only
+#: where it is whole: a grid's range gives floats)
+ACCEPTS: dict[str, Callable[[Any], bool]] = {
+    "Real": lambda v: (isinstance(v, (int, float)) and not isinstance(v, bool)
+                       and math.isfinite(v)),
+    "Integer": lambda v: (not isinstance(v, bool) and (isinstance(v, int) or (
+        isinstance(v, float) and v.is_integer())) and -2**31 <= v < 2**31),
+    "Enumeration": lambda v: not isinstance(v, bool) and isinstance(v, int),
+    "Boolean": lambda v: isinstance(v, bool),
+    "String": lambda v: isinstance(v, str),
+}
+
+
+def _check_values(system: SystemBundle, where: str, name: str, values: list[Any],
+                  typed: bool = True) -> None:
+    variable = _settable(system, where, name)
+    accepts = ACCEPTS.get(variable.type, lambda v: True)
+    for value in _distinct(values) if typed else ():
+        if not accepts(value):
+            hint = " (a number, without quotes)" if isinstance(value, str) else ""
+            shown = ("true" if value else "false") if isinstance(value, bool) else repr(value)
+            raise StudyError(f"{where}: {shown} is not {_an(variable.type)} value{hint}")
+    numbers = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if not numbers:
+        return
+    unit = f" {variable.unit}" if variable.unit else ""
+    low, high = min(numbers), max(numbers)
+    if variable.minimum is not None and low < variable.minimum:
+        raise StudyError(f"{where}: {low!r} is below its minimum {variable.minimum:g}{unit}")
+    if variable.maximum is not None and high > variable.maximum:
+        raise StudyError(f"{where}: {high!r} is above its maximum {variable.maximum:g}{unit}")
+
+
+def _an(word: str) -> str:
+    return f"{'an' if word[0] in 'AEIOUaeiou' else 'a'} {word}"
+
+
+def _distinct(values: list[Any]) -> list[Any]:
+    """The values once each (by type and value: 1, 1.0 and true differ)."""
+    return list({(type(v), repr(v)): v for v in values}.values())
 
 
 class SystemOnWorker(WorkerPlugin):
@@ -181,8 +306,12 @@ def execute(system: SystemSpec, study: Study, run: Run,
         try:
             outcome.metrics = {m.column: METRICS[m.metric](result, **m.options)
                                for m in study.metrics}
+            nan = [column for column, value in outcome.metrics.items() if math.isnan(value)]
+            if nan:
+                raise MetricError(f"{', '.join(nan)}: not a number (NaN)")
         except MetricError as error:
             outcome.status, outcome.message = "failed", f"metric: {error}"
+            outcome.metrics = {}
     outcome.wall_seconds = clock.perf_counter() - started
     return outcome
 
@@ -224,8 +353,9 @@ def _parsed(text: str) -> Any:
 
 
 def read_table(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
-    """The columns and rows of a result table (cells as numbers where they are; a
-    metric a failed run lacks is None)."""
+    """The columns and rows of a result table as they are (cells as numbers where they
+    are; a metric a failed run lacks is None), unchecked: `Table` checks a table it
+    resumes."""
     with open(path, newline="") as f:
         reader = csv.reader(f)
         header = next(reader, [])
@@ -234,49 +364,235 @@ def read_table(path: Path) -> tuple[list[str], list[dict[str, Any]]]:
     return header, rows
 
 
-class Table:
-    """runs.csv, appended row by row (flushed), rewritten in run order at the end."""
+def _encoded(cells: list[str]) -> bytes:
+    """One table row as the csv module writes it (quoted where needed, CRLF)."""
+    buffer = io.StringIO()
+    csv.writer(buffer).writerow(cells)
+    return buffer.getvalue().encode("utf-8", "surrogateescape")
 
-    def __init__(self, path: Path, columns: list[str], resume: bool) -> None:
+
+def _lines(data: bytes) -> list[str]:
+    """The file's physical lines (each with its "\\n"), bytes that are not UTF-8 kept as
+    surrogates so that they can be written back as they were."""
+    parts = data.decode("utf-8", "surrogateescape").split("\n")
+    return [p + "\n" for p in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
+
+
+class _Lines:
+    """The lines from ``start`` on, as the csv module reads them, telling which it read last."""
+
+    def __init__(self, lines: list[str], start: int) -> None:
+        self.lines, self.last = lines, start - 1
+
+    def __iter__(self) -> Iterator[str]:
+        for k in range(self.last + 1, len(self.lines)):
+            self.last = k
+            yield self.lines[k]
+
+
+def _records(lines: list[str]) -> Iterator[tuple[int, str, list[str] | None]]:
+    """(first line, text, cells) of each CSV record, cells None where the csv module cannot
+    read it. A damaged record that took more than one line (a stray quote swallows what
+    follows) gives only its first line, and reading starts again on the next one."""
+    start = 0
+    while start < len(lines):
+        source = _Lines(lines, start)
+        reader = csv.reader(source, strict=True)
+        while True:
+            try:
+                cells = next(reader)
+            except StopIteration:
+                return
+            except csv.Error:
+                yield start, lines[start], None
+                start += 1
+                break
+            end = source.last + 1
+            yield start, "".join(lines[start:end]), cells
+            start = end
+
+
+@dataclass
+class TableContents:
+    """What a result table holds, checked against the study's design."""
+
+    header: list[str] | None = None
+    rows: dict[str, dict[str, Any]] = field(default_factory=dict)  # good ones, last wins
+    records: int = 0  # data records, good or not
+    set_aside: list[tuple[int, str, str]] = field(default_factory=list)  # line, why, text
+    foreign: list[str] = field(default_factory=list)  # run ids of another design
+    clean_end: bool = True  # the file ends with a whole line
+
+    def reasons(self) -> dict[str, int]:
+        """How many records were set aside, by kind of damage."""
+        counts: dict[str, int] = {}
+        for _, why, _ in self.set_aside:
+            kind = why.split(":")[0]
+            counts[kind] = counts.get(kind, 0) + 1
+        return counts
+
+
+RUN_ID = re.compile(r"[0-9a-f]{16}")
+
+
+def check_table(data: bytes, columns: list[str], design: dict[str, Run]) -> TableContents:
+    """Read a table's bytes: every row must have every column, a known status, numbers
+    that parse (no NaN), the design's index and factor values for its run id, and every
+    metric if it completed; other rows are set aside (with why). A well-formed row whose
+    run id is not in ``design`` is foreign."""
+    found = TableContents(clean_end=not data or data.endswith(b"\n"))
+    for line, text, cells in _records(_lines(data)):
+        if found.header is None:
+            found.header = cells if cells is not None else [text]
+            continue
+        if cells == []:  # a blank line
+            continue
+        found.records += 1
+        why = _damage(text, cells, columns)
+        if why is None and cells is not None and cells[0] not in design:
+            found.foreign.append(cells[0])
+            continue
+        if why is None and cells is not None:
+            row, why = _checked_row(dict(zip(columns, cells)), columns, design[cells[0]])
+            if row is not None:
+                found.rows[row["run_id"]] = row
+                continue
+        found.set_aside.append((line + 1, str(why), text))
+    return found
+
+
+def _damage(text: str, cells: list[str] | None, columns: list[str]) -> str | None:
+    """Why a record cannot be a row of this table, before its cells are looked at."""
+    if "\x00" in text:
+        return "NUL bytes"
+    if any("\udc80" <= c <= "\udcff" for c in text):
+        return "not UTF-8 text"
+    if cells is None:
+        return "not CSV: unbalanced quotes"
+    if len(cells) != len(columns):
+        return f"torn: {len(cells)} of {len(columns)} cells"
+    if not RUN_ID.fullmatch(cells[0]):
+        return f"bad run id: {cells[0][:20]!r}"
+    return None
+
+
+def _checked_row(cells: dict[str, str], columns: list[str], run: Run
+                 ) -> tuple[dict[str, Any] | None, str | None]:
+    """The row as values, or None and why it is set aside."""
+    if cells["status"] not in STATUSES:
+        return None, f"unknown status: {cells['status'][:20]!r}"
+    if cells["index"] != str(run.index) or any(cells[k] != _cell(v)
+                                               for k, v in run.factors.items()):
+        return None, "not the design's values: index or factor values differ from the run id's"
+    row: dict[str, Any] = {"run_id": run.run_id, "index": run.index, **run.factors,
+                           "status": cells["status"], "message": cells["message"]}
+    numbers = columns[len(row):]  # the metrics, then wall_seconds
+    for name in numbers:
+        text = cells[name]
+        if text == "" and name != "wall_seconds" and cells["status"] != "completed":
+            row[name] = None
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if math.isnan(value) or (name == "wall_seconds" and not 0 <= value < math.inf):
+            what = "empty" if text == "" else repr(text[:20])
+            return None, f"not a number: {name} is {what}"
+        row[name] = value
+    return row, None
+
+
+class Table:
+    """runs.csv, appended row by row, rewritten in run order at the end.
+
+    A table found in the folder is checked (`check_table`): rows of another design are
+    refused (StudyError, the folder left as it was); damaged rows are set aside into
+    `SET_ASIDE` (their text as it was, with why) and the table is rewritten without them,
+    which also cuts a torn last line. Each row is one write of the whole line; a write that
+    fails is cut back to the row before, so the table never keeps part of a row."""
+
+    def __init__(self, path: Path, columns: list[str], resume: bool,
+                 design: dict[str, Run]) -> None:
         self.path, self.columns = path, columns
-        self.rows: dict[str, dict[str, Any]] = {}
+        found = TableContents()
         if path.exists():
-            header, rows = read_table(path)
-            if rows and not resume:
-                raise StudyError(f"{path} holds a sweep's table already; --resume finishes "
-                                 f"it, or choose another --out")
-            if header != columns:
-                raise StudyError(f"{path} has other columns than this study "
-                                 f"({', '.join(header)}); choose another --out")
-            self.rows = {row["run_id"]: row for row in rows}
-        self.file = open(path, "a" if self.rows else "w", newline="")
-        self.writer = csv.writer(self.file)
-        if not self.rows:
-            self.writer.writerow(columns)
-            self.file.flush()
+            found = check_table(path.read_bytes(), columns, design)
+        fresh = found.header is None or (not found.records and found.header != columns and
+                                         ",".join(columns).startswith(",".join(found.header)))
+        if not fresh:
+            self._refuse(found, resume)
+        self.rows = found.rows
+        self.found = found
+        if fresh or found.set_aside or not found.clean_end:
+            self._set_aside(found.set_aside)
+            self.rewrite(list(self.rows))  # in the order found
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        self.size = os.fstat(self.fd).st_size
+
+    def _refuse(self, found: TableContents, resume: bool) -> None:
+        if found.header != self.columns:
+            raise StudyError(f"{self.path} has other columns than this study ("
+                             f"{', '.join(map(str, found.header or []))[:200]}); choose "
+                             f"another --out")
+        if found.records and not resume:
+            raise StudyError(f"{self.path} holds a sweep's table already; --resume finishes "
+                             f"it, or choose another --out")
+        if found.foreign:
+            raise StudyError(f"{self.path} holds {len(found.foreign)} run(s) of another study "
+                             f"(run id {found.foreign[0]} is not in this design: the study, "
+                             f"its scenario or the system changed); the table is left as it "
+                             f"was: choose another --out")
+
+    def _set_aside(self, records: list[tuple[int, str, str]]) -> None:
+        if not records:
+            return
+        stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        with open(self.path.with_name(SET_ASIDE), "ab") as f:
+            for line, why, text in records:
+                f.write(f"# {stamp} {self.path.name} line {line}: {why}\n".encode())
+                f.write(text.encode("utf-8", "surrogateescape").rstrip(b"\r\n") + b"\n")
 
     def finished(self) -> set[str]:
         return {i for i, row in self.rows.items() if row["status"] not in RETRIED}
 
+    def _line(self, row: dict[str, Any]) -> bytes:
+        return _encoded([_cell(row[c]) if row.get(c) is not None else ""
+                         for c in self.columns])
+
     def append(self, row: dict[str, Any]) -> None:
-        self.writer.writerow([_cell(row.get(c, "")) if row.get(c) is not None else ""
-                              for c in self.columns])
-        self.file.flush()
+        """Append one row (OSError if it cannot be written whole; then none of it is)."""
+        data, written = memoryview(self._line(row)), 0
+        try:
+            while written < len(data):
+                written += os.write(self.fd, data[written:])
+        except OSError:
+            with suppress(OSError):
+                os.ftruncate(self.fd, self.size)
+            raise
+        self.size += written
         self.rows[row["run_id"]] = row
+
+    def rewrite(self, order: list[str]) -> None:
+        """Write the table anew (header, one row per run, in ``order``) under a temporary
+        name, then put it in place: the table is whole at every moment."""
+        temporary = self.path.with_name(f".{self.path.name}.tmp")
+        position = {run_id: k for k, run_id in enumerate(order)}
+        try:
+            with open(temporary, "wb") as f:
+                f.write(_encoded(self.columns))
+                for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
+                    f.write(self._line(self.rows[run_id]))
+            os.replace(temporary, self.path)
+        except BaseException:
+            with suppress(OSError):
+                temporary.unlink()
+            raise
 
     def close(self, order: list[str]) -> None:
         """Rewrite the table with one row per run in run order."""
-        self.file.close()
-        temporary = self.path.with_name(f".{self.path.name}.tmp")
-        with open(temporary, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(self.columns)
-            position = {run_id: k for k, run_id in enumerate(order)}
-            for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
-                row = self.rows[run_id]
-                writer.writerow([_cell(row[c]) if row.get(c) is not None else ""
-                                 for c in self.columns])
-        os.replace(temporary, self.path)
+        os.close(self.fd)
+        self.rewrite(order)
 
 
 def _row(run: Run, outcome: Outcome) -> dict[str, Any]:
@@ -294,6 +610,8 @@ class SweepSummary:
     ran: int = 0
     interrupted: bool = False
     rows: list[dict[str, Any]] = field(default_factory=list)
+    #: rows of the table found that were set aside (to be run again), by kind of damage
+    set_aside: dict[str, int] = field(default_factory=dict)
 
     @property
     def failed(self) -> list[dict[str, Any]]:
@@ -338,55 +656,136 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
           system_path: str | Path | None = None, progress: bool = False,
           on_row: Callable[[dict[str, Any]], None] | None = None) -> SweepSummary:
     """Run the study's runs (see the module docstring) and write the table, metadata and
-    figure into ``out``. Ctrl-C stops it with every finished row kept (``interrupted``)."""
+    figure into ``out``. Ctrl-C stops it with every finished row kept (``interrupted``).
+
+    Everything is checked before ``out`` is touched: the study against the system
+    (`check_study`, StudyError) and a table already there (`Table`: rows of another
+    design are refused, damaged ones set aside). A file that cannot be written (a full
+    disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
+    finished row in it is whole, and ``resume`` runs the rest."""
     path = Path(system_path or study.scenario.system or PRODUCT_SYSTEM)
     system = load_system(path)
     packed = bundle(system)
-    check_recorded(packed, study)
     runs = study.runs(packed.digest)
+    check_study(packed, study, runs)
     order = [r.run_id for r in runs]
-    out.mkdir(parents=True, exist_ok=True)
-    table = Table(out / TABLE, columns_of(study), resume)
+    table = _open_table(out, study, resume, runs)
     done = table.finished()
     pending = [r for r in runs if r.run_id not in done]
-    summary = SweepSummary(len(runs), skipped=len(runs) - len(pending))
+    summary = SweepSummary(len(runs), skipped=len(runs) - len(pending),
+                           set_aside=table.found.reasons())
     where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
 
     def write_metadata(state: str) -> None:
         summary.rows = [table.rows[i] for i in order if i in table.rows]
-        (out / METADATA).write_text(json.dumps(_metadata(study, packed, path, where, summary,
-                                                         state), indent=2))
+        _write_whole(out / METADATA, json.dumps(_metadata(study, packed, path, where, summary,
+                                                          state), indent=2))
 
     def finish(run: Run, outcome: Outcome) -> None:
         row = _row(run, outcome)
-        if outcome.series is not None:
-            from .results import write_result
-            write_result(outcome.series, out / "series", run.run_id)
-        table.append(row)
+        try:
+            if outcome.series is not None:
+                from .results import write_result
+                write_result(outcome.series, out / "series", run.run_id)
+            table.append(row)
+        except OSError as error:
+            error.filename = error.filename or str(table.path)
+            raise _Unwritable(error) from None
         summary.ran += 1
         if on_row is not None:
             on_row(row)
 
-    write_metadata("running")
+    try:
+        write_metadata("running")
+    except OSError as error:
+        with suppress(OSError):
+            table.close(order)
+        raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
     bar = _bar(len(pending), progress)
+    failure = _run_then_close(
+        lambda: (_serial(study, system, pending, keep_series, finish, bar) if serial else
+                 _distributed(study, packed, pending, keep_series, finish, bar, workers,
+                              scheduler)),
+        summary, bar, lambda: table.close(order), write_metadata)
+    if failure is not None:
+        kept = sum(1 for i in order if i in table.finished())
+        rest = ("--resume runs the rest once it can write" if kept < len(runs) else
+                "in the order they finished; --resume puts them in run order once it can "
+                "write")
+        raise SweepWriteError(f"cannot write {_what(failure, out)}: the sweep stopped; "
+                              f"{TABLE} keeps {kept} of {len(runs)} runs, each row whole, "
+                              f"{rest}")
+    if summary.rows and not summary.interrupted:
+        from .plot import plot_study
+        try:
+            plot_study(study, summary.rows, out / FIGURE)
+        except OSError as error:
+            raise SweepWriteError(f"cannot write {_what(error, out / FIGURE)}; {TABLE} and "
+                                  f"{METADATA} are complete") from None
+    return summary
+
+
+def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        return Table(out / TABLE, columns_of(study), resume, {r.run_id: r for r in runs})
+    except OSError as error:
+        raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
+
+
+def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
+                    close_table: Callable[[], None], write_metadata: Callable[[str], None]
+                    ) -> OSError | None:
+    """Run the sweep's loop, then close the table and write the metadata, whatever
+    happened: Ctrl-C marks the summary interrupted; the first write that failed is
+    returned."""
+    failure: OSError | None = None
     try:
         with quieted_logs():
-            if serial:
-                _serial(study, system, pending, keep_series, finish, bar)
-            else:
-                _distributed(study, packed, pending, keep_series, finish, bar, workers,
-                             scheduler)
+            run()
     except KeyboardInterrupt:
         summary.interrupted = True
+    except _Unwritable as stop:
+        failure = stop.error
     finally:
         if bar is not None:
             bar.close()
-        table.close(order)
-        write_metadata("interrupted" if summary.interrupted else "finished")
-    if summary.rows and not summary.interrupted:
-        from .plot import plot_study
-        plot_study(study, summary.rows, out / FIGURE)
-    return summary
+        try:
+            close_table()
+        except OSError as error:
+            failure = failure or error
+        state = ("stopped: cannot write" if failure else
+                 "interrupted" if summary.interrupted else "finished")
+        try:
+            write_metadata(state)
+        except OSError as error:
+            failure = failure or error
+    return failure
+
+
+class _Unwritable(Exception):
+    """A row could not be written: stops the sweep's loop (then `SweepWriteError`)."""
+
+    def __init__(self, error: OSError) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
+def _what(error: OSError, fallback: Path) -> str:
+    """'PATH (reason)' of a failed write."""
+    return f"{error.filename or fallback} ({error.strerror or error})"
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write a file under a temporary name, then put it in place (never half a file)."""
+    temporary = path.with_name(f".{path.name}.tmp")
+    try:
+        temporary.write_text(text)
+        os.replace(temporary, path)
+    except BaseException:
+        with suppress(OSError):
+            temporary.unlink()
+        raise
 
 
 @contextmanager
@@ -492,6 +891,8 @@ def summary_lines(study: Study, summary: SweepSummary) -> list[str]:
     lines = [f"{len(rows)} of {summary.total} runs in the table: {len(ok)} completed, "
              f"{len(rows) - len(ok)} failed ({summary.ran} run now, {summary.skipped} "
              f"finished before)"]
+    if summary.set_aside:
+        lines.append(set_aside_line(summary.set_aside))
     for r in summary.failed[:5]:
         lines.append(f"  failed {r['run_id']} ({_factors(study, r)}): {r['status']}: "
                      f"{str(r['message']).splitlines()[0][:160]}")
@@ -510,6 +911,13 @@ def summary_lines(study: Study, summary: SweepSummary) -> list[str]:
         lines.append(f"  {m.column} [{unit or 'as its variable'}]: {spread}; worst "
                      f"{value:.4g} at {_factors(study, row)}")
     return lines
+
+
+def set_aside_line(reasons: dict[str, int]) -> str:
+    """How many rows of the table found were set aside, and why, in one line."""
+    why = ", ".join(f"{n} {kind}" for kind, n in sorted(reasons.items()))
+    return (f"  {sum(reasons.values())} row(s) of the table found were set aside into "
+            f"{SET_ASIDE} and run again: {why}")
 
 
 def _factors(study: Study, row: dict[str, Any]) -> str:

@@ -36,12 +36,12 @@ peak_current = { metric = "peak_coil_current" }
 """
 
 
-def write_study(folder: Path, name: str, payloads: str, stop: float, models: str = "[0, 1]"
-                ) -> Path:
+def write_study(folder: Path, name: str, payloads: str, stop: float, models: str = "[0, 1]",
+                extra: str = "") -> Path:
     path = folder / f"{name}.toml"
     path.write_text(f'scenario = "z-step"\nstop_time = {stop}\n[factors]\n'
                     f'"plant.payload_mass" = {payloads}\n"plant.magnet_model" = {models}\n'
-                    + METRICS)
+                    + extra + METRICS)
     return path
 
 
@@ -79,7 +79,9 @@ def test_kept_instances_give_the_results_of_new_ones(product_system) -> None:
 
 def test_local_cluster_equals_serial_runs_and_records_refused_values(product_system,
                                                                       tmp_path) -> None:
-    study = load_study(write_study(tmp_path, "quick", "[0.0, 20.0, -5.0]", 0.4))
+    # a skid gap below the nominal gap: within its declared range, refused by the model
+    study = load_study(write_study(tmp_path, "quick", "[0.0, 20.0, 10.0]", 0.4, models="[1]",
+                                   extra='"plant.skid_gap" = [0.006, 0.002]\n'))
     out = tmp_path / "out"
     summary = sweep(study, out, workers=2, keep_series=True)
     assert not summary.interrupted and summary.ran == 6
@@ -87,7 +89,7 @@ def test_local_cluster_equals_serial_runs_and_records_refused_values(product_sys
     assert header[:4] == ["run_id", "index", "plant.payload_mass", "plant.magnet_model"]
     assert [r["index"] for r in rows] == list(range(6))
     done = [r for r in rows if r["status"] == "completed"]
-    assert len(done) == 4
+    assert len(done) == 3
     for row in done:
         factors = {f.variable: row[f.variable] for f in study.factors}
         expected = serial_metrics(study, factors)
@@ -95,12 +97,12 @@ def test_local_cluster_equals_serial_runs_and_records_refused_values(product_sys
         series = load_result(out / "series" / f"{row['run_id']}.csv")
         assert series.metadata["overrides"]["plant.payload_mass"] == str(row["plant.payload_mass"])
     refused = [r for r in rows if r["status"] != "completed"]
-    assert [r["plant.payload_mass"] for r in refused] == [-5.0, -5.0]
+    assert [r["plant.skid_gap"] for r in refused] == [0.002, 0.002, 0.002]
     for row in refused:
         assert row["status"] == "error" and row["overshoot"] is None
-        assert "payload_mass = -5.0 is outside its range" in row["message"]
+        assert "skid_gap (0.002 m) must exceed nominal_gap" in row["message"]
     meta = json.loads((out / "study.json").read_text())
-    assert meta["state"] == "finished" and meta["counts"] == {"completed": 4, "error": 2}
+    assert meta["state"] == "finished" and meta["counts"] == {"completed": 3, "error": 3}
     assert meta["fmus"] == {c.name: read_model_description(str(c.source)).guid
                             for c in load_system().components}
     assert {"dask", "distributed", "fmpy", "numpy"} <= set(meta["versions"])

@@ -1,0 +1,208 @@
+"""The sweep's result table as `--resume` reads it, and the checks before the first run:
+damaged rows set aside with why, rows of another design refused, a failed write cut back
+to the row before; values, types, ranges and the step checked against the system's model
+descriptions (no FMU runs here)."""
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
+
+import pytest
+
+from cosim import sweep as sweeping
+from cosim.study import StudyError, load_study
+from cosim.sweep import SET_ASIDE, Table, bundle, check_study, check_table, columns_of
+from cosim.system import load_system
+
+STUDY = """scenario = "z-step"
+stop_time = 0.3
+[factors]
+"plant.payload_mass" = [0.0, 20.0]
+"plant.magnet_model" = [0, 1]
+[metrics]
+min_gap = { metric = "min_gap" }
+peak_current = { metric = "peak_coil_current" }
+"""
+
+
+@pytest.fixture
+def study(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(STUDY)
+    return load_study(path)
+
+
+def row(run, status: str = "completed", gap: float = 0.003, current: float = 2.5) -> dict:
+    return {"run_id": run.run_id, "index": run.index, **run.factors, "status": status,
+            "message": "", "min_gap": gap, "peak_current": current, "wall_seconds": 0.25}
+
+
+def written(tmp_path: Path, study, rows: list[dict]) -> tuple[Path, list, dict]:
+    """A table of these rows as a sweep writes it, and the design."""
+    runs = study.runs("system")
+    design = {r.run_id: r for r in runs}
+    table = Table(tmp_path / "runs.csv", columns_of(study), False, design)
+    for r in rows:
+        table.append(r)
+    table.close([r.run_id for r in runs])
+    return tmp_path / "runs.csv", runs, design
+
+
+def test_a_table_reads_back_as_it_was_written(tmp_path, study) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r, gap=0.1 + 1e-17 * r.index)
+                                                 for r in runs])
+    found = check_table(path.read_bytes(), columns_of(study), design)
+    assert found.header == columns_of(study) and not found.set_aside and not found.foreign
+    assert [found.rows[r.run_id] for r in runs] == [row(r, gap=0.1 + 1e-17 * r.index)
+                                                    for r in runs]
+
+
+@pytest.mark.parametrize("damage, why", [
+    (lambda line: line[:len(line) // 2], "torn: "),
+    (lambda line: line.replace(b",0.003,", b",abc,"), "not a number: min_gap is 'abc'"),
+    (lambda line: line.replace(b",0.003,", b",nan,"), "not a number: min_gap is 'nan'"),
+    (lambda line: line.replace(b",0.003,", b",,"), "not a number: min_gap is empty"),
+    (lambda line: line.replace(b"completed", b"compl\x00ted"), "NUL bytes"),
+    (lambda line: line.replace(b"completed", b"finished"), "unknown status: 'finished'"),
+    (lambda line: line.replace(b",20.0,", b",\xff\xfe,"), "not UTF-8 text"),
+    (lambda line: line.replace(b",20.0,", b",21.0,"), "not the design's values"),
+    (lambda line: b"x" + line[1:], "bad run id"),
+])
+def test_damaged_rows_are_set_aside_with_why(tmp_path, study, damage, why) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    lines = path.read_bytes().split(b"\r\n")
+    index = 3  # the row of runs[2]: 20 kg, magnet model 0
+    assert damage(lines[index]) != lines[index]
+    lines[index] = damage(lines[index])
+    if why == "torn: ":
+        lines = lines[:index + 1]  # the last line, cut
+    found = check_table(b"\r\n".join(lines), columns_of(study), design)
+    assert [(line, reason[:len(why)]) for line, reason, _ in found.set_aside] == [(index + 1, why)]
+    kept = {r.run_id for r in runs} - {runs[index - 1].run_id}
+    if why == "torn: ":
+        kept -= {runs[3].run_id}
+    assert set(found.rows) == kept and not found.foreign
+
+
+def test_a_stray_quote_sets_aside_one_line_not_the_rest(tmp_path, study) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    lines = path.read_bytes().split(b"\r\n")
+    lines.insert(2, b'"garbage \xc3\xa9 with a quote')
+    found = check_table(b"\r\n".join(lines), columns_of(study), design)
+    assert [(line, reason) for line, reason, _ in found.set_aside] == [
+        (3, "not CSV: unbalanced quotes")]
+    assert set(found.rows) == {r.run_id for r in runs}
+
+
+def test_resuming_sets_damaged_rows_aside_and_cuts_a_torn_line(tmp_path, study) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    data = path.read_bytes()
+    path.write_bytes(data.replace(b"completed", b"bogus", 1) + b"bd2345aa95274617,1,0.0,1,compl")
+    table = Table(path, columns_of(study), True, design)
+    assert table.found.reasons() == {"unknown status": 1, "torn": 1}
+    assert table.finished() == {r.run_id for r in runs[1:]}
+    table.append(row(runs[0]))
+    table.close([r.run_id for r in runs])
+    assert path.read_bytes() == data  # the rows as they were, the torn line gone
+    aside = (tmp_path / SET_ASIDE).read_bytes()
+    assert b"line 2: unknown status: 'bogus'" in aside and b",bogus," in aside
+    assert aside.endswith(b"bd2345aa95274617,1,0.0,1,compl\n")
+
+
+def test_rows_of_another_design_are_refused_and_the_table_left_alone(tmp_path, study) -> None:
+    path, _, _ = written(tmp_path, study, [row(r) for r in study.runs("system")])
+    before = path.read_bytes()
+    other = {r.run_id: r for r in study.runs("another system")}
+    with pytest.raises(StudyError, match="holds 4 run.s. of another study .run id [0-9a-f]{16} "
+                                         "is not in this design"):
+        Table(path, columns_of(study), True, other)
+    assert path.read_bytes() == before and not (tmp_path / SET_ASIDE).exists()
+
+
+@pytest.mark.parametrize("content, fresh", [(b"", True), (b"run_id,index,pla", True),
+                                             (b"run_id,index,other\r\n", False)])
+def test_an_empty_or_torn_header_starts_anew_another_is_refused(tmp_path, study, content,
+                                                                  fresh) -> None:
+    path = tmp_path / "runs.csv"
+    path.write_bytes(content)
+    design = {r.run_id: r for r in study.runs("system")}
+    if not fresh:
+        with pytest.raises(StudyError, match=r"has other columns than this study \(run_id, "
+                                             r"index, other\)"):
+            Table(path, columns_of(study), True, design)
+        return
+    Table(path, columns_of(study), True, design).close([])
+    assert path.read_text().splitlines() == [",".join(columns_of(study))]
+
+
+def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeypatch) -> None:
+    """A full disk in the middle of a row (simulated: os.write takes half, then ENOSPC)."""
+    runs = study.runs("system")
+    design = {r.run_id: r for r in runs}
+    table = Table(tmp_path / "runs.csv", columns_of(study), False, design)
+    table.append(row(runs[0]))
+    before = (tmp_path / "runs.csv").read_bytes()
+    real = os.write
+
+    def full(fd: int, data) -> int:
+        if fd == table.fd:
+            real(fd, bytes(data[:len(data) // 2]))
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd, data)
+    monkeypatch.setattr(sweeping.os, "write", full)
+    with pytest.raises(OSError, match="No space left"):
+        table.append(row(runs[1]))
+    assert (tmp_path / "runs.csv").read_bytes() == before
+    monkeypatch.setattr(sweeping.os, "write", real)
+    table.append(row(runs[2]))
+    found = check_table((tmp_path / "runs.csv").read_bytes(), columns_of(study), design)
+    assert not found.set_aside and set(found.rows) == {runs[0].run_id, runs[2].run_id}
+
+
+# ----- checks before the first run, against the model descriptions -----
+@pytest.fixture(scope="module")
+def system(product_system):
+    return bundle(load_system())
+
+
+@pytest.mark.parametrize("lines, match", [
+    ('[factors]\n"plant.nothing" = [1.0]', "factor plant.nothing: plant has no variable 'nothing'"),
+    ('[factors]\n"plunt.k_theta" = [1.0]', "the system has no component 'plunt' .components: "
+                                           "plant, controller"),
+    ('[factors]\n"plant.z" = [0.001]', "plant.z is an output; only parameters and inputs"),
+    ('[factors]\n"plant.k_theta" = ["0.16"]', "'0.16' is not a Real value .a number, without"),
+    ('[factors]\n"plant.magnet_model" = [0, 0.5]', "0.5 is not an Integer value"),
+    ('[factors]\n"plant.k_theta" = [true, false]', "true is not a Real value"),
+    ('[factors]\n"plant.payload_mass" = [0.0, -5.0]', "-5.0 is below its minimum 0 kg"),
+    ('[factors]\n"plant.magnet_model" = { range = [0, 2], num = 3 }',
+     "2.0 is above its maximum 1"),
+    ('[parameters]\n"plant.gravity" = "9.81"\n[factors]\n"plant.k_theta" = [0.16]',
+     "parameter plant.gravity: '9.81' is not a Real value"),
+    ('stop_time = 0.3\nstep = 0.0007\n[factors]\n"plant.k_theta" = [0.16]',
+     "step 0.0007 s does not divide the run from 0.0 s to 0.3 s"),
+    ('design = "lhs"\nsamples = 2\n[factors]\n"plant.magnet_model" = { distribution = '
+     '"uniform", low = 0.0, high = 1.0 }', "a uniform distribution draws Real values, and "
+                                           "plant.magnet_model is an Integer"),
+    ('design = "random"\nsamples = 200\n[factors]\n"plant.k_theta" = { distribution = '
+     '"normal", mean = 0.01, std = 0.01 }', r"-0.0\d+ is below its minimum 0"),
+])
+def test_settings_that_every_run_would_refuse_stop_before_any(tmp_path, system, lines,
+                                                              match) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('scenario = "z-step"\n' + lines + '\n[metrics]\nm = { metric = "min_gap" }\n')
+    study = load_study(path)
+    with pytest.raises(StudyError, match="bad.toml: .*" + match):
+        check_study(system, study, study.runs(system.digest))
+
+
+def test_the_shipped_studies_pass_the_checks(system) -> None:
+    from cosim.study import list_studies
+
+    for name, _ in list_studies():
+        study = load_study(name)
+        check_study(system, study, study.runs(system.digest))
