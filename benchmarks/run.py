@@ -288,31 +288,26 @@ def steal_share(before: list[int], after: list[int]) -> float:
     return delta[7] / max(sum(delta), 1)
 
 
-def sweeps(repeat: int) -> dict:
-    """An 8-run study of the 2 m move as a whole `maglev sweep` process, serial vs 2 local
-    workers (cluster start included); and, in this process, one short run with kept
-    instances (fmi2Reset) vs new instances per run."""
-    from cosim.fmu import KeptInstances
-    from cosim.study import load_study
-    from cosim.sweep import execute
+def sweep_process(study: Path, option: list[str]) -> tuple[float, float, float]:
+    """One whole `maglev sweep` process: wall seconds, CPU steal, and the runs' own wall
+    seconds summed over the table (time inside the runs on the workers)."""
+    import csv
 
-    study = ROOT / "benchmarks" / "sweep-8.toml"
-    out: dict[str, Any] = {}
-    for label, option in (("serial", ["--serial"]), ("2 workers", ["--workers", "2"])):
-        times, steal = [], []
-        for _ in range(repeat):
-            with tempfile.TemporaryDirectory() as folder:
-                before, start = cpu_times(), time.perf_counter()
-                subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(study), "--out",
-                                folder, "--quiet", *option], check=True, cwd=ROOT,
-                               capture_output=True, timeout=3600)
-                times.append(time.perf_counter() - start)
-                steal.append(steal_share(before, cpu_times()))
-        out[f"maglev sweep, 8 x feed-2m, {label}"] = {
-            "wall_s": statistics.median(times), "runs": times, "steal": statistics.median(steal)}
-    out["speed-up of 2 workers"] = (out["maglev sweep, 8 x feed-2m, serial"]["wall_s"]
-                                    / out["maglev sweep, 8 x feed-2m, 2 workers"]["wall_s"])
-    # what the machine gives to two busy processes: two `maglev run` at once vs one
+    with tempfile.TemporaryDirectory() as folder:
+        before, start = cpu_times(), time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cosim.cli", "sweep", str(study), "--out", folder,
+                        "--quiet", *option], check=True, cwd=ROOT, capture_output=True,
+                       timeout=3600)
+        wall = time.perf_counter() - start
+        steal = steal_share(before, cpu_times())
+        with open(Path(folder) / "runs.csv", newline="") as f:
+            in_runs = sum(float(row["wall_seconds"]) for row in csv.DictReader(f))
+    return wall, steal, in_runs
+
+
+def two_runs_at_once(repeat: int) -> tuple[float, list[float], list[float]]:
+    """What the machine gives to two busy processes: two `maglev run feed-2m` at once vs
+    one (2 x one / two), with the times of each."""
     command = [sys.executable, "-m", "cosim.cli", "run", SCENARIO, "--quiet", "--no-plot"]
     one, two = [], []
     for _ in range(repeat):
@@ -326,8 +321,52 @@ def sweeps(repeat: int) -> dict:
             for p in pair:
                 p.wait()
             two.append(time.perf_counter() - start)
-    out["two maglev runs at once vs one (the machine's parallel capacity)"] = (
-        2 * statistics.median(one) / statistics.median(two))
+    return 2 * statistics.median(one) / statistics.median(two), one, two
+
+
+def sweeps(repeat: int) -> dict:
+    """The 8-run study of the 2 m move and the same with 200 samples, each as whole `maglev
+    sweep` processes: serial, 2 local workers (cluster start included) and a real `dask
+    scheduler` with 2 `dask worker` processes on 127.0.0.1 (started before, kept between
+    sweeps, as a cluster is), interleaved, next to the machine's ceiling (two `maglev run`
+    at once vs one). Also, in this process, one short run with kept instances (fmi2Reset)
+    vs new instances per run."""
+    from cosim.fmu import KeptInstances
+    from cosim.study import load_study
+    from cosim.sweep import dask_processes, execute
+
+    study = ROOT / "benchmarks" / "sweep-8.toml"
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as folder:
+        big = Path(folder) / "sweep-200.toml"
+        big.write_text(study.read_text().replace("samples = 8", "samples = 200")
+                       .replace("8 runs", "200 runs"))
+        one: list[float] = []
+        two: list[float] = []
+        with dask_processes(Path(folder)) as address:
+            for _ in range(repeat):  # the ceiling, between the sweeps' passes
+                _, a, b = two_runs_at_once(1)
+                one, two = one + a, two + b
+            for size, path in ((8, study), (200, big)):
+                options = {"serial": ["--serial"], "2 workers": ["--workers", "2"],
+                           "dask scheduler + 2 dask workers": ["--scheduler", address]}
+                measured: dict[str, list[tuple[float, float, float]]] = {k: [] for k in options}
+                for _ in range(repeat):
+                    for label, option in options.items():
+                        measured[label].append(sweep_process(path, option))
+                    _, a, b = two_runs_at_once(1)
+                    one, two = one + a, two + b
+                for label, runs in measured.items():
+                    out[f"maglev sweep, {size} x feed-2m, {label}"] = {
+                        "wall_s": statistics.median(r[0] for r in runs),
+                        "runs": [r[0] for r in runs],
+                        "steal": statistics.median(r[1] for r in runs),
+                        "in_runs_s": statistics.median(r[2] for r in runs)}
+    out["speed-up of 2 workers"] = (out["maglev sweep, 8 x feed-2m, serial"]["wall_s"]
+                                    / out["maglev sweep, 8 x feed-2m, 2 workers"]["wall_s"])
+    ceiling = 2 * statistics.median(one) / statistics.median(two)
+    out["two maglev runs at once vs one (the machine's parallel capacity)"] = ceiling
+    out["one maglev run, two at once"] = {"one_s": one, "two_s": two}
     short = load_study(study)
     short = dataclasses.replace(short, scenario=load_scenario("z-step"), stop_time=0.2,
                                 metrics=())
@@ -345,10 +384,33 @@ def sweeps(repeat: int) -> dict:
     return out
 
 
+def efficiency_rows(w: dict) -> list[str]:
+    """Each sweep's speed-up over serial as a share of the machine's ceiling, and where a
+    parallel sweep's wall time goes: the runs themselves (their summed wall time over 2
+    workers) and the rest (Python, imports, cluster, the FMUs' first load, scheduling, the
+    last run's tail)."""
+    ceiling = w["two maglev runs at once vs one (the machine's parallel capacity)"]
+    rows = []
+    for size in (8, 200):
+        serial = w[f"maglev sweep, {size} x feed-2m, serial"]
+        for label in ("2 workers", "dask scheduler + 2 dask workers"):
+            r = w[f"maglev sweep, {size} x feed-2m, {label}"]
+            speedup = serial["wall_s"] / r["wall_s"]
+            in_runs = r["in_runs_s"] / 2
+            rows.append(f"| sweep efficiency: {size} x feed-2m, {label} | {speedup:.2f} x serial "
+                        f"= {100 * speedup / ceiling:.0f} % of the ceiling {ceiling:.2f}; of "
+                        f"{r['wall_s']:.1f} s, runs {in_runs:.1f} s per worker (serial: "
+                        f"{serial['in_runs_s']:.1f} s in runs of {serial['wall_s']:.1f} s), "
+                        f"the rest {r['wall_s'] - in_runs:.1f} s | >= 90 % |")
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results.json")
+    parser.add_argument("--only", nargs="+", metavar="STEP",
+                        help="run only these steps (e.g. sweeps) and print their rows")
     args = parser.parse_args()
     r = args.repeat
     results: dict[str, Any] = {"machine": platform.platform(), "python": platform.python_version(),
@@ -369,9 +431,17 @@ def main() -> None:
              ("memory", memory),
              ("instantiation", instantiation),
              ("sweeps", lambda: sweeps(r))]
+    if args.only:
+        steps = [(name, fn) for name, fn in steps if name in args.only]
     for name, fn in steps:
         print(f"... {name}", file=sys.stderr, flush=True)
         results[name] = fn()
+    if args.only:
+        args.out.write_text(json.dumps(results, indent=2))
+        if "sweeps" in results:
+            print("\n".join(sweep_rows(results["sweeps"])))
+        print(f"\nsaved {args.out}")
+        return
     ours_wall = results["ours, h = 1 ms"]["wall_per_simulated_s"]
     for other in ("libcosim, h = 1 ms", "fmpy simulate_ssp, h = 1 ms", "pure Python twin, h = 1 ms"):
         results[other]["ratio_to_ours"] = results[other]["wall_per_simulated_s"] / ours_wall
@@ -445,7 +515,13 @@ def table(results: dict) -> str:
         target = "< 200 ms / < 50 ms" if name == "MaglevController" else ""
         rows.append(f"| {name}: instantiate + initialize, first / next instances in a process | "
                     f"{t['first_ms']:.0f} ms / {t['next_ms']:.0f} ms | {target} |")
-    w = results["sweeps"]
+    rows += sweep_rows(results["sweeps"])
+    return "\n".join(rows)
+
+
+def sweep_rows(w: dict) -> list[str]:
+    """The sweeps' rows of the table."""
+    rows = []
     for label, value in w.items():
         if label.startswith("maglev sweep"):
             rows.append(f"| whole process: {label} | {value['wall_s']:.1f} s (CPU steal "
@@ -456,7 +532,7 @@ def table(results: dict) -> str:
                 f"{w['speed-up of 2 workers']:.2f} | >= 1.7 |")
     capacity = "two maglev runs at once vs one (the machine's parallel capacity)"
     rows.append(f"| {capacity} | {w[capacity]:.2f} | 2 on two free cores |")
-    return "\n".join(rows)
+    return rows + efficiency_rows(w)
 
 
 if __name__ == "__main__":

@@ -21,17 +21,23 @@ What is written into ``out``:
   wall time), appended as each run finishes, so an interrupted sweep keeps every
   finished row. Numbers are written with 17 significant digits (they read back bitwise).
   ``resume=True`` skips the runs that have a row (a "lost" run is tried again), and the
-  table is rewritten in run order at the end with the last row of each run.
+  table is rewritten in run order at the end with the last row of each run. A table
+  found is checked first (`Table`, `check_table`): damaged rows go to ``runs.set-aside.txt``
+  and are run again, rows of another design are refused. Each row is one write, cut back
+  if it fails (a full disk): the table never holds part of a row.
 - ``study.json``: the study, its file's text, the seed, the system's digest and its FMUs'
   GUIDs, the versions of Python and the packages, and the counts.
 - ``summary.png``: each metric over the factor (1 factor), a heat map (2 factors) or a
   histogram with percentiles (random samples, or more factors).
 - ``series/RUN_ID.csv`` and ``.json``: the time series, only with ``keep_series``.
 
-A run that fails (an FMU discards or errs, a value is refused, a metric has no data) is
-a row with its status and message; a run whose worker dies is moved to another worker
-by the scheduler (up to its `allowed-failures`, then it is a "lost" row). One run never
-stops the sweep.
+A run that fails (an FMU discards or errs, a value is refused, a metric has no data or
+gives NaN) is a row with its status and message; a run whose worker dies is moved to
+another worker by the scheduler (up to its `allowed-failures`, then it is a "lost" row).
+One run never stops the sweep; what every run would refuse (an unknown variable, a value
+of the wrong type or outside its declared range, a step that does not divide the run) is
+refused before any (`check_study`). A file that cannot be written stops it with
+`SweepWriteError`, saying what the table keeps.
 """
 from __future__ import annotations
 
@@ -46,6 +52,7 @@ import platform
 import re
 import shutil
 import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -882,6 +889,40 @@ def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_se
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+@contextmanager
+def dask_processes(folder: Path, workers: int = 2) -> Iterator[str]:
+    """A cluster on this machine as a real one runs: `dask scheduler` and `dask worker
+    --nworkers N --nthreads 1` as processes of their own on 127.0.0.1 (their log in
+    ``folder``); yields the scheduler's address for ``scheduler=``, ends them after."""
+    from distributed import Client
+
+    dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
+    file = folder / "scheduler.json"
+    with open(folder / "cluster.log", "w") as log:
+        processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                       "--no-dashboard", "--scheduler-file", str(file)],
+                                      stdout=log, stderr=log)]
+        try:
+            deadline = clock.monotonic() + 60
+            while not file.exists() and clock.monotonic() < deadline:
+                clock.sleep(0.1)
+            processes.append(subprocess.Popen(
+                [dask, "worker", "--scheduler-file", str(file), "--nworkers", str(workers),
+                 "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1"],
+                stdout=log, stderr=log))
+            with Client(scheduler_file=str(file), timeout=60) as client:
+                client.wait_for_workers(workers, timeout=60)
+                address = client.scheduler.address
+            yield address
+        finally:
+            for p in reversed(processes):
+                p.terminate()
+                try:
+                    p.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
 
 
 def summary_lines(study: Study, summary: SweepSummary) -> list[str]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,7 +21,7 @@ from cosim.master import simulate
 from cosim.scenario import load_scenario
 from cosim.results import load_result
 from cosim.study import Study, load_study
-from cosim.sweep import read_table, sweep
+from cosim.sweep import dask_processes, read_table, sweep
 from cosim.system import load_system
 
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
@@ -112,33 +111,8 @@ def test_local_cluster_equals_serial_runs_and_records_refused_values(product_sys
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory) -> str:
     """A real `dask scheduler` and `dask worker` (2 processes, 1 thread each) on 127.0.0.1."""
-    folder = tmp_path_factory.mktemp("dask")
-    dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
-    file = folder / "scheduler.json"
-    log = open(folder / "cluster.log", "w")
-    processes = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                   "--no-dashboard", "--scheduler-file", str(file)],
-                                  stdout=log, stderr=log)]
-    try:
-        deadline = time.monotonic() + 60
-        while not file.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        processes.append(subprocess.Popen(
-            [dask, "worker", "--scheduler-file", str(file), "--nworkers", "2", "--nthreads", "1",
-             "--no-dashboard", "--host", "127.0.0.1"], stdout=log, stderr=log))
-        from distributed import Client
-        with Client(scheduler_file=str(file), timeout=60) as client:
-            client.wait_for_workers(2, timeout=60)
-            address = client.scheduler.address
+    with dask_processes(tmp_path_factory.mktemp("dask")) as address:
         yield address
-    finally:
-        for p in reversed(processes):
-            p.terminate()
-            try:
-                p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        log.close()
 
 
 def test_sweep_through_a_running_scheduler(product_system, cluster, tmp_path) -> None:

@@ -229,3 +229,20 @@ def test_maglev_run_on_a_full_disk_exits_3_with_one_line(product_system, small_d
     assert done.returncode == 3, done.stderr
     assert re.fullmatch(r"maglev: error: cannot write the result into \S+/run: .*No space left "
                         r"on device.*\n", done.stderr), done.stderr
+
+
+def test_a_figure_that_cannot_be_written_is_one_error_with_the_table_whole(six, tmp_path,
+                                                                          monkeypatch) -> None:
+    import cosim.plot
+
+    study, reference = six
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+
+    def full(study, rows, path):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    monkeypatch.setattr(cosim.plot, "plot_study", full)
+    with pytest.raises(SweepWriteError, match=r"cannot write \S+summary.png \(No space left on "
+                                              r"device\); runs.csv and study.json are complete$"):
+        sweep(load_study(study), out, serial=True, resume=True)
+    assert cells(out / "runs.csv") == cells(reference / "runs.csv")
