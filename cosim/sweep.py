@@ -714,14 +714,21 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
                  _distributed(study, packed, pending, keep_series, finish, bar, workers,
                               scheduler)),
         summary, bar, lambda: table.close(order), write_metadata)
+    _conclude(study, out, summary, failure, len(runs), sum(1 for i in order
+                                                          if i in table.finished()))
+    return summary
+
+
+def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError | None,
+              total: int, kept: int) -> None:
+    """After the loop: the write that failed as one `SweepWriteError` saying what the table
+    keeps, else the figure (if the sweep was not interrupted)."""
     if failure is not None:
-        kept = sum(1 for i in order if i in table.finished())
-        rest = ("--resume runs the rest once it can write" if kept < len(runs) else
+        rest = ("--resume runs the rest once it can write" if kept < total else
                 "in the order they finished; --resume puts them in run order once it can "
                 "write")
         raise SweepWriteError(f"cannot write {_what(failure, out)}: the sweep stopped; "
-                              f"{TABLE} keeps {kept} of {len(runs)} runs, each row whole, "
-                              f"{rest}")
+                              f"{TABLE} keeps {kept} of {total} runs, each row whole, {rest}")
     if summary.rows and not summary.interrupted:
         from .plot import plot_study
         try:
@@ -729,7 +736,6 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
         except OSError as error:
             raise SweepWriteError(f"cannot write {_what(error, out / FIGURE)}; {TABLE} and "
                                   f"{METADATA} are complete") from None
-    return summary
 
 
 def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
@@ -770,7 +776,7 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
     return failure
 
 
-class _Unwritable(Exception):
+class _Unwritable(CosimError):
     """A row could not be written: stops the sweep's loop (then `SweepWriteError`)."""
 
     def __init__(self, error: OSError) -> None:
