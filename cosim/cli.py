@@ -46,7 +46,8 @@ EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a closed pipe
 RESULTS = Path("results")
 EXITS = """exit codes:
   0    success
-  1    an FMU stopped the run (partial results kept), or no run of a sweep completed
+  1    an FMU stopped the run (partial results kept), no run of a sweep completed, or
+       the FMUs could not be built (the line says why)
   2    bad input: one line on stderr, nothing written
   3    could not write (a full disk): one line saying what was kept
   130  Ctrl-C

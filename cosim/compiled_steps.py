@@ -232,8 +232,8 @@ def _module() -> Any:
     return _MODULE[0]
 
 
-#: how many times the Python loop costs the compiled one: a macro step of the product's
-#: 2 m move with the FMUs' native steps took 66 against 24 us (`make bench`)
+#: about how many times the Python loop costs the compiled one, per macro step of the
+#: product's 2 m move (`make bench`: "Python step loop / compiled step loop")
 PYTHON_LOOP_SLOWER = 3
 
 

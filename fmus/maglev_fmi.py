@@ -64,8 +64,8 @@ import fmu_state
 from native_memory import within_time_tolerance
 
 OK, WARNING, DISCARD, ERROR, FATAL = range(5)
-#: how many times slower the doSteps run in plain Python than natively: a macro step of
-#: the product's 2 m move (both FMUs, in process) took 557 against 24 us (`make bench`)
+#: about how many times slower the doSteps run in plain Python than natively, per macro
+#: step of the product's 2 m move (`make bench`: "doSteps in plain Python")
 PLAIN_PYTHON_SLOWER = 20
 TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 CATEGORY = {OK: "logAll", WARNING: "logStatusWarning", DISCARD: "logStatusDiscard",
