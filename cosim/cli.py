@@ -379,7 +379,8 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
-                          "the master's compiled step loop for this Python")
+                          "the master's compiled step loop for this Python; the FMUs also "
+                          "become those of the product's system (`maglev run`'s default)")
     fmus.add_argument("--out", default="fmus", help="output folder (default: fmus)")
     fmus.set_defaults(func=cmd_build_fmus)
     env = sub.add_parser("fmu-env", help="print the environment (export lines) a host "

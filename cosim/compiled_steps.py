@@ -71,12 +71,6 @@ def _compiled(function: Callable) -> Callable:
     return function
 
 
-def _compile_with(numba: Any) -> None:
-    globals().update(_calls())
-    for name, function in _KERNELS.items():
-        globals()[name] = numba.njit(cache=True, nogil=True)(function)
-
-
 def _calls() -> dict[str, Any]:
     """`call_do_step` and `call_access` (the FMI 2.0 prototypes, every pointer as an
     address) as numba intrinsics."""
@@ -252,7 +246,7 @@ def _load() -> tuple[Any, str]:
         return None, problem
     try:
         module.run_chunk(*_warm_up_arguments())  # no step
-    except (AttributeError, TypeError):
+    except Exception:  # (AttributeError, TypeError: not our loop)
         return None, f"{path.name} is not the step loop of this version"
     return module, ""
 
@@ -261,7 +255,8 @@ def build() -> Path:
     """Compile the loop ahead of time into its module at `module_path`, with its check
     beside it (numba's pycc and a C compiler; `maglev build-fmus`, in a process started
     with PYTHONHASHSEED fixed): the signature is the one numba's JIT compiles for a real
-    run's argument types. The modules of earlier versions of the loop are removed."""
+    run's argument types. The modules of other versions of the loop are removed (this
+    version's for other Pythons stay)."""
     import numba
     globals().update(_calls())
     jit = {name: numba.njit(nogil=True)(function) for name, function in _KERNELS.items()}
@@ -275,8 +270,8 @@ def build() -> Path:
     partial = check.with_name(f".{check.name}.partial")
     partial.write_text(json.dumps(ahead_of_time.digest(target.read_bytes())))
     os.replace(partial, check)
-    for older in target.parent.glob("compiled_steps_*"):  # of earlier versions
-        if older not in (target, check):
+    for older in target.parent.glob("compiled_steps_*"):  # of other versions of the loop
+        if not older.name.startswith(f"compiled_steps_{_DIGEST}."):  # (any Python's)
             older.unlink(missing_ok=True)
     return target
 

@@ -15,6 +15,12 @@ from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
 ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
+#: the design of the default parameters, made when the FMU was built: read at import in a
+#: build (its slavemodule.txt beside this file), not where this module is imported from
+#: fmus/, so that instances with those parameters skip the design
+BUILD = Path(__file__).resolve().parent
+if (BUILD / "slavemodule.txt").is_file():
+    store.remember(BUILD / "designs.json")
 N_REAL_OUTPUTS = sum(v.type == "Real" for v in OUTPUTS)
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
 #: final 1e-13 s remainder), not a step: the controller holds its outputs
@@ -43,13 +49,8 @@ class MaglevController(TableSlave):
     author = "maglev-cosim"
     description = "Levitation and propulsion controller of the maglev conveyor vehicle"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
-    native_problem = staticmethod(ControllerNative.problem)
 
     def __init__(self, **kwargs: Any) -> None:
-        if kwargs.get("resources"):  # the design of the default parameters, made at build
-            bundled = Path(kwargs["resources"]) / "designs.json"
-            if bundled not in store.FILES:
-                store.FILES.append(bundled)
         self._take(_no_outputs())
         self.steps_per_sample = 0
         self.steps = 0
@@ -140,13 +141,17 @@ class MaglevController(TableSlave):
                                      items["out.fault_message"]))
         self.steps, self.steps_per_sample = items["steps"], items["steps_per_sample"]
 
+    def native_problem(self) -> str:
+        return ControllerNative.problem(self.fmu_root)
+
     def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
         if self.model is None or not self.steps_per_sample:
             return None  # (after a step: the native step keeps its steps per sample)
         if self.native is None:
-            if ControllerNative.address() is None:
+            function = ControllerNative.address(self.fmu_root)
+            if function is None:
                 return None
-            self.native = ControllerNative(shared.tables, shared.reference_of,
+            self.native = ControllerNative(function, shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])
         self.native.load(self.model, self.state_items(), time, REMAINDER * self.model.params.Ts)
         return self.native.function, self.native.context.address

@@ -16,11 +16,11 @@ from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 #: the plant's set-up results for its default parameters, computed when the FMU was
-#: built (resources/kept/): read, never written, in a build (its slavemodule.txt beside
-#: this file), not where this module is imported from fmus/
+#: built (resources/kept/): read into memory, never written, in a build (its
+#: slavemodule.txt beside this file), not where this module is imported from fmus/
 BUILD = Path(__file__).resolve().parent
 if (BUILD / "slavemodule.txt").is_file():
-    store.STORE, store.KEEP = BUILD / "kept", False
+    store.remember(BUILD / "kept")
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
 #: the layout of Plant.snapshot, for an instance that has no model yet
@@ -38,7 +38,6 @@ class MaglevPlant(TableSlave):
     author = "maglev-cosim"
     description = "Magnetically levitated conveyor vehicle (plant)"
     inputs, outputs, parameters = INPUTS, OUTPUTS, parameter_variables()
-    native_problem = staticmethod(PlantNative.problem)
 
     def __init__(self, **kwargs: Any) -> None:
         self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))
@@ -78,6 +77,9 @@ class MaglevPlant(TableSlave):
     def advance(self, current_time: float, step_size: float) -> None:
         self._take(self.model.step(self._inputs(), step_size))
 
+    def native_problem(self) -> str:
+        return PlantNative.problem(self.fmu_root)
+
     def state_items(self) -> dict[str, Any]:
         return self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
 
@@ -89,9 +91,10 @@ class MaglevPlant(TableSlave):
         if self.model is None or self.model.last_stepper is None:
             return None  # (after a step: the native step continues with its step size)
         if self.native is None:
-            if PlantNative.address() is None:
+            function = PlantNative.address(self.fmu_root)
+            if function is None:
                 return None
-            self.native = PlantNative(shared.tables, shared.reference_of)
+            self.native = PlantNative(function, shared.tables, shared.reference_of)
         self.native.load(self.model, time)
         return self.native.function, self.native.context.address
 
@@ -101,7 +104,7 @@ def keep_set_up_results() -> int:
     (fmus/build_fmu.py, in the FMU's folder): the rest on the skids and the steppers of
     the first steps from either initial condition, so that an FMU started so needs
     neither scipy.optimize nor the matrix exponentials. The number of files kept."""
-    store.KEEP = True
+    store.STORE = BUILD / "kept"
     try:
         for initial in range(len(CHOICES["initial_condition"])):
             slave = MaglevPlant(instance_name="build", resources=str(BUILD))
@@ -111,5 +114,5 @@ def keep_set_up_results() -> int:
             for k in range(3):
                 slave.advance(k * 1e-3, 1e-3)
     finally:
-        store.KEEP = False
+        store.STORE = None
     return len(list((BUILD / "kept").glob("*.npz")))

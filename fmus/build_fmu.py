@@ -171,7 +171,8 @@ def compile_binary(target: Path) -> None:
     compiler = os.environ.get("CC", "cc")
     source = target.parent / "fmi2_python.c"
     shutil.copy(FMUS / "native" / "fmi2_python.c", source)
-    command = [compiler, "-shared", "-fPIC", "-O2", "-Wall", "-Wno-format-truncation",
+    command = [compiler, "-std=gnu11", "-shared", "-fPIC", "-O2", "-Wall",
+               "-Wno-format-truncation",
                "-o", target.name, source.name,
                "-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0"]
     try:
@@ -202,8 +203,10 @@ compileall.compile_dir(resources, ddir="resources", quiet=2,
 
 
 def reproducible_environment() -> dict[str, str]:
-    """The environment of a compiling process: the same bytes in every build (a fixed
-    string hash seed; numba reads and writes no cache)."""
+    """The environment of a compiling process: the same bytes in every build on one
+    machine (a fixed string hash seed; numba reads and writes no cache). BLAS keeps the
+    threads it would have in a host: the plant's set-up results depend on them in the
+    last bits, and those a host computes itself (other parameters) are so the same."""
     env = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONDONTWRITEBYTECODE": "1"}
     env.pop("NUMBA_CACHE_DIR", None)
     env.pop("NUMBA_DISABLE_JIT", None)
@@ -313,12 +316,15 @@ def build(name: str, out_dir: Path) -> Path:
         tree = Path(tmp) / name
         _assemble(name, tree)
         _seal(tree)
+        built = Path(tmp) / f"{name}.fmu"
+        zip_reproducibly({n: (tree / n).read_bytes() for n in _files(tree)}, built)
+        problems = validate_fmu(str(built))
+        if problems:
+            raise BuildError(f"{name}.fmu does not validate:\n" + "\n".join(problems))
         out_dir.mkdir(parents=True, exist_ok=True)
         target = out_dir / f"{name}.fmu"
-        zip_reproducibly({n: (tree / n).read_bytes() for n in _files(tree)}, target)
-    problems = validate_fmu(str(target))
-    if problems:
-        raise BuildError(f"{name}.fmu does not validate:\n" + "\n".join(problems))
+        shutil.copy(built, target.with_name(f".{target.name}.partial"))
+        os.replace(target.with_name(f".{target.name}.partial"), target)
     return target
 
 

@@ -171,19 +171,19 @@ class ControllerNative:
     out of the slave's state items."""
 
     @staticmethod
-    def address() -> int | None:
-        """The native step, loaded once per process, or None: doSteps run in Python
-        (`native_memory.step_address`; `problem` says why)."""
-        return step_address(_step)
+    def address(root: Path) -> int | None:
+        """The native step, loaded once per process from the FMU unpacked at ``root``, or
+        None: doSteps run in Python (`native_memory.step_address`; `problem` says why)."""
+        return step_address(_step, root)
 
     @staticmethod
-    def problem() -> str:
+    def problem(root: Path) -> str:
         """Why doSteps run in Python ('' where the native step loaded)."""
-        return problem(_step)
+        return problem(_step, root)
 
-    def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int],
-                 real_outputs: list[str]) -> None:
-        self.function = step_address(_step)
+    def __init__(self, function: int, tables: dict[str, np.ndarray],
+                 reference_of: dict[str, int], real_outputs: list[str]) -> None:
+        self.function = function  # (`address`)
         c = self.context = Context(N_SLOTS)
         self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
         self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))

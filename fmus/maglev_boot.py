@@ -4,10 +4,11 @@ imported.
 The binary runs this file (`runpy.run_path`, so it has no module name a host could
 shadow) and calls `instantiate`.
 
-Before anything is imported, every file under resources/ is checked against the FMU's
+Before anything is imported, the files under resources/ are checked against the FMU's
 manifest (`resources/manifest.json`, written by its build: size and SHA-256 of each
-file, `verified`), so that a folder a host unpacked incompletely, or changed, is refused
-with the name of the file instead of failing somewhere inside the code. The native steps' modules
+file, `verified`): each listed file there and the same, and none it does not list, so
+that a folder a host unpacked incompletely, changed or unpacked over another FMU is
+refused with the name of the file instead of failing somewhere inside the code. The native steps' modules
 (under binaries/) are checked by `native_memory` before they are loaded.
 
 The FMU's modules (`maglev_fmi`, `fmu_state`, the slave module, the `plant` or
@@ -44,24 +45,34 @@ from typing import Any
 ERROR = 3  # fmi2Error
 
 
+#: the files of resources/ that the manifest does not list (fmus/build_fmu.py: they carry
+#: the GUID derived from it, or only hint where Python is), and the manifest itself
+UNLISTED = ("resources/guid.txt", "resources/manifest.json", "resources/python.txt")
+
+
 def verified(resources: Path) -> tuple[str, str]:
-    """Check every file under ``resources`` that the manifest lists: (a digest of the
+    """Check the files under ``resources`` against the manifest: each listed one there
+    with its size and SHA-256, and none that it does not list. (A digest of the
     manifest, which names the build, and ''), or ('', what is wrong with the first file
     that fails)."""
     try:
         data = (resources / "manifest.json").read_bytes()
-        files = json.loads(data)["files"]
-    except (OSError, ValueError, KeyError, TypeError) as error:
+        listed = {name: (int(entry["size"]), str(entry["sha256"]))
+                  for name, entry in json.loads(data)["files"].items()
+                  if name.startswith("resources/")}  # the binaries are checked on loading
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
         return "", f"resources/manifest.json is missing or unreadable ({error})"
-    for name, expected in files.items():
-        if not name.startswith("resources/"):
-            continue  # the binaries: the FMU's own is running, native steps are checked
+    present = {f"resources/{p.relative_to(resources).as_posix()}"
+               for p in resources.rglob("*") if p.is_file()}
+    extra = sorted(present - set(listed) - set(UNLISTED))
+    if extra:
+        return "", f"{extra[0]} is not a file of this FMU (left from another one?)"
+    for name, (size, sha256) in listed.items():
         try:
             content = (resources.parent / name).read_bytes()
         except OSError:
             return "", f"{name} is missing"
-        if (len(content) != expected["size"]
-                or hashlib.sha256(content).hexdigest() != expected["sha256"]):
+        if len(content) != size or hashlib.sha256(content).hexdigest() != sha256:
             return "", f"{name} is not the file the FMU's build wrote"
     return hashlib.sha256(data).hexdigest()[:16], ""
 
@@ -141,19 +152,19 @@ def instantiate(resources: str, name: str, guid: str, log_address: int,
                 instance_address: int, visible: int, logging_on: int) -> Any:
     """Called by the binary's fmi2Instantiate: an `Instance`, or None (reason logged)."""
     folder = Path(resources)
-    digest, problem = verified(folder)
-    if problem:
-        problem = f"the FMU is damaged, unpack it again: {problem}"
-    else:
-        try:
+    try:
+        digest, problem = verified(folder)
+        if problem:
+            problem = f"the FMU is damaged, unpack it again: {problem}"
+        else:
             modules = load(folder, digest)
             return modules["maglev_fmi"].instantiate(resources, name, guid, log_address,
                                                      instance_address, visible, logging_on,
                                                      modules["slave"])
-        except ImportError as error:
-            problem = missing_package(error, folder)
-        except Exception as error:
-            problem = f"cannot load the FMU's Python code: {error}"
+    except ImportError as error:
+        problem = missing_package(error, folder)
+    except Exception as error:
+        problem = f"cannot load the FMU's Python code: {type(error).__name__}: {error}"
     logger = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p,
                               ctypes.c_char_p)(log_address)
     logger(instance_address, ERROR, b"logStatusError",

@@ -49,6 +49,7 @@ Two layers, bundled into both FMUs (same code, one module name):
 from __future__ import annotations
 
 import ctypes
+import functools
 import inspect
 import math
 import operator
@@ -372,11 +373,15 @@ class TableSlave(Fmi2Slave):
         here). Override where the model has one."""
         return None
 
-    @staticmethod
-    def native_problem() -> str:
+    def native_problem(self) -> str:
         """Why the model's native step does not load here ('' where it does, or where
         the model has none). Override where the model has one."""
         return ""
+
+    @functools.cached_property
+    def fmu_root(self) -> Path:
+        """The folder the host unpacked this instance's FMU into."""
+        return Path(self.resources).resolve().parent
 
     def native_pull(self) -> float:
         """Take over the results of the native steps taken since the last call into the
@@ -538,11 +543,13 @@ class Instance:
             return
         if offer is not None:
             layout.step, layout.context = offer
-        elif not Instance.native_problem_logged and self.slave.native_problem():
-            Instance.native_problem_logged = True  # once per build and process
-            self.log(f"doSteps run in plain Python, with the same results but about "
-                     f"{PLAIN_PYTHON_SLOWER} times slower: {self.slave.native_problem()}; "
-                     f"`maglev build-fmus` builds the FMUs for the Python at hand", WARNING)
+        elif not Instance.native_problem_logged:
+            problem = self.slave.native_problem()
+            if problem:
+                Instance.native_problem_logged = True  # once per build and process
+                self.log(f"doSteps run in plain Python, with the same results but about "
+                         f"{PLAIN_PYTHON_SLOWER} times slower: {problem}; `maglev "
+                         f"build-fmus` builds the FMUs for the Python at hand", WARNING)
 
     def sync(self) -> None:
         """Take over what the binary's native steps did (before any other call here)."""

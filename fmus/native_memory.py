@@ -39,8 +39,6 @@ TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 #: this Python's extension modules end so (the ABI tag: cpython-311-x86_64-linux-gnu)
 EXTENSION = importlib.machinery.EXTENSION_SUFFIXES[0]
-#: the FMU's unpacked folder: this file is resources/native_memory.py
-FMU_ROOT = Path(__file__).resolve().parent.parent
 MODULES = "binaries/linux64"  # where the modules are, in the FMU
 
 #: what a native step is written with: `build_ahead` sets these names in the step's
@@ -50,61 +48,69 @@ view: Any = None
 F8: Any = None
 I8: Any = None
 I4: Any = None
-_ADDRESSES: dict[Callable[..., int], int | None] = {}  # per step, once loaded (or not)
-_PROBLEMS: dict[Callable[..., int], str] = {}  # why a step did not load
+_ADDRESSES: dict[Callable[..., int], int] = {}  # per step, once loaded
+#: per step not loaded: the FMU folder it was last tried from, and why it did not load
+_PROBLEMS: dict[Callable[..., int], tuple[Path, str]] = {}
 _MODULES: list[Any] = []  # the loaded modules, kept alive
 
 
-def module_path(step: Callable[..., int], root: Path = FMU_ROOT, extension: str = EXTENSION
-                ) -> Path:
+def module_path(step: Callable[..., int], root: Path, extension: str = EXTENSION) -> Path:
     """Where the module of ``step`` (a function of ``plant_native.py``, say) is in the
-    FMU at ``root``, for the Python of ``extension``."""
+    FMU unpacked at ``root``, for the Python of ``extension``."""
     stem = Path(step.__globals__["__file__"]).stem
     return root / MODULES / f"{stem}_ahead{extension}"
 
 
-def step_address(step: Callable[..., int]) -> int | None:
-    """The address of ``step`` compiled ahead of time, loaded once per process, or None
-    where it does not load here (`problem` says why)."""
-    if step not in _ADDRESSES:
-        _ADDRESSES[step] = _load(step)
-    return _ADDRESSES[step]
-
-
-def problem(step: Callable[..., int]) -> str:
-    """Why ``step`` runs in Python ('' where it loaded or native steps are turned off)."""
-    step_address(step)
-    return _PROBLEMS.get(step, "")
-
-
-def _load(step: Callable[..., int]) -> int | None:
-    if not ALLOWED:
+def step_address(step: Callable[..., int], root: Path) -> int | None:
+    """The address of ``step`` compiled ahead of time, loaded once per process from the
+    FMU unpacked at ``root`` (the folder of the instance that asks: a host may delete an
+    instance's folder when it frees it), or None where it does not load (`problem`)."""
+    if step in _ADDRESSES:
+        return _ADDRESSES[step]
+    tried = _PROBLEMS.get(step)
+    if tried is not None and tried[0] == root:
         return None
-    path = module_path(step)
+    address, why = _load(step, root)
+    if address is None:
+        _PROBLEMS[step] = (root, why)
+        return None
+    _ADDRESSES[step] = address
+    _PROBLEMS.pop(step, None)
+    return address
+
+
+def problem(step: Callable[..., int], root: Path) -> str:
+    """Why ``step`` runs in Python ('' where it loaded or native steps are turned off)."""
+    if step_address(step, root) is not None:
+        return ""
+    return _PROBLEMS.get(step, (root, ""))[1]
+
+
+def _load(step: Callable[..., int], root: Path) -> tuple[int | None, str]:
+    """The address of ``step`` from the FMU at ``root``, or None and why not."""
+    if not ALLOWED:
+        return None, ""
+    path = module_path(step, root)
     name = f"{MODULES}/{path.name}"
     try:
-        manifest = json.loads((FMU_ROOT / "resources" / "manifest.json").read_text())
-        expected = manifest["files"].get(name)
-    except (OSError, ValueError, KeyError, AttributeError) as error:
-        _PROBLEMS[step] = f"resources/manifest.json is unreadable ({error})"
-        return None
+        files = json.loads((root / "resources" / "manifest.json").read_text())["files"]
+        expected = files.get(name)
+        built = sorted(_tag(n[len(name) - len(EXTENSION):]) for n in files
+                       if n.startswith(name[:-len(EXTENSION)]))
+    except Exception as error:  # (any content: the manifest is not trusted to be whole)
+        return None, f"resources/manifest.json is unreadable ({type(error).__name__}: {error})"
     if expected is None:
-        stem = name[:-len(EXTENSION)]
-        built = sorted(_tag(n[len(stem):]) for n in manifest["files"] if n.startswith(stem))
-        _PROBLEMS[step] = (f"the FMU carries its native step for {', '.join(built) or 'no'} "
-                           f"Python, not for this one ({_tag(EXTENSION)})")
-        return None
+        return None, (f"the FMU carries its native step for {', '.join(built) or 'no'} "
+                      f"Python, not for this one ({_tag(EXTENSION)})")
     module, why = ahead_of_time.load(path, expected)
     if module is None:
-        _PROBLEMS[step] = why
-        return None
+        return None, why
     try:
         address = ctypes.cast(getattr(ctypes.CDLL(str(path)), AHEAD_SYMBOL), ctypes.c_void_p).value
     except (OSError, AttributeError):
-        _PROBLEMS[step] = f"{path.name} has no native step ({AHEAD_SYMBOL})"
-        return None
+        return None, f"{path.name} has no native step ({AHEAD_SYMBOL})"
     _MODULES.append(module)
-    return address
+    return address, ""
 
 
 def _tag(extension: str) -> str:

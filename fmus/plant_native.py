@@ -147,18 +147,19 @@ class PlantNative:
     of the `Plant`."""
 
     @staticmethod
-    def address() -> int | None:
-        """The native step, loaded once per process, or None: doSteps run in Python
-        (`native_memory.step_address`; `problem` says why)."""
-        return step_address(_step)
+    def address(root: Path) -> int | None:
+        """The native step, loaded once per process from the FMU unpacked at ``root``, or
+        None: doSteps run in Python (`native_memory.step_address`; `problem` says why)."""
+        return step_address(_step, root)
 
     @staticmethod
-    def problem() -> str:
+    def problem(root: Path) -> str:
         """Why doSteps run in Python ('' where the native step loaded)."""
-        return problem(_step)
+        return problem(_step, root)
 
-    def __init__(self, tables: dict[str, np.ndarray], reference_of: dict[str, int]) -> None:
-        self.function = step_address(_step)
+    def __init__(self, function: int, tables: dict[str, np.ndarray],
+                 reference_of: dict[str, int]) -> None:
+        self.function = function  # (`address`)
         c = self.context = Context(N_SLOTS)
         self.state, self.end_force = c.put(STATE, np.zeros(N_STATE)), c.put(END_FORCE, np.zeros(7))
         self.gap_range, self.scalars = c.put(GAP_RANGE, np.zeros(3)), c.put(SCALARS, np.zeros(N_SCALARS))

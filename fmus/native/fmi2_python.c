@@ -30,6 +30,7 @@
  * for it to free, and the host's callbacks (Python functions under fmpy) would need
  * the GIL at times the standard does not define.
  */
+#define _GNU_SOURCE  /* dladdr */
 #include <dlfcn.h>
 #include <pthread.h>
 #include <unistd.h>
@@ -40,13 +41,15 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* glibc 2.34 moved dlopen, dlsym, dlerror and pthread_once from libdl and libpthread
+/* glibc 2.34 moved the dl functions and pthread_once from libdl and libpthread
  * into libc under new symbol versions, and a binary linked against those does not load
  * on an older glibc. Every glibc still defines the old versions, so the binary asks for
  * those; with libdl.so.2 and libpthread.so.0 among its NEEDED libraries (the build links
  * them with --no-as-needed) a glibc as old as 2.17 (manylinux2014) finds them there.
  * tests/fmus/test_portable.py reads the versions the binary needs. */
 #if defined(__x86_64__) && defined(__GLIBC__)
+__asm__(".symver dladdr,dladdr@GLIBC_2.2.5");
+__asm__(".symver dlclose,dlclose@GLIBC_2.2.5");
 __asm__(".symver dlopen,dlopen@GLIBC_2.2.5");
 __asm__(".symver dlsym,dlsym@GLIBC_2.2.5");
 __asm__(".symver dlerror,dlerror@GLIBC_2.2.5");
@@ -102,7 +105,7 @@ static struct {
 } py;
 
 static pthread_once_t python_once = PTHREAD_ONCE_INIT;
-static char python_problem[1024] = "";  /* why Python is unusable, or "" */
+static char python_problem[8192] = "";  /* why Python is unusable, or "" */
 static int python_initialized_here = 0;
 
 /* The values a get or set may be served from here, without Python (maglev_fmi.Shared,
@@ -204,6 +207,57 @@ static int home_fits(void* library, const char* home) {
     return access(os_py, R_OK) == 0;
 }
 
+/* `home` set to the prefix of the Python in `library`, found beside the library
+ * (<prefix>/lib/libpython3.x.so, or <prefix>/lib/<multiarch>/libpython3.x.so), if that
+ * prefix has its standard library. */
+static int home_beside(void* library, char* home, size_t size) {
+    Dl_info info;
+    void* symbol = dlsym(library, "Py_GetVersion");
+    char path[4096];
+    if (symbol == NULL || dladdr(symbol, &info) == 0 || info.dli_fname == NULL)
+        return 0;
+    snprintf(path, sizeof path, "%s", info.dli_fname);
+    for (int up = 0; up < 3; up++) {
+        char* slash = strrchr(path, '/');
+        if (slash == NULL || slash == path)
+            return 0;
+        *slash = '\0';
+        if (up > 0 && home_fits(library, path)) {
+            snprintf(home, size, "%s", path);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* The libpython at `path`, made global, if it has a home (`home`, or where none is
+ * given one beside it: then PYTHONHOME is set to that); else NULL, and why in
+ * python_problem (`label` names where the path came from). It is tried with
+ * RTLD_LOCAL and closed unless taken: a rejected libpython must not provide Python's
+ * symbols to the extension modules of the one taken. */
+static void* take_python(const char* path, const char* home, const char* label) {
+    char beside[4096];
+    void* library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (library == NULL) {
+        tried("%s%s: %s; ", label, path, dlerror());
+        return NULL;
+    }
+    if (home != NULL ? !home_fits(library, home) : !home_beside(library, beside, sizeof beside)) {
+        tried("%s%s: no standard library of its Python in %s; ", label, path,
+              home != NULL ? home : "the prefix beside it (set PYTHONHOME)");
+        dlclose(library);
+        return NULL;
+    }
+    void* global = dlopen(path, RTLD_NOW | RTLD_NOLOAD | RTLD_GLOBAL);
+    dlclose(library);
+    if (global == NULL) {
+        tried("%s%s: %s; ", label, path, dlerror());
+        return NULL;
+    }
+    setenv("PYTHONHOME", home != NULL ? home : beside, 0);  /* the user's PYTHONHOME wins */
+    return global;
+}
+
 /* A libpython loaded for a host without Python, or NULL with python_problem saying
  * where it looked; `config` is then positioned after the hint's home line when the
  * hint's libpython is the one loaded (its site-packages follow), else NULL. */
@@ -212,16 +266,15 @@ static void* load_python(FILE** config) {
     const char* chosen = getenv("MAGLEV_LIBPYTHON");
     const char* user_home = getenv("PYTHONHOME");
     snprintf(python_problem, sizeof python_problem,
-             "fmi2Instantiate: the host runs no Python, and none could be loaded. Tried: ");
+             "fmi2Instantiate: the host runs no Python, and none could be loaded. Set "
+             "MAGLEV_LIBPYTHON (a libpython3.x.so of Python 3.10 to 3.13), PYTHONHOME (its "
+             "prefix) and PYTHONPATH (site-packages holding the FMU's "
+             "resources/requirements.txt); `maglev fmu-env` prints them for the Python it "
+             "runs in. Tried: ");
     if (chosen != NULL && chosen[0] != '\0') {
-        void* library = dlopen(chosen, RTLD_NOW | RTLD_GLOBAL);
-        if (library != NULL && (user_home == NULL || home_fits(library, user_home)))
-            return library;
+        void* library = take_python(chosen, user_home, "MAGLEV_LIBPYTHON=");
         if (library != NULL)
-            tried("MAGLEV_LIBPYTHON=%s with PYTHONHOME=%s: that home has no standard library "
-                  "of this Python; ", chosen, user_home);
-        else
-            tried("MAGLEV_LIBPYTHON=%s: %s; ", chosen, dlerror());
+            return library;
     } else {
         tried("MAGLEV_LIBPYTHON: not set; ");
     }
@@ -231,26 +284,15 @@ static void* load_python(FILE** config) {
             || read_line(*config, home, sizeof home) == NULL) {
         tried("the build's hint %s: missing or incomplete; ", path);
     } else {
-        void* library = dlopen(hint, RTLD_NOW | RTLD_GLOBAL);
-        const char* use_home = user_home != NULL ? user_home : home;
-        if (library != NULL && home_fits(library, use_home)) {
-            if (user_home == NULL)
-                setenv("PYTHONHOME", home, 0);
-            return library;
-        }
+        void* library = take_python(hint, user_home != NULL ? user_home : home,
+                                    "the build's libpython (resources/python.txt) ");
         if (library != NULL)
-            tried("the build's libpython %s (resources/python.txt) with home %s: that home has "
-                  "no standard library of this Python; ", hint, use_home);
-        else
-            tried("the build's libpython %s (resources/python.txt): %s; ", hint, dlerror());
+            return library;
     }
     if (*config != NULL) {
         fclose(*config);
         *config = NULL;
     }
-    tried("set MAGLEV_LIBPYTHON (a libpython3.x.so of Python 3.10 to 3.13), PYTHONHOME (its "
-          "prefix) and PYTHONPATH (site-packages holding the FMU's resources/requirements.txt);"
-          " `maglev fmu-env` prints them for the Python it runs in");
     return NULL;
 }
 
@@ -417,6 +459,9 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                                      fmuGUID, (unsigned long long)(uintptr_t)&python_log,
                                      (unsigned long long)(uintptr_t)self, (int)visible,
                                      (int)loggingOn);
+    if (self->object == NULL && function != NULL)  /* it raised: a bug, said here */
+        log_message(logger, environment, name, fmi2Error, "logStatusError",
+                    "fmi2Instantiate: internal error in the FMU's resources/maglev_boot.py");
     if (self->object == NULL) py.ErrClear();
     PyObject* objects[] = {function, boot, runpy};
     for (size_t i = 0; i < sizeof objects / sizeof objects[0]; i++)

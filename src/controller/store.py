@@ -25,7 +25,7 @@ from .parameters import ControllerParameters
 Design = LevitationDesign
 FORMAT = "maglev-controller-designs/2"
 
-#: design files searched after the memory cache (the FMU adds its bundled one)
+#: design files searched after the memory cache (the FMU adds its bundled one, `remember`)
 FILES: list[Path] = []
 _MEMORY: dict[ControllerParameters, Design] = {}
 _LOADED: dict[Path, dict[str, Any]] = {}
@@ -58,16 +58,29 @@ def write(path: Path, params: list[ControllerParameters]) -> None:
     path.write_text(json.dumps({"format": FORMAT, "designs": designs}, sort_keys=True))
 
 
+def remember(path: Path) -> None:
+    """Read the design file ``path`` now and search it after the memory cache (the FMU
+    reads its bundled one at import: a host may delete the folder later)."""
+    if path not in FILES:
+        FILES.append(path)
+    _read(path)
+
+
+def _read(path: Path) -> dict[str, Any]:
+    if path not in _LOADED:
+        try:
+            data = json.loads(path.read_text())
+            _LOADED[path] = data["designs"] if data.get("format") == FORMAT else {}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            _LOADED[path] = {}  # unreadable: design instead
+    return _LOADED[path]
+
+
 def _from_files(digest: str) -> Design | None:
     for path in FILES:
-        if path not in _LOADED:
-            try:
-                data = json.loads(path.read_text())
-                _LOADED[path] = data["designs"] if data.get("format") == FORMAT else {}
-            except (OSError, ValueError, KeyError, TypeError):
-                _LOADED[path] = {}  # unreadable: design instead
-        if digest in _LOADED[path]:
-            return _decode_design(_LOADED[path][digest])
+        designs = _read(path)
+        if digest in designs:
+            return _decode_design(designs[digest])
     return None
 
 

@@ -27,22 +27,25 @@ def digest(data: bytes) -> dict[str, Any]:
     return {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
 
 
-def check(path: Path, expected: dict[str, Any]) -> str:
+def check(path: Path, expected: Any) -> str:
     """'' if the file at ``path`` has the size and SHA-256 of ``expected`` (`digest`),
-    else what is wrong with it."""
+    else what is wrong with it (or with ``expected``, read from a file too)."""
+    if not (isinstance(expected, dict) and isinstance(expected.get("size"), int)
+            and isinstance(expected.get("sha256"), str)):
+        return f"the check of {path.name} holds no size and SHA-256"
     try:
         data = path.read_bytes()
     except OSError as error:
         return f"{path.name} cannot be read ({error.strerror or error})"
-    if len(data) != expected.get("size"):
+    if len(data) != expected["size"]:
         return (f"{path.name} is {len(data)} bytes where its build wrote "
-                f"{expected.get('size')} (cut short or replaced)")
-    if hashlib.sha256(data).hexdigest() != expected.get("sha256"):
+                f"{expected['size']} (cut short or replaced)")
+    if hashlib.sha256(data).hexdigest() != expected["sha256"]:
         return f"{path.name} is not the file its build wrote (its SHA-256 differs)"
     return ""
 
 
-def load(path: Path, expected: dict[str, Any]) -> tuple[types.ModuleType | None, str]:
+def load(path: Path, expected: Any) -> tuple[types.ModuleType | None, str]:
     """The extension module at ``path`` (importing it runs its init, which sets up
     numba's runtime in it) once it passes `check`; else None and why not."""
     problem = check(path, expected)

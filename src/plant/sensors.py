@@ -25,8 +25,7 @@ def joint_error_at(track_position: np.ndarray, offset: float, pitch: float, ampl
     """Reading error at rail-track positions (m) from the nearest rail joint, m."""
     phase = np.mod(track_position - offset, pitch)
     distance = np.minimum(phase, pitch - phase)
-    relative = distance / width  # (products, not ** 2: Python's float power is libm's pow,
-    # which may differ from x * x in the last bit, and compiled code multiplies)
+    relative = distance / width  # (kernels write products: `test_compiled.py`)
     return amplitude * np.exp(-(relative * relative))
 
 

@@ -8,9 +8,11 @@ scipy.linalg, 0.3-0.6 s for scipy.optimize) and computing them again. Read back,
 are the computed arrays bit for bit. A file that does not hold finite float64 arrays of
 the expected shapes is computed again and replaced; where `STORE` cannot be written,
 nothing is kept. The FMU carries those of its default parameters, written when it is
-built, and only reads them (`KEEP` off): it writes nothing where it runs. The files of one
-computation are the same bytes in every build (no time stamps), so that builds are
-reproducible.
+built, and reads them into memory once (`remember`) with `STORE` unset: it writes
+nothing where it runs, and needs its unpack folder only while it imports (a host may
+delete the folder of an instance it freed while others of the build run on). The files
+of one computation are the same bytes in every build (no time stamps), so that builds
+are reproducible.
 """
 from __future__ import annotations
 
@@ -25,31 +27,51 @@ import numpy as np
 
 #: the folder of the kept results, or None: nothing is kept (computed every time)
 STORE: Path | None = None
-#: are results computed where none was found written to `STORE`?
-KEEP = True
 #: at most this many files are kept (about 30 kB each): a sweep over the plant's
 #: parameters makes new ones for each run, and beyond this they are computed, not kept
 MAX_FILES = 2000
+_MEMORY: dict[str, dict[str, np.ndarray]] = {}  # read by `remember`, by digest
+
+
+def remember(folder: Path) -> int:
+    """Read the results kept in ``folder`` into memory, where `get` finds them first;
+    how many are remembered."""
+    for path in sorted(folder.glob("*.npz")):
+        try:
+            with np.load(path, allow_pickle=False) as file:
+                _MEMORY[path.stem] = {name: file[name] for name in file.files}
+        except Exception:  # unreadable: computed when asked for
+            continue
+    return len(_MEMORY)
+
+
+def _valid(found: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]]) -> bool:
+    return all(name in found and found[name].shape == shape
+               and found[name].dtype == np.float64 and np.isfinite(found[name]).all()
+               for name, shape in shapes.items())
 
 
 def get(key: bytes, shapes: dict[str, tuple[int, ...]],
         compute: Callable[[], dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The arrays ``compute()`` returns (named and shaped as in ``shapes``) for the
-    numbers ``key`` encodes: read from `STORE` where kept, else computed and kept."""
+    numbers ``key`` encodes: remembered, read from `STORE` where kept, else computed
+    (and kept in `STORE`)."""
+    digest = hashlib.sha256(key).hexdigest()
+    remembered = _MEMORY.get(digest)
+    if remembered is not None and _valid(remembered, shapes):
+        return {name: remembered[name].copy() for name in shapes}
     if STORE is None:
         return compute()
-    path = STORE / f"{hashlib.sha256(key).hexdigest()}.npz"
+    path = STORE / f"{digest}.npz"
     try:
         with np.load(path, allow_pickle=False) as file:
             found = {name: file[name] for name in shapes}
-        if all(found[name].shape == shape and found[name].dtype == np.float64
-               and np.isfinite(found[name]).all() for name, shape in shapes.items()):
+        if _valid(found, shapes):
             return found
     except Exception:  # none kept, or unreadable: computed again
         pass
     computed = compute()
-    if KEEP:
-        _keep(path, computed)
+    _keep(path, computed)
     return computed
 
 

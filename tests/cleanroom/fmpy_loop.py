@@ -77,7 +77,7 @@ def record(t: float) -> None:
 
 
 for name in order:
-    fmus[name].instantiate()
+    fmus[name].instantiate(loggingOn=True)  # fmpy prints the FMUs' log
 for name in order:
     fmus[name].setupExperiment(startTime=plan["t0"], stopTime=plan["stop"])
     fmus[name].enterInitializationMode()

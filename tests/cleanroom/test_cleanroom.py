@@ -138,15 +138,20 @@ def test_the_fmus_run_where_only_their_requirements_are_equal_to_the_master_bit_
     env = {"PATH": "/usr/bin:/bin", "HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache"),
            "TMPDIR": str(loop)}
     command = [runner, HERE / "fmpy_loop.py", room / "plan.json", unpacked, loop / "rows.npy"]
+    done = run(command, env=env, cwd=loop, timeout=600)  # a home that could be written
+    assert list(home.rglob("*")) == [], "something was written under HOME"
+    assert [p.name for p in loop.iterdir()] == ["rows.npy"]
     done = run(read_only(command, unpacked, home), env=env, cwd=loop, timeout=600)
     assert json.loads(done.stdout.splitlines()[-1]) == {"numba": False, "rows": 8001}
+    assert "plain Python" not in done.stdout  # the native steps loaded, from there
+    taken = [int(n) for n in re.findall(r"(\d+) of 8000 doSteps were taken", done.stdout)]
+    assert len(taken) == 2 and min(taken) > 7000, taken
     ours, theirs = np.load(room / "master.npy"), np.load(loop / "rows.npy")
     assert ours.shape == theirs.shape == (8001, len(json.loads(
         (room / "plan.json").read_text())["names"]))
     assert np.array_equal(ours, theirs)  # bit for bit (no NaN in either)
     csv = (cli / "feed-2m.csv").read_text().splitlines()
     assert len(csv) == 8001 + 2  # names, units, rows
-    assert list(home.rglob("*")) == [], "something was written under HOME"
     x = ours[:, 1 + json.loads((room / "plan.json").read_text())["names"][1:].index("plant.x")]
     assert x[-1] > 1.9  # the move was made (to the rest position nearest 2 m)
 

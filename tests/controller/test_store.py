@@ -48,3 +48,20 @@ def test_controller_on_a_stored_design_commands_the_same(tmp_path, monkeypatch) 
     for _ in range(50):
         a, b = computed.step(inputs), stored.step(inputs)
         assert a.u_lev.tobytes() == b.u_lev.tobytes()
+
+
+def test_a_remembered_design_file_serves_after_it_is_gone(tmp_path, monkeypatch) -> None:
+    """The FMU reads its bundled design file at import: a host may delete the folder of
+    the instance that brought it while instances of the same build run on."""
+    p = ControllerParameters()
+    path = tmp_path / "designs.json"
+    store.write(path, [p])
+    expected = store.get(p)
+    for name, value in (("_MEMORY", {}), ("_LOADED", {}), ("FILES", [])):
+        monkeypatch.setattr(store, name, value)
+    store.remember(path)
+    store.remember(path)  # once in the list
+    path.unlink()
+    monkeypatch.setattr(store, "design", None)  # it can only be read back
+    assert store.FILES == [path]
+    assert_same_design(store.get(p), expected)

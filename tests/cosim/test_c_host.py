@@ -103,9 +103,9 @@ def test_fmus_built_elsewhere_run_with_the_environment_fmu_env_prints(product_sy
                                 timeout=300, env=env)
         assert failed.returncode != 0
         assert tried in failed.stderr, failed.stderr
-        assert ("the build's libpython /opt/elsewhere/lib/libpython3.99.so "
-                "(resources/python.txt)") in failed.stderr
-        assert "set MAGLEV_LIBPYTHON" in failed.stderr and "maglev fmu-env" in failed.stderr
+        assert ("the build's libpython (resources/python.txt) "
+                "/opt/elsewhere/lib/libpython3.99.so: ") in failed.stderr
+        assert "Set MAGLEV_LIBPYTHON" in failed.stderr and "maglev fmu-env" in failed.stderr
 
     printed = subprocess.run([sys.executable, "-m", "cosim.cli", "fmu-env"], check=True,
                              capture_output=True, text=True).stdout
@@ -114,3 +114,12 @@ def test_fmus_built_elsewhere_run_with_the_environment_fmu_env_prints(product_sy
     done = subprocess.run([str(host), str(plan)], capture_output=True, text=True, timeout=300,
                           env=env)
     assert_equal_to_ours(done, ours)
+    # a home with no standard library is refused (Python would abort the host); without
+    # PYTHONHOME, the prefix beside the library is its home
+    wrong = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                           timeout=300, env={**env, "PYTHONHOME": str(tmp_path)})
+    assert wrong.returncode != 0
+    assert f"no standard library of its Python in {tmp_path}" in wrong.stderr, wrong.stderr
+    beside = {k: v for k, v in env.items() if k != "PYTHONHOME"}
+    assert_equal_to_ours(subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                                        timeout=300, env=beside), ours)

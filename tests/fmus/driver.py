@@ -9,6 +9,7 @@ import json
 import math
 import resource
 import sys
+from pathlib import Path
 from typing import Any
 
 from fmpy.fmi1 import FMICallException
@@ -371,6 +372,20 @@ def interleaved(spec: dict) -> dict:
     return {"rows": rows, "native": int(taken[-1].split()[2]) if taken else None,
             "warnings": warnings, "numba": "numba" in sys.modules,
             "scipy": "scipy" in sys.modules}
+
+
+def after_a_freed_instance(spec: dict) -> dict:
+    """An instance instantiated and freed at once (its unpack folder removed), then
+    `interleaved` in a second instance of the same FMU; and which of the packages a
+    start from what the build kept needs not were imported."""
+    first = Component(spec["fmu"], "first")
+    first.instantiate()
+    unpacked = first._unzipped
+    first.terminate_and_free()
+    result = interleaved(spec)
+    result["first folder gone"] = not Path(unpacked).exists()
+    result["imported"] = sorted(m for m in ("scipy.optimize", "control") if m in sys.modules)
+    return result
 
 
 if __name__ == "__main__":

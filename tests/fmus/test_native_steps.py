@@ -69,6 +69,20 @@ def test_every_experiment_takes_native_steps_and_imports_no_numba(case, tmp_path
     assert short["rows"] == long["rows"][:300]
 
 
+def test_a_later_instance_runs_natively_after_the_first_instance_s_folder_is_gone(
+        case, tmp_path) -> None:
+    """The FMU's modules are shared by the instances of a build in a process, and a host
+    removes an instance's unpack folder when it frees it: the next instance still loads
+    the native step (from its own folder), and the controller still starts from the
+    design of its default parameters read at import (no python-control)."""
+    after = drive("after_a_freed_instance", case, tmp_path)
+    plain = drive("interleaved", case, tmp_path)
+    assert after["first folder gone"]
+    assert after["native"] == plain["native"] > 0.5 * len(case["steps"])
+    assert after["warnings"] == [] and after["rows"] == plain["rows"]
+    assert "control" not in after["imported"]
+
+
 def _module_entry(fmu: Path) -> str:
     """The zip entry of the FMU's native step for this Python."""
     stem = "plant_native" if "Plant" in fmu.name else "controller_native"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -102,7 +103,7 @@ folder, fmu = sys.argv[1], sys.argv[2]
 md = read_model_description(fmu)
 slave = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=
                   md.coSimulation.modelIdentifier, instanceName="ro")
-slave.instantiate()
+slave.instantiate(loggingOn=True)  # fmpy prints the FMU's log
 slave.setupExperiment(startTime=0.0)
 slave.enterInitializationMode(); slave.exitInitializationMode()
 for k in range(300):
@@ -133,6 +134,9 @@ def test_an_fmu_in_a_read_only_folder_writes_nothing_and_imports_no_numba(fmu,
                           capture_output=True, text=True, timeout=300, env=env)
     assert done.returncode == 0, done.stderr[-3000:]
     assert json.loads(done.stdout.splitlines()[-1]) == {"numba": False}
+    assert "plain Python" not in done.stdout  # the native steps loaded, from there
+    (taken,) = re.findall(r"(\d+) of 300 doSteps were taken", done.stdout)
+    assert int(taken) > 0
     assert listing(folder) == before
     assert list(home.iterdir()) == []
 

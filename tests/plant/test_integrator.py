@@ -92,10 +92,11 @@ def test_a_folder_that_cannot_be_written_or_is_full_keeps_nothing(tmp_path, monk
     assert len(list((tmp_path / "full").iterdir())) == 2
 
 
-def test_kept_files_are_the_same_bytes_every_time_and_a_read_only_store_writes_none(
+def test_kept_files_are_the_same_bytes_every_time_and_remembered_ones_need_no_folder(
         tmp_path, monkeypatch) -> None:
     """The FMUs carry the set-up results of their default parameters (reproducible
-    builds: no time stamps in the files) and only read them where they run."""
+    builds: no time stamps in the files) and read them into memory once: a host may
+    delete the folder they came from while instances of the build run on."""
     args = (-np.eye(2), np.ones((2, 1)), np.ones((2, 1)), 1e-3)
     for folder in ("first", "second"):
         monkeypatch.setattr(store, "STORE", tmp_path / folder)
@@ -104,11 +105,18 @@ def test_kept_files_are_the_same_bytes_every_time_and_a_read_only_store_writes_n
     assert first.name == second.name and first.read_bytes() == second.read_bytes()
     with zipfile.ZipFile(first) as archive:  # (np.savez stamps the time of writing)
         assert {entry.date_time for entry in archive.infolist()} == {(1980, 1, 1, 0, 0, 0)}
-    monkeypatch.setattr(store, "STORE", tmp_path / "read-only")
-    monkeypatch.setattr(store, "KEEP", False)
+    expected = np.load(first)["corrector"]
+    monkeypatch.setattr(store, "_MEMORY", {})
+    assert store.remember(tmp_path / "first") == 1
+    for path in (first, second):
+        path.unlink()
+    monkeypatch.setattr(store, "STORE", None)
+    monkeypatch.setattr(integrator, "_matrices", None)  # it can only be remembered
     scheme = ExponentialQuadrature(*args)
-    np.testing.assert_array_equal(scheme.corrector, np.load(first)["corrector"])
-    assert not (tmp_path / "read-only").exists()
+    np.testing.assert_array_equal(scheme.corrector, expected)
+    scheme.corrector[0, 0] = 7.0  # a caller's change does not reach the next one
+    np.testing.assert_array_equal(ExponentialQuadrature(*args).corrector, expected)
+    assert list(tmp_path.rglob("*.npz")) == []
 
 
 def _npz(**arrays: np.ndarray) -> bytes:
