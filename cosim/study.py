@@ -151,13 +151,6 @@ class Study:
     stop_time: float | None = None
     step: float | None = None
 
-    @property
-    def size(self) -> int:
-        """The number of runs (nothing drawn)."""
-        if self.design == "grid":
-            return math.prod(len(f.values) for f in self.factors)
-        return self.samples
-
     def values(self) -> list[dict[str, Any]]:
         """The factor values of every run, in run order."""
         names = [f.variable for f in self.factors]
@@ -224,7 +217,7 @@ def _number(where: str, value: Any) -> float:
     return float(value)
 
 
-def _factor(where: str, variable: str, spec: Any, design: str, max_runs: int) -> Factor:
+def _factor(where: str, variable: str, spec: Any, design: str) -> Factor:
     if "." not in variable:
         raise StudyError(f"{where}: {variable!r} is not 'component.variable'")
     if isinstance(spec, list):
@@ -241,12 +234,12 @@ def _factor(where: str, variable: str, spec: Any, design: str, max_runs: int) ->
         raise StudyError(f"{where}: expected a list, {{ range = [low, high], num = N }} or "
                          f"{{ distribution = \"uniform\", ... }}, got {spec!r}{unknown}")
     if "range" in spec:
-        return _range_factor(where, variable, spec, design, max_runs)
+        return _range_factor(where, variable, spec, design)
     return _distribution_factor(where, variable, spec, design)
 
 
-def _range_factor(where: str, variable: str, spec: dict, design: str, max_runs: int
-                  ) -> Factor:
+def _range_num(where: str, spec: dict, design: str) -> int:
+    """A range's ``num``, checked (the range's ends are checked when it is built)."""
     if design != "grid":
         raise StudyError(f"{where}: a range belongs to a grid design; in a {design} "
                          f"design use distribution = \"uniform\"")
@@ -257,11 +250,39 @@ def _range_factor(where: str, variable: str, spec: dict, design: str, max_runs: 
     if (not isinstance(ends, list) or len(ends) != 2 or isinstance(num, bool)
             or not isinstance(num, int) or num < 2):
         raise StudyError(f"{where}: range needs two ends and num >= 2, got {spec!r}")
-    if num > max_runs:  # before linspace allocates it
-        raise StudyError(f"{where}: num = {num} values alone exceed the cap of {max_runs} "
-                         f"runs (--max-runs)")
-    low, high = (_number(f"{where}.range", e) for e in ends)
+    return num
+
+
+def _range_factor(where: str, variable: str, spec: dict, design: str) -> Factor:
+    num = _range_num(where, spec, design)
+    low, high = (_number(f"{where}.range", e) for e in spec["range"])
     return Factor(variable, tuple(float(v) for v in np.linspace(low, high, num)))
+
+
+def _check_size(where: str, design: str, samples: int, factors: dict[str, Any],
+                max_runs: int) -> None:
+    """Refuse a design of more than ``max_runs`` runs, counted from the file's specs (a
+    list's length, a range's ``num``; ``samples`` for random and lhs) before any factor
+    is built or anything drawn."""
+    if design != "grid":
+        if samples > max_runs:
+            raise StudyError(f"{where}: samples = {samples} exceeds the cap of {max_runs} runs "
+                             f"(--max-runs)")
+        return
+    counts = []
+    for variable, spec in factors.items():
+        at = f"{where}: factor {variable}"
+        if isinstance(spec, dict) and "range" in spec:
+            counts.append(_range_num(at, spec, design))
+            if counts[-1] > max_runs:
+                raise StudyError(f"{at}: num = {counts[-1]} values alone exceed the cap of "
+                                 f"{max_runs} runs (--max-runs)")
+        else:  # a list; what else a factor is, `_factor` refuses
+            counts.append(len(spec) if isinstance(spec, list) else 1)
+    size = math.prod(counts)
+    if size > max_runs:
+        raise StudyError(f"{where}: the grid has {' x '.join(map(str, counts))} = {size} runs, "
+                         f"more than the cap of {max_runs} (--max-runs)")
 
 
 def _distribution_factor(where: str, variable: str, spec: dict, design: str) -> Factor:
@@ -302,19 +323,12 @@ def load_study(name_or_path: str | Path, folder: Path = STUDIES,
         raise StudyError(f"{where}: unknown key(s) {', '.join(unknown)}")
     scenario = _study_scenario(where, path, data, scenarios)
     design, samples, seed = _design(where, data)
-    if design != "grid" and samples > max_runs:
-        raise StudyError(f"{where}: samples = {samples} exceeds the cap of {max_runs} runs "
-                         f"(--max-runs)")
     factors = data.get("factors", {})
     if not isinstance(factors, dict) or not factors:
         raise StudyError(f"{where}: needs at least one factor in [factors]")
-    parsed = tuple(_factor(f"{where}: factor {v}", v, spec, design, max_runs)
+    _check_size(where, design, samples, factors, max_runs)
+    parsed = tuple(_factor(f"{where}: factor {v}", v, spec, design)
                    for v, spec in factors.items())
-    if design == "grid" and math.prod(len(f.values) for f in parsed) > max_runs:
-        sizes = " x ".join(str(len(f.values)) for f in parsed)
-        raise StudyError(f"{where}: the grid has {sizes} = "
-                         f"{math.prod(len(f.values) for f in parsed)} runs, more than the cap "
-                         f"of {max_runs} (--max-runs)")
     tabulated = {t.variable for t in scenario.inputs} & set(factors)
     if tabulated:
         raise StudyError(f"{where}: factor(s) {', '.join(sorted(tabulated))} are tabulated "

@@ -1,6 +1,7 @@
 """Study files: parsing with errors that name the problem, the three designs, run ids."""
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -146,22 +147,36 @@ def test_run_ids_name_system_scenario_and_values(tmp_path) -> None:
     (HEAD + '[factors]\n' + "".join(f'"plant.p{k}" = {{ range = [0.0, 1.0], num = 100 }}\n'
                                    for k in range(5)),
      "the grid has 100 x 100 x 100 x 100 x 100 = 10000000000 runs, more than the cap of 1000000"),
+    (HEAD + '[factors]\n' + "".join(f'"plant.p{k}" = {{ range = [0.0, 1.0], num = 1000000 }}\n'
+                                   for k in range(4)),
+     "the grid has 1000000 x 1000000 x 1000000 x 1000000 = 1000000000000000000000000 runs"),
+    (HEAD + '[factors]\n"plant.p0" = { range = [0.0, 1.0], num = 1000000 }\n'
+     '"plant.p1" = [1.0, 2.0]\n', "the grid has 1000000 x 2 = 2000000 runs"),
 ])
 def test_designs_over_the_cap_are_refused_before_anything_is_drawn(tmp_path, monkeypatch,
                                                                     text: str, match: str) -> None:
+    """No range is built (np.linspace) nor any value drawn before the design's size is
+    counted from the file: 4 ranges of a million values each are refused at once."""
     import cosim.study
 
     def no_drawing(*args, **kwargs):
         raise AssertionError("drawn")
-    monkeypatch.setattr(cosim.study.np, "linspace", lambda low, high, num: (
-        no_drawing() if num > 1000 else np.arange(num) * 0.0))
+    monkeypatch.setattr(cosim.study.np, "linspace", no_drawing)
     monkeypatch.setattr(cosim.study.Study, "values", no_drawing)
+    started = time.perf_counter()
     with pytest.raises(StudyError, match=match):
         load_study(study(tmp_path, text + METRIC))
+    assert time.perf_counter() - started < 1.0
+
+
+def test_a_grid_within_the_cap_is_built_once_counted(tmp_path) -> None:
+    text = HEAD + ('[factors]\n"plant.k_theta" = { range = [0.15, 0.17], num = 3 }\n'
+                   '"plant.magnet_model" = [0, 1]\n' + METRIC)
+    assert len(load_study(study(tmp_path, text), max_runs=6).runs("system")) == 6
 
 
 def test_the_cap_can_be_moved(tmp_path) -> None:
     text = HEAD + '[factors]\n"plant.k_theta" = [0.15, 0.16, 0.17]\n' + METRIC
-    assert load_study(study(tmp_path, text), max_runs=3).size == 3
+    assert len(load_study(study(tmp_path, text), max_runs=3).runs("system")) == 3
     with pytest.raises(StudyError, match="the grid has 3 = 3 runs, more than the cap of 2"):
         load_study(study(tmp_path, text), max_runs=2)
