@@ -42,6 +42,7 @@ refused before any (`check_study`). A file that cannot be written stops it with
 from __future__ import annotations
 
 import csv
+import errno
 import hashlib
 import io
 import json
@@ -50,6 +51,7 @@ import math
 import os
 import platform
 import re
+import secrets
 import shutil
 import signal
 import subprocess
@@ -62,7 +64,7 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, BinaryIO, Callable, Iterator
 
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
@@ -581,20 +583,15 @@ class Table:
         self.rows[row["run_id"]] = row
 
     def rewrite(self, order: list[str]) -> None:
-        """Write the table anew (header, one row per run, in ``order``) under a temporary
-        name, then put it in place: the table is whole at every moment."""
-        temporary = self.path.with_name(f".{self.path.name}.tmp")
+        """Write the table anew (header, one row per run, in ``order``) with
+        `_replace_whole`: the table is whole at every moment, on the disk too."""
         position = {run_id: k for k, run_id in enumerate(order)}
-        try:
-            with open(temporary, "wb") as f:
-                f.write(_encoded(self.columns))
-                for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
-                    f.write(self._line(self.rows[run_id]))
-            os.replace(temporary, self.path)
-        except BaseException:
-            with suppress(OSError):
-                temporary.unlink()
-            raise
+
+        def write(f: BinaryIO) -> None:
+            f.write(_encoded(self.columns))
+            for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
+                f.write(self._line(self.rows[run_id]))
+        _replace_whole(self.path, write)
 
     def close(self, order: list[str]) -> None:
         """Rewrite the table with one row per run in run order."""
@@ -790,15 +787,44 @@ def _what(error: OSError, fallback: Path) -> str:
 
 
 def _write_whole(path: Path, text: str) -> None:
-    """Write a file under a temporary name, then put it in place (never half a file)."""
-    temporary = path.with_name(f".{path.name}.tmp")
+    """Write a text file with `_replace_whole` (never half a file)."""
+    _replace_whole(path, lambda f: f.write(text.encode()))
+
+
+def _replace_whole(path: Path, write: Callable[[BinaryIO], object]) -> None:
+    """Write a file under a temporary name of its own in the same folder (two processes
+    never share one), flush it to the disk, put it in place and flush the folder: after a
+    crash or a power loss the file is the old one or the new one, each whole."""
+    while True:
+        temporary = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:  # 0o666 less the umask, as open() gives
+            fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
     try:
-        temporary.write_text(text)
+        with open(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(temporary, path)
     except BaseException:
         with suppress(OSError):
             temporary.unlink()
         raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """Flush a folder's entries (a file put in place) to the disk."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as error:
+        if error.errno != errno.EINVAL:  # a file system that cannot flush a folder
+            raise
+    finally:
+        os.close(fd)
 
 
 @contextmanager

@@ -206,3 +206,38 @@ def test_the_shipped_studies_pass_the_checks(system) -> None:
     for name, _ in list_studies():
         study = load_study(name)
         check_study(system, study, study.runs(system.digest))
+
+
+@pytest.mark.parametrize("rewritten", ["runs.csv", "study.json"])
+def test_a_file_rewritten_is_on_the_disk_before_it_replaces_the_old_one(
+        tmp_path, study, monkeypatch, rewritten) -> None:
+    """The temporary file is flushed (fsync) before os.replace puts it in place, the folder
+    after; its name is its own: another sweep's temporary file is left alone."""
+    events: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def replace(source, target) -> None:
+        events.append(("replace", str(source)))
+        real_replace(source, target)
+    others = {tmp_path / f".{rewritten}.tmp": b"another sweep's"}
+    for path, data in others.items():
+        path.write_bytes(data)
+    monkeypatch.setattr(sweeping.os, "fsync", fsync)
+    monkeypatch.setattr(sweeping.os, "replace", replace)
+    if rewritten == "runs.csv":
+        written(tmp_path, study, [row(r) for r in study.runs("system")])
+    else:
+        sweeping._write_whole(tmp_path / rewritten, "{}")
+    replaced = [k for k, (what, _) in enumerate(events) if what == "replace"]
+    assert replaced and len(events) == 3 * len(replaced)
+    for k in replaced:
+        temporary = events[k][1]
+        assert events[k - 1:k + 2] == [("fsync", temporary), ("replace", temporary),
+                                       ("fsync", str(tmp_path))]
+        assert Path(temporary).parent == tmp_path and Path(temporary).name.startswith(
+            f".{rewritten}.") and not Path(temporary).exists()
+    assert {p: p.read_bytes() for p in others} == others
