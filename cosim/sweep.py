@@ -22,9 +22,10 @@ What is written into ``out``:
   finished row. Numbers are written with 17 significant digits (they read back bitwise).
   ``resume=True`` skips the runs that have a row (a "lost" run is tried again), and the
   table is rewritten in run order at the end with the last row of each run. A table
-  found is checked first (`Table`, `check_table`): damaged rows go to ``runs.set-aside.txt``
-  and are run again, rows of another design are refused. Each row is one write, cut back
-  if it fails (a full disk): the table never holds part of a row.
+  found is checked first (`Table`, `check_table`): damaged rows (and a damaged header) go
+  to ``runs.set-aside.txt`` and are run again, rows of another design are refused. Each
+  row is one write, cut back if it fails (a full disk): the table never holds part of a
+  row.
 - ``study.json``: the study, its file's text, the seed, the system's digest and its FMUs'
   GUIDs, the versions of Python and the packages, and the counts.
 - ``summary.png``: each metric over the factor (1 factor), a heat map (2 factors) or a
@@ -442,25 +443,35 @@ class TableContents:
 
 
 RUN_ID = re.compile(r"[0-9a-f]{16}")
+#: a run id that differs from the design's id of its row's index in at most this many hex
+#: digits is a damaged one (a typo, a flipped byte); another study's ids share 1 of 16
+#: digits on average, and 3 or more by chance in 1 of about 6e15 rows
+DAMAGED_DIGITS = 2
 
 
 def check_table(data: bytes, columns: list[str], design: dict[str, Run]) -> TableContents:
-    """Read a table's bytes: every row must have every column, a known status, numbers
-    that parse (no NaN), the design's index and factor values for its run id, and every
-    metric if it completed; other rows are set aside (with why). A well-formed row whose
-    run id is not in ``design`` is foreign."""
+    """Read a table's bytes: every row must have every column and its line's end, a known
+    status, numbers that parse (no NaN), the design's index and factor values for its run
+    id, and every metric if it completed; other rows are set aside (with why), and so is a
+    damaged header (the rows are then read with ``columns``). A well-formed row whose run
+    id is not in ``design`` is foreign, unless the id is the one of the design's run at its
+    index but for a damaged digit or two (then it is set aside)."""
     found = TableContents(clean_end=not data or data.endswith(b"\n"))
+    by_index: dict[int, Run] = {}
     for line, text, cells in _records(_lines(data)):
         if found.header is None:
-            found.header = cells if cells is not None else [text]
+            found.header = _header(line, text, cells, columns, found)
             continue
         if cells == []:  # a blank line
             continue
         found.records += 1
         why = _damage(text, cells, columns)
         if why is None and cells is not None and cells[0] not in design:
-            found.foreign.append(cells[0])
-            continue
+            by_index = by_index or {r.index: r for r in design.values()}
+            why = _damaged_id(cells, by_index)
+            if why is None:
+                found.foreign.append(cells[0])
+                continue
         if why is None and cells is not None:
             row, why = _checked_row(dict(zip(columns, cells)), columns, design[cells[0]])
             if row is not None:
@@ -470,19 +481,52 @@ def check_table(data: bytes, columns: list[str], design: dict[str, Run]) -> Tabl
     return found
 
 
-def _damage(text: str, cells: list[str] | None, columns: list[str]) -> str | None:
-    """Why a record cannot be a row of this table, before its cells are looked at."""
+def _header(line: int, text: str, cells: list[str] | None, columns: list[str],
+            found: TableContents) -> list[str]:
+    """The table's header as found; a damaged one (NUL bytes, not UTF-8, not CSV: a
+    power loss's work, not another study's) is set aside, and the rows are read with
+    ``columns``."""
+    why = _garbled(text, cells)
+    if why is None and cells is not None:
+        return cells
+    found.set_aside.append((line + 1, f"damaged header: {why}", text))
+    return list(columns)
+
+
+def _garbled(text: str, cells: list[str] | None) -> str | None:
+    """Why a record is no text the table's writer could have written, if it is not."""
     if "\x00" in text:
         return "NUL bytes"
     if any("\udc80" <= c <= "\udcff" for c in text):
         return "not UTF-8 text"
     if cells is None:
         return "not CSV: unbalanced quotes"
+    return None
+
+
+def _damage(text: str, cells: list[str] | None, columns: list[str]) -> str | None:
+    """Why a record cannot be a row of this table, before its cells are looked at (a
+    last line without its line break is torn, whatever it holds: each row is written
+    whole, its CRLF included)."""
+    why = _garbled(text, cells)
+    if why is not None or cells is None:
+        return why
     if len(cells) != len(columns):
         return f"torn: {len(cells)} of {len(columns)} cells"
+    if not text.endswith("\n"):
+        return "torn: the last line has no line break"
     if not RUN_ID.fullmatch(cells[0]):
         return f"bad run id: {cells[0][:20]!r}"
     return None
+
+
+def _damaged_id(cells: list[str], by_index: dict[int, Run]) -> str | None:
+    """Why a run id not in the design is a damaged one, or None if it is another
+    study's (see `DAMAGED_DIGITS`)."""
+    run = by_index.get(int(cells[1])) if cells[1].isdigit() else None
+    if run is None or sum(a != b for a, b in zip(cells[0], run.run_id)) > DAMAGED_DIGITS:
+        return None
+    return f"bad run id: {cells[0]} for run {run.index}, whose id is {run.run_id}"
 
 
 def _checked_row(cells: dict[str, str], columns: list[str], run: Run

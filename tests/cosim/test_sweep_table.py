@@ -69,6 +69,10 @@ def test_a_table_reads_back_as_it_was_written(tmp_path, study) -> None:
     (lambda line: line.replace(b",20.0,", b",\xff\xfe,"), "not UTF-8 text"),
     (lambda line: line.replace(b",20.0,", b",21.0,"), "not the design's values"),
     (lambda line: b"x" + line[1:], "bad run id"),
+    (lambda line: line[:-1], "torn: the last line has no line break"),  # 0.25 cut to 0.2
+    (lambda line: line[:-2], "torn: the last line has no line break"),  # 0.25 cut to 0.
+    (lambda line: (b"1" if line[:1] == b"0" else b"0") + line[1:], "bad run id: "),  # a typo
+    (lambda line: line[:2] + line[3:4] + line[2:3] + line[4:], "bad run id: "),  # swapped
 ])
 def test_damaged_rows_are_set_aside_with_why(tmp_path, study, damage, why) -> None:
     runs = study.runs("system")
@@ -77,12 +81,12 @@ def test_damaged_rows_are_set_aside_with_why(tmp_path, study, damage, why) -> No
     index = 3  # the row of runs[2]: 20 kg, magnet model 0
     assert damage(lines[index]) != lines[index]
     lines[index] = damage(lines[index])
-    if why == "torn: ":
+    if why.startswith("torn: "):
         lines = lines[:index + 1]  # the last line, cut
     found = check_table(b"\r\n".join(lines), columns_of(study), design)
     assert [(line, reason[:len(why)]) for line, reason, _ in found.set_aside] == [(index + 1, why)]
     kept = {r.run_id for r in runs} - {runs[index - 1].run_id}
-    if why == "torn: ":
+    if why.startswith("torn: "):
         kept -= {runs[3].run_id}
     assert set(found.rows) == kept and not found.foreign
 
@@ -114,6 +118,23 @@ def test_resuming_sets_damaged_rows_aside_and_cuts_a_torn_line(tmp_path, study) 
     assert aside.endswith(b"bd2345aa95274617,1,0.0,1,compl\n")
 
 
+def test_a_damaged_run_id_is_set_aside_not_taken_for_another_study(tmp_path, study) -> None:
+    """A run id with a wrong digit (or two) of the design's run at the row's index is
+    damage: that row is set aside and run again, the table resumed."""
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    data = path.read_bytes()
+    typo = runs[1].run_id[:5] + ("0" if runs[1].run_id[5] != "0" else "1") + runs[1].run_id[6:]
+    path.write_bytes(data.replace(runs[1].run_id.encode(), typo.encode()))
+    table = Table(path, columns_of(study), True, design)
+    assert table.found.set_aside[0][:2] == (3, f"bad run id: {typo} for run 1, whose id is "
+                                               f"{runs[1].run_id}")
+    assert table.finished() == {r.run_id for r in runs} - {runs[1].run_id}
+    table.append(row(runs[1]))
+    table.close([r.run_id for r in runs])
+    assert path.read_bytes() == data
+
+
 def test_rows_of_another_design_are_refused_and_the_table_left_alone(tmp_path, study) -> None:
     path, _, _ = written(tmp_path, study, [row(r) for r in study.runs("system")])
     before = path.read_bytes()
@@ -138,6 +159,29 @@ def test_an_empty_or_torn_header_starts_anew_another_is_refused(tmp_path, study,
         return
     Table(path, columns_of(study), True, design).close([])
     assert path.read_text().splitlines() == [",".join(columns_of(study))]
+
+
+@pytest.mark.parametrize("damage", [
+    lambda data: b"\x00" * data.index(b"\r\n") + data[data.index(b"\r\n"):],  # NULs
+    lambda data: b"run_id,ind\xff\xfex" + data[data.index(b"\r\n"):],  # not UTF-8
+    lambda data: b"\x00" * len(data),  # all of it: delayed allocation after a power loss
+])
+def test_a_damaged_header_is_set_aside_and_the_rows_read_with_this_studys_columns(
+        tmp_path, study, damage) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    data = path.read_bytes()
+    path.write_bytes(damage(data))
+    table = Table(path, columns_of(study), True, design)
+    assert [why.split(":")[0] for _, why, _ in table.found.set_aside] == ["damaged header"]
+    lost = set() if b"\r\n" in damage(data) else {r.run_id for r in runs}
+    assert table.finished() == {r.run_id for r in runs} - lost
+    for r in runs:
+        if r.run_id in lost:
+            table.append(row(r))
+    table.close([r.run_id for r in runs])
+    assert path.read_bytes() == data
+    assert damage(data).split(b"\r\n")[0] in (tmp_path / SET_ASIDE).read_bytes()
 
 
 def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeypatch) -> None:
