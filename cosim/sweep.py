@@ -598,13 +598,22 @@ class Table:
                              f"was: choose another --out")
 
     def _set_aside(self, records: list[tuple[int, str, str]]) -> None:
+        """Append the records to `SET_ASIDE` and flush it to the disk before the table is
+        rewritten without them. A record whose text is there already (set aside by a
+        --resume whose rewrite then failed) is not written again."""
         if not records:
             return
+        path = self.path.with_name(SET_ASIDE)
+        kept = b"\n" + path.read_bytes() if path.exists() else b""
         stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
-        with open(self.path.with_name(SET_ASIDE), "ab") as f:
+        with open(path, "ab") as f:
             for line, why, text in records:
-                f.write(f"# {stamp} {self.path.name} line {line}: {why}\n".encode())
-                f.write(text.encode("utf-8", "surrogateescape").rstrip(b"\r\n") + b"\n")
+                data = text.encode("utf-8", "surrogateescape").rstrip(b"\r\n") + b"\n"
+                if b"\n" + data not in kept:
+                    f.write(f"# {stamp} {self.path.name} line {line}: {why}\n".encode() + data)
+            f.flush()
+            os.fsync(f.fileno())
+        _sync_folder(path.parent)
 
     def finished(self) -> set[str]:
         return {i for i, row in self.rows.items() if row["status"] not in RETRIED}

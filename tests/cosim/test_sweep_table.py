@@ -184,6 +184,30 @@ def test_a_damaged_header_is_set_aside_and_the_rows_read_with_this_studys_column
     assert damage(data).split(b"\r\n")[0] in (tmp_path / SET_ASIDE).read_bytes()
 
 
+def test_a_record_is_set_aside_once_when_the_rewrite_after_it_fails(tmp_path, study,
+                                                                    monkeypatch) -> None:
+    """The table's rewrite fails (a full disk) after its damaged rows were set aside: the
+    next --resume finds them again, and does not set them aside a second time."""
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    path.write_bytes(path.read_bytes().replace(b"completed", b"bogus", 2) + b"garbage")
+    real = sweeping._replace_whole
+
+    def full(*args) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(sweeping, "_replace_whole", full)
+    with pytest.raises(OSError, match="No space left"):
+        Table(path, columns_of(study), True, design)
+    monkeypatch.setattr(sweeping, "_replace_whole", real)
+    table = Table(path, columns_of(study), True, design)
+    assert table.found.reasons() == {"unknown status": 2, "torn": 1}
+    aside = (tmp_path / SET_ASIDE).read_bytes().splitlines()
+    assert [line.split(b": ", 1)[1] for line in aside if line.startswith(b"# ")] == [
+        b"unknown status: 'bogus'", b"unknown status: 'bogus'",
+        b"torn: 1 of 9 cells"]
+    assert len(aside) == 6 and aside[-1] == b"garbage"
+
+
 def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeypatch) -> None:
     """A full disk in the middle of a row (simulated: os.write takes half, then ENOSPC)."""
     runs = study.runs("system")
