@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import fcntl
 import hashlib
 import io
 import json
@@ -70,7 +71,7 @@ from typing import Any, BinaryIO, Callable, Iterator
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .errors import CosimError
+from .errors import CosimError, UsageError
 from .fmu import KeptInstances
 from .master import ConfigurationError, RunResult, simulate
 from .metrics import METRICS, MetricError
@@ -79,6 +80,8 @@ from .system import PRODUCT_SYSTEM, SystemFileError, SystemSpec, load_system
 from .wiring import step_count
 
 TABLE, METADATA, FIGURE = "runs.csv", "study.json", "summary.png"
+#: the file in ``out`` a sweep holds locked (flock) from its first write to its last
+LOCK = ".sweep.lock"
 #: where rows that `--resume` could not trust go, as they were, with why
 SET_ASIDE = "runs.set-aside.txt"
 TEXT = ("run_id", "status", "message")  # the table's columns that are never numbers
@@ -93,6 +96,10 @@ RETRIED = ("lost", "interrupted")
 class SweepWriteError(CosimError):
     """A file of the sweep could not be written (a full disk, a folder gone read-only); the
     message says what was kept."""
+
+
+class SweepBusyError(UsageError):
+    """Another sweep is writing into the same folder (it holds `LOCK`); nothing written."""
 
 
 # ----- the system as bytes, for workers anywhere -----
@@ -581,7 +588,6 @@ class Table:
             self._set_aside(found.set_aside)
             self.rewrite(list(self.rows))  # in the order found
         self.fd = os.open(path, os.O_WRONLY | os.O_APPEND)
-        self.size = os.fstat(self.fd).st_size
 
     def _refuse(self, found: TableContents, resume: bool) -> None:
         if found.header != self.columns:
@@ -623,16 +629,17 @@ class Table:
                          for c in self.columns])
 
     def append(self, row: dict[str, Any]) -> None:
-        """Append one row (OSError if it cannot be written whole; then none of it is)."""
+        """Append one row (OSError if it cannot be written whole; then none of it is: the
+        file is cut back to its size before the row)."""
         data, written = memoryview(self._line(row)), 0
+        size = os.fstat(self.fd).st_size
         try:
             while written < len(data):
                 written += os.write(self.fd, data[written:])
         except OSError:
             with suppress(OSError):
-                os.ftruncate(self.fd, self.size)
+                os.ftruncate(self.fd, size)
             raise
-        self.size += written
         self.rows[row["run_id"]] = row
 
     def rewrite(self, order: list[str]) -> None:
@@ -715,28 +722,45 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
     """Run the study's runs (see the module docstring) and write the table, metadata and
     figure into ``out``. Ctrl-C stops it with every finished row kept (``interrupted``).
 
-    Everything is checked before ``out`` is touched: the study against the system
-    (`check_study`, StudyError) and a table already there (`Table`: rows of another
-    design are refused, damaged ones set aside). A file that cannot be written (a full
-    disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
+    The study is checked against the system before ``out`` is touched (`check_study`,
+    StudyError). Then ``out`` is locked for the whole sweep (`LOCK`; another sweep writing
+    into it is `SweepBusyError`) and a table already there is checked (`Table`: rows of
+    another design are refused, damaged ones set aside). A file that cannot be written (a
+    full disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
     finished row in it is whole, and ``resume`` runs the rest."""
     path = Path(system_path or study.scenario.system or PRODUCT_SYSTEM)
     system = load_system(path)
     packed = bundle(system)
     runs = study.runs(packed.digest)
     check_study(packed, study, runs)
+    where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
+    with _locked(out):
+        return _sweep_locked(study, out, runs, resume, lambda pending, finish, bar: (
+            _serial(study, system, pending, keep_series, finish, bar) if serial else
+            _distributed(study, packed, pending, keep_series, finish, bar, workers, scheduler)),
+            lambda summary, state: _metadata(study, packed, path, where, summary, state),
+            progress, on_row)
+
+
+#: a sweep's loop: runs the pending runs, giving each outcome to ``finish``
+Loop = Callable[[list[Run], Callable[[Run, "Outcome"], None], Any], None]
+
+
+def _sweep_locked(study: Study, out: Path, runs: list[Run], resume: bool, loop: Loop,
+                  describe: Callable[["SweepSummary", str], dict[str, Any]], progress: bool,
+                  on_row: Callable[[dict[str, Any]], None] | None) -> SweepSummary:
+    """The sweep once ``out`` is locked: the table checked, the runs it lacks run, the
+    table, metadata (``describe``) and figure written."""
     order = [r.run_id for r in runs]
     table = _open_table(out, study, resume, runs)
     done = table.finished()
     pending = [r for r in runs if r.run_id not in done]
     summary = SweepSummary(len(runs), skipped=len(runs) - len(pending),
                            set_aside=table.found.reasons())
-    where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
 
     def write_metadata(state: str) -> None:
         summary.rows = [table.rows[i] for i in order if i in table.rows]
-        _write_whole(out / METADATA, json.dumps(_metadata(study, packed, path, where, summary,
-                                                          state), indent=2))
+        _write_whole(out / METADATA, json.dumps(describe(summary, state), indent=2))
 
     def finish(run: Run, outcome: Outcome) -> None:
         row = _row(run, outcome)
@@ -759,11 +783,8 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
             table.close(order)
         raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
     bar = _bar(len(pending), progress)
-    failure = _run_then_close(
-        lambda: (_serial(study, system, pending, keep_series, finish, bar) if serial else
-                 _distributed(study, packed, pending, keep_series, finish, bar, workers,
-                              scheduler)),
-        summary, bar, lambda: table.close(order), write_metadata)
+    failure = _run_then_close(lambda: loop(pending, finish, bar), summary, bar,
+                              lambda: table.close(order), write_metadata)
     _conclude(study, out, summary, failure, len(runs), sum(1 for i in order
                                                           if i in table.finished()))
     return summary
@@ -788,9 +809,32 @@ def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError |
                                   f"{METADATA} are complete") from None
 
 
-def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """``out`` (made if need be) locked for this sweep: an exclusive flock on its `LOCK`
+    file, held until the sweep ends (the process's end lets it go too). Another sweep
+    holding it is `SweepBusyError`, before anything is read or written: two sweeps on one
+    table would interleave and truncate each other's rows."""
     try:
         out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except OSError as error:
+        raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepBusyError(f"another sweep is writing into {out}") from None
+        except OSError as error:
+            raise SweepWriteError(f"cannot lock {_what(error, out / LOCK)}: nothing was "
+                                  f"run") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
+    try:
         return Table(out / TABLE, columns_of(study), resume, {r.run_id: r for r in runs})
     except OSError as error:
         raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import fcntl
 import os
 import re
 import shutil
@@ -101,6 +102,50 @@ def test_an_edited_study_resumed_into_the_same_folder_exits_2_and_changes_nothin
                         r"system changed\); the table is left as it was: choose another --out\n",
                         done.stderr), done.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_second_sweep_into_a_folder_being_written_exits_2_and_changes_nothing(
+        six, tmp_path) -> None:
+    """This process holds the folder's lock as a running sweep does; a `maglev sweep` into
+    the same folder is refused with one line before it reads or writes anything."""
+    study, reference = six
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    (out / "runs.csv").write_bytes((out / "runs.csv").read_bytes()[:-20])  # a torn row
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    fd = os.open(out / ".sweep.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        done = maglev("sweep", study, "--out", out, "--resume", "--serial", "--quiet")
+    finally:
+        os.close(fd)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr == f"maglev: error: another sweep is writing into {out}\n"
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_sweep_holds_its_folder_locked_until_it_ends(six, tmp_path) -> None:
+    study, _ = six
+    out = tmp_path / "out"
+    refused: list[bool] = []
+
+    def try_the_lock(row: dict) -> None:
+        fd = os.open(out / ".sweep.lock", os.O_RDWR | os.O_CREAT)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            refused.append(False)
+        except BlockingIOError:
+            refused.append(True)
+        finally:
+            os.close(fd)
+    sweep(load_study(study), out, serial=True, on_row=try_the_lock)
+    assert refused == [True] * 6
+    with pytest.raises(sweeping.SweepBusyError, match="another sweep is writing into"):
+        with sweeping._locked(out):
+            sweep(load_study(study), out, serial=True, resume=True)
+    fd = os.open(out / ".sweep.lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # let go after the sweep
+    os.close(fd)
 
 
 @pytest.mark.parametrize("lines, message", [

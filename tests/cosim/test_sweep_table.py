@@ -232,6 +232,24 @@ def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeyp
     assert not found.set_aside and set(found.rows) == {runs[0].run_id, runs[2].run_id}
 
 
+def test_a_row_that_fails_is_cut_back_to_the_file_as_it_is_not_as_it_was(
+        tmp_path, study, monkeypatch) -> None:
+    """What reached the file since the table was opened is not cut with the failed row."""
+    runs = study.runs("system")
+    table = Table(tmp_path / "runs.csv", columns_of(study), False,
+                  {r.run_id: r for r in runs})
+    with open(tmp_path / "runs.csv", "ab") as f:
+        f.write(table._line(row(runs[0])))
+    before = (tmp_path / "runs.csv").read_bytes()
+
+    def full(fd: int, data) -> int:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(sweeping.os, "write", full)
+    with pytest.raises(OSError, match="No space left"):
+        table.append(row(runs[1]))
+    assert (tmp_path / "runs.csv").read_bytes() == before
+
+
 # ----- checks before the first run, against the model descriptions -----
 @pytest.fixture(scope="module")
 def system(product_system):
