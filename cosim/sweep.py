@@ -722,22 +722,24 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
     """Run the study's runs (see the module docstring) and write the table, metadata and
     figure into ``out``. Ctrl-C stops it with every finished row kept (``interrupted``).
 
-    The study is checked against the system before ``out`` is touched (`check_study`,
-    StudyError). Then ``out`` is locked for the whole sweep (`LOCK`; another sweep writing
-    into it is `SweepBusyError`) and a table already there is checked (`Table`: rows of
-    another design are refused, damaged ones set aside). A file that cannot be written (a
-    full disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
-    finished row in it is whole, and ``resume`` runs the rest."""
+    The study is checked against the system (`check_study`, StudyError) and the cluster
+    reached, its workers given the system (`_connected`), before ``out`` is touched. Then
+    ``out`` is locked for the whole sweep (`LOCK`; another sweep writing into it is
+    `SweepBusyError`) and a table already there is checked (`Table`: rows of another
+    design are refused, damaged ones set aside). A file that cannot be written (a full
+    disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
+    finished row in it is whole, and ``resume`` runs the rest. Any other error stops it
+    with the state "failed: ..." in the metadata, and goes on up."""
     path = Path(system_path or study.scenario.system or PRODUCT_SYSTEM)
     system = load_system(path)
     packed = bundle(system)
     runs = study.runs(packed.digest)
     check_study(packed, study, runs)
     where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
-    with _locked(out):
+    with _connected(packed, serial, workers, scheduler) as client, _locked(out):
         return _sweep_locked(study, out, runs, resume, lambda pending, finish, bar: (
-            _serial(study, system, pending, keep_series, finish, bar) if serial else
-            _distributed(study, packed, pending, keep_series, finish, bar, workers, scheduler)),
+            _serial(study, system, pending, keep_series, finish, bar) if client is None else
+            _distributed(client, study, packed, pending, keep_series, finish, bar)),
             lambda summary, state: _metadata(study, packed, path, where, summary, state),
             progress, on_row)
 
@@ -845,8 +847,9 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
                     ) -> OSError | None:
     """Run the sweep's loop, then close the table and write the metadata, whatever
     happened: Ctrl-C marks the summary interrupted; the first write that failed is
-    returned."""
+    returned; any other error is the state "failed: TYPE: MESSAGE" and goes on up."""
     failure: OSError | None = None
+    broke = ""  # what else stopped the loop (the error goes on up)
     try:
         with quieted_logs():
             run()
@@ -854,6 +857,9 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
         summary.interrupted = True
     except _Unwritable as stop:
         failure = stop.error
+    except Exception as error:
+        broke = f"failed: {type(error).__name__}: {(str(error).splitlines() or [''])[0]}"
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -861,8 +867,8 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
             close_table()
         except OSError as error:
             failure = failure or error
-        state = ("stopped: cannot write" if failure else
-                 "interrupted" if summary.interrupted else "finished")
+        state = ("stopped: cannot write" if failure else broke or
+                 ("interrupted" if summary.interrupted else "finished"))
         try:
             write_metadata(state)
         except OSError as error:
@@ -966,58 +972,80 @@ def _serial(study: Study, system: SystemSpec, pending: list[Run], keep_series: b
         instances.close()
 
 
-def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_series: bool,
-                 finish: Callable[[Run, Outcome], None], bar: Any, workers: int | None,
-                 scheduler: str | None) -> None:
-    from distributed import Client, KilledWorker, LocalCluster, as_completed
+@contextmanager
+def _connected(packed: SystemBundle, serial: bool, workers: int | None,
+               scheduler: str | None) -> Iterator[Any]:
+    """The Dask client of the sweep (None for a serial one): an embedded LocalCluster or
+    the scheduler at ``scheduler``, its workers given the system (`SystemOnWorker`).
+    Entered before the sweep touches its folder, so that a scheduler that cannot be
+    reached is a StudyError with nothing written; closed when the sweep ends."""
+    if serial:
+        yield None
+        return
+    from distributed import Client
 
-    cluster = None
-    if scheduler is None:
-        # worker processes start with SIGINT blocked (they inherit the mask): a Ctrl-C
-        # during the start is delivered here once it is unblocked
-        blocked = threading.current_thread() is threading.main_thread()
-        if blocked:
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    with quieted_logs():
+        cluster = _local_cluster(workers) if scheduler is None else None
         try:
-            # the scheduler's HTTP server on a free port: another cluster may hold 8787
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
-        finally:
-            if blocked:
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            client = Client(cluster if cluster is not None else scheduler, timeout=20)
+        except (OSError, TimeoutError) as error:
+            if cluster is not None:
+                cluster.close()
+            where = scheduler or "the local cluster"
+            raise StudyError(f"cannot reach the Dask scheduler at {where}: {error}") from None
     try:
-        client = Client(cluster if cluster is not None else scheduler, timeout=20)
-    except (OSError, TimeoutError) as error:
-        if cluster is not None:
-            cluster.close()
-        where = scheduler or "the local cluster"
-        raise StudyError(f"cannot reach the Dask scheduler at {where}: {error}") from None
-    try:
-        plugin = SystemOnWorker(packed)
-        client.register_plugin(plugin, name=plugin.name)
-        futures = {}
-        for run in pending:
-            future = client.submit(_execute_on_worker, plugin.name, study, run, keep_series,
-                                   key=f"maglev-run-{run.run_id}", pure=False)
-            futures[future] = run
-        try:
-            for future in as_completed(futures):
-                run = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as error:  # the worker died too often, or the task broke
-                    status = "lost" if isinstance(error, KilledWorker) else "failed"
-                    outcome = Outcome(status, f"{type(error).__name__}: {error}")
-                finish(run, outcome)
-                if bar is not None:
-                    bar.update()
-        finally:
-            client.cancel(list(futures))
+        with quieted_logs():
+            plugin = SystemOnWorker(packed)
+            client.register_plugin(plugin, name=plugin.name)
+        yield client
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        with quieted_logs():
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def _local_cluster(workers: int | None) -> Any:
+    from distributed import LocalCluster
+
+    # worker processes start with SIGINT blocked (they inherit the mask): a Ctrl-C during
+    # the start is delivered here once it is unblocked
+    blocked = threading.current_thread() is threading.main_thread()
+    if blocked:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        # the scheduler's HTTP server on a free port: another cluster may hold 8787
+        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                            processes=True, dashboard_address=":0",
+                            silence_logs=logging.CRITICAL)
+    finally:
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _distributed(client: Any, study: Study, packed: SystemBundle, pending: list[Run],
+                 keep_series: bool, finish: Callable[[Run, Outcome], None], bar: Any) -> None:
+    from distributed import KilledWorker, as_completed
+
+    name = SystemOnWorker(packed).name
+    futures = {}
+    for run in pending:
+        future = client.submit(_execute_on_worker, name, study, run, keep_series,
+                               key=f"maglev-run-{run.run_id}", pure=False)
+        futures[future] = run
+    try:
+        for future in as_completed(futures):
+            run = futures[future]
+            try:
+                outcome = future.result()
+            except Exception as error:  # the worker died too often, or the task broke
+                status = "lost" if isinstance(error, KilledWorker) else "failed"
+                outcome = Outcome(status, f"{type(error).__name__}: {error}")
+            finish(run, outcome)
+            if bar is not None:
+                bar.update()
+    finally:
+        client.cancel(list(futures))
 
 
 @contextmanager

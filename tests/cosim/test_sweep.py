@@ -218,5 +218,4 @@ def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) 
         stdout, stderr = done.communicate(timeout=120)
         assert done.returncode == 2 and message in stderr, stderr
         assert len(stderr.strip().splitlines()) == 1 and stdout == ""
-    table = tmp_path / "out" / "runs.csv"
-    assert not table.exists() or read_table(table)[1] == []  # a header at most, no run
+    assert not (tmp_path / "out").exists()  # the scheduler is reached before it is made

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import errno
 import fcntl
+import json
 import os
 import re
 import shutil
@@ -18,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from cosim import sweep as sweeping
-from cosim.study import load_study
+from cosim.study import StudyError, load_study
 from cosim.sweep import SweepWriteError, check_table, columns_of, sweep
 
 pytestmark = pytest.mark.slow  # FMUs, other processes
@@ -146,6 +147,41 @@ def test_a_sweep_holds_its_folder_locked_until_it_ends(six, tmp_path) -> None:
     fd = os.open(out / ".sweep.lock", os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # let go after the sweep
     os.close(fd)
+
+
+def test_a_scheduler_that_cannot_be_reached_is_refused_before_the_folder_is_made(
+        six, tmp_path, monkeypatch) -> None:
+    import distributed
+
+    def unreachable(address, timeout):
+        raise OSError(f"Timed out trying to connect to {address} after {timeout} s")
+    monkeypatch.setattr(distributed, "Client", unreachable)
+    with pytest.raises(StudyError, match="cannot reach the Dask scheduler at tcp://10.0.0.5:8786: "
+                                         "Timed out"):
+        sweep(load_study(six[0]), tmp_path / "out", scheduler="tcp://10.0.0.5:8786")
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_error_that_stops_the_loop_leaves_the_state_failed(six, tmp_path,
+                                                               monkeypatch) -> None:
+    """Neither Ctrl-C nor a failed write: study.json says the sweep failed (not "finished"),
+    the table keeps the rows so far, and --resume finishes it."""
+    study, reference = six
+    out, real = tmp_path / "out", sweeping._serial
+
+    def broken(study, system, pending, keep_series, finish, bar) -> None:
+        real(study, system, pending[:2], keep_series, finish, bar)
+        raise RuntimeError("a bug in the loop\nits second line")
+    monkeypatch.setattr(sweeping, "_serial", broken)
+    with pytest.raises(RuntimeError, match="a bug in the loop"):
+        sweep(load_study(study), out, serial=True)
+    meta = json.loads((out / "study.json").read_text())
+    assert meta["state"] == "failed: RuntimeError: a bug in the loop" and meta["ran"] == 2
+    monkeypatch.setattr(sweeping, "_serial", real)
+    summary = sweep(load_study(study), out, serial=True, resume=True)
+    assert (summary.ran, summary.skipped) == (4, 2)
+    assert json.loads((out / "study.json").read_text())["state"] == "finished"
+    assert cells(out / "runs.csv") == cells(reference / "runs.csv")
 
 
 @pytest.mark.parametrize("lines, message", [
