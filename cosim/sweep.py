@@ -22,9 +22,10 @@ What is written into ``out``:
   finished row. Numbers are written with 17 significant digits (they read back bitwise).
   ``resume=True`` skips the runs that have a row (a "lost" run is tried again), and the
   table is rewritten in run order at the end with the last row of each run. A table
-  found is checked first (`Table`, `check_table`): damaged rows go to ``runs.set-aside.txt``
-  and are run again, rows of another design are refused. Each row is one write, cut back
-  if it fails (a full disk): the table never holds part of a row.
+  found is checked first (`Table`, `check_table`): damaged rows (and a damaged header) go
+  to ``runs.set-aside.txt`` and are run again, rows of another design are refused. Each
+  row is one write, cut back if it fails (a full disk): the table never holds part of a
+  row.
 - ``study.json``: the study, its file's text, the seed, the system's digest and its FMUs'
   GUIDs, the versions of Python and the packages, and the counts.
 - ``summary.png``: each metric over the factor (1 factor), a heat map (2 factors) or a
@@ -42,6 +43,8 @@ refused before any (`check_study`). A file that cannot be written stops it with
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
 import hashlib
 import io
 import json
@@ -50,6 +53,7 @@ import math
 import os
 import platform
 import re
+import secrets
 import shutil
 import signal
 import subprocess
@@ -62,12 +66,12 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, BinaryIO, Callable, Iterator
 
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from .errors import CosimError
+from .errors import CosimError, UsageError
 from .fmu import KeptInstances
 from .master import ConfigurationError, RunResult, simulate
 from .metrics import METRICS, MetricError
@@ -76,6 +80,8 @@ from .system import PRODUCT_SYSTEM, SystemFileError, SystemSpec, load_system
 from .wiring import step_count
 
 TABLE, METADATA, FIGURE = "runs.csv", "study.json", "summary.png"
+#: the file in ``out`` a sweep holds locked (flock) from its first write to its last
+LOCK = ".sweep.lock"
 #: where rows that `--resume` could not trust go, as they were, with why
 SET_ASIDE = "runs.set-aside.txt"
 TEXT = ("run_id", "status", "message")  # the table's columns that are never numbers
@@ -90,6 +96,10 @@ RETRIED = ("lost", "interrupted")
 class SweepWriteError(CosimError):
     """A file of the sweep could not be written (a full disk, a folder gone read-only); the
     message says what was kept."""
+
+
+class SweepBusyError(UsageError):
+    """Another sweep is writing into the same folder (it holds `LOCK`); nothing written."""
 
 
 # ----- the system as bytes, for workers anywhere -----
@@ -440,25 +450,35 @@ class TableContents:
 
 
 RUN_ID = re.compile(r"[0-9a-f]{16}")
+#: a run id that differs from the design's id of its row's index in at most this many hex
+#: digits is a damaged one (a typo, a flipped byte); another study's ids share 1 of 16
+#: digits on average, and 3 or more by chance in 1 of about 6e15 rows
+DAMAGED_DIGITS = 2
 
 
 def check_table(data: bytes, columns: list[str], design: dict[str, Run]) -> TableContents:
-    """Read a table's bytes: every row must have every column, a known status, numbers
-    that parse (no NaN), the design's index and factor values for its run id, and every
-    metric if it completed; other rows are set aside (with why). A well-formed row whose
-    run id is not in ``design`` is foreign."""
+    """Read a table's bytes: every row must have every column and its line's end, a known
+    status, numbers that parse (no NaN), the design's index and factor values for its run
+    id, and every metric if it completed; other rows are set aside (with why), and so is a
+    damaged header (the rows are then read with ``columns``). A well-formed row whose run
+    id is not in ``design`` is foreign, unless the id is the one of the design's run at its
+    index but for a damaged digit or two (then it is set aside)."""
     found = TableContents(clean_end=not data or data.endswith(b"\n"))
+    by_index: dict[int, Run] = {}
     for line, text, cells in _records(_lines(data)):
         if found.header is None:
-            found.header = cells if cells is not None else [text]
+            found.header = _header(line, text, cells, columns, found)
             continue
         if cells == []:  # a blank line
             continue
         found.records += 1
         why = _damage(text, cells, columns)
         if why is None and cells is not None and cells[0] not in design:
-            found.foreign.append(cells[0])
-            continue
+            by_index = by_index or {r.index: r for r in design.values()}
+            why = _damaged_id(cells, by_index)
+            if why is None:
+                found.foreign.append(cells[0])
+                continue
         if why is None and cells is not None:
             row, why = _checked_row(dict(zip(columns, cells)), columns, design[cells[0]])
             if row is not None:
@@ -468,19 +488,52 @@ def check_table(data: bytes, columns: list[str], design: dict[str, Run]) -> Tabl
     return found
 
 
-def _damage(text: str, cells: list[str] | None, columns: list[str]) -> str | None:
-    """Why a record cannot be a row of this table, before its cells are looked at."""
+def _header(line: int, text: str, cells: list[str] | None, columns: list[str],
+            found: TableContents) -> list[str]:
+    """The table's header as found; a damaged one (NUL bytes, not UTF-8, not CSV: a
+    power loss's work, not another study's) is set aside, and the rows are read with
+    ``columns``."""
+    why = _garbled(text, cells)
+    if why is None and cells is not None:
+        return cells
+    found.set_aside.append((line + 1, f"damaged header: {why}", text))
+    return list(columns)
+
+
+def _garbled(text: str, cells: list[str] | None) -> str | None:
+    """Why a record is no text the table's writer could have written, if it is not."""
     if "\x00" in text:
         return "NUL bytes"
     if any("\udc80" <= c <= "\udcff" for c in text):
         return "not UTF-8 text"
     if cells is None:
         return "not CSV: unbalanced quotes"
+    return None
+
+
+def _damage(text: str, cells: list[str] | None, columns: list[str]) -> str | None:
+    """Why a record cannot be a row of this table, before its cells are looked at (a
+    last line without its line break is torn, whatever it holds: each row is written
+    whole, its CRLF included)."""
+    why = _garbled(text, cells)
+    if why is not None or cells is None:
+        return why
     if len(cells) != len(columns):
         return f"torn: {len(cells)} of {len(columns)} cells"
+    if not text.endswith("\n"):
+        return "torn: the last line has no line break"
     if not RUN_ID.fullmatch(cells[0]):
         return f"bad run id: {cells[0][:20]!r}"
     return None
+
+
+def _damaged_id(cells: list[str], by_index: dict[int, Run]) -> str | None:
+    """Why a run id not in the design is a damaged one, or None if it is another
+    study's (see `DAMAGED_DIGITS`)."""
+    run = by_index.get(int(cells[1])) if cells[1].isdigit() else None
+    if run is None or sum(a != b for a, b in zip(cells[0], run.run_id)) > DAMAGED_DIGITS:
+        return None
+    return f"bad run id: {cells[0]} for run {run.index}, whose id is {run.run_id}"
 
 
 def _checked_row(cells: dict[str, str], columns: list[str], run: Run
@@ -535,7 +588,6 @@ class Table:
             self._set_aside(found.set_aside)
             self.rewrite(list(self.rows))  # in the order found
         self.fd = os.open(path, os.O_WRONLY | os.O_APPEND)
-        self.size = os.fstat(self.fd).st_size
 
     def _refuse(self, found: TableContents, resume: bool) -> None:
         if found.header != self.columns:
@@ -552,13 +604,22 @@ class Table:
                              f"was: choose another --out")
 
     def _set_aside(self, records: list[tuple[int, str, str]]) -> None:
+        """Append the records to `SET_ASIDE` and flush it to the disk before the table is
+        rewritten without them. A record whose text is there already (set aside by a
+        --resume whose rewrite then failed) is not written again."""
         if not records:
             return
+        path = self.path.with_name(SET_ASIDE)
+        kept = b"\n" + path.read_bytes() if path.exists() else b""
         stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
-        with open(self.path.with_name(SET_ASIDE), "ab") as f:
+        with open(path, "ab") as f:
             for line, why, text in records:
-                f.write(f"# {stamp} {self.path.name} line {line}: {why}\n".encode())
-                f.write(text.encode("utf-8", "surrogateescape").rstrip(b"\r\n") + b"\n")
+                data = text.encode("utf-8", "surrogateescape").rstrip(b"\r\n") + b"\n"
+                if b"\n" + data not in kept:
+                    f.write(f"# {stamp} {self.path.name} line {line}: {why}\n".encode() + data)
+            f.flush()
+            os.fsync(f.fileno())
+        _sync_folder(path.parent)
 
     def finished(self) -> set[str]:
         return {i for i, row in self.rows.items() if row["status"] not in RETRIED}
@@ -568,33 +629,29 @@ class Table:
                          for c in self.columns])
 
     def append(self, row: dict[str, Any]) -> None:
-        """Append one row (OSError if it cannot be written whole; then none of it is)."""
+        """Append one row (OSError if it cannot be written whole; then none of it is: the
+        file is cut back to its size before the row)."""
         data, written = memoryview(self._line(row)), 0
+        size = os.fstat(self.fd).st_size
         try:
             while written < len(data):
                 written += os.write(self.fd, data[written:])
         except OSError:
             with suppress(OSError):
-                os.ftruncate(self.fd, self.size)
+                os.ftruncate(self.fd, size)
             raise
-        self.size += written
         self.rows[row["run_id"]] = row
 
     def rewrite(self, order: list[str]) -> None:
-        """Write the table anew (header, one row per run, in ``order``) under a temporary
-        name, then put it in place: the table is whole at every moment."""
-        temporary = self.path.with_name(f".{self.path.name}.tmp")
+        """Write the table anew (header, one row per run, in ``order``) with
+        `_replace_whole`: the table is whole at every moment, on the disk too."""
         position = {run_id: k for k, run_id in enumerate(order)}
-        try:
-            with open(temporary, "wb") as f:
-                f.write(_encoded(self.columns))
-                for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
-                    f.write(self._line(self.rows[run_id]))
-            os.replace(temporary, self.path)
-        except BaseException:
-            with suppress(OSError):
-                temporary.unlink()
-            raise
+
+        def write(f: BinaryIO) -> None:
+            f.write(_encoded(self.columns))
+            for run_id in sorted(self.rows, key=lambda i: position.get(i, -1)):
+                f.write(self._line(self.rows[run_id]))
+        _replace_whole(self.path, write)
 
     def close(self, order: list[str]) -> None:
         """Rewrite the table with one row per run in run order."""
@@ -665,28 +722,47 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
     """Run the study's runs (see the module docstring) and write the table, metadata and
     figure into ``out``. Ctrl-C stops it with every finished row kept (``interrupted``).
 
-    Everything is checked before ``out`` is touched: the study against the system
-    (`check_study`, StudyError) and a table already there (`Table`: rows of another
+    The study is checked against the system (`check_study`, StudyError) and the cluster
+    reached, its workers given the system (`_connected`), before ``out`` is touched. Then
+    ``out`` is locked for the whole sweep (`LOCK`; another sweep writing into it is
+    `SweepBusyError`) and a table already there is checked (`Table`: rows of another
     design are refused, damaged ones set aside). A file that cannot be written (a full
     disk) stops the sweep with `SweepWriteError`, saying what the table keeps; every
-    finished row in it is whole, and ``resume`` runs the rest."""
+    finished row in it is whole, and ``resume`` runs the rest. Any other error stops it
+    with the state "failed: ..." in the metadata, and goes on up."""
     path = Path(system_path or study.scenario.system or PRODUCT_SYSTEM)
     system = load_system(path)
     packed = bundle(system)
     runs = study.runs(packed.digest)
     check_study(packed, study, runs)
+    where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
+    with _connected(packed, serial, workers, scheduler) as client, _locked(out):
+        return _sweep_locked(study, out, runs, resume, lambda pending, finish, bar: (
+            _serial(study, system, pending, keep_series, finish, bar) if client is None else
+            _distributed(client, study, packed, pending, keep_series, finish, bar)),
+            lambda summary, state: _metadata(study, packed, path, where, summary, state),
+            progress, on_row)
+
+
+#: a sweep's loop: runs the pending runs, giving each outcome to ``finish``
+Loop = Callable[[list[Run], Callable[[Run, "Outcome"], None], Any], None]
+
+
+def _sweep_locked(study: Study, out: Path, runs: list[Run], resume: bool, loop: Loop,
+                  describe: Callable[["SweepSummary", str], dict[str, Any]], progress: bool,
+                  on_row: Callable[[dict[str, Any]], None] | None) -> SweepSummary:
+    """The sweep once ``out`` is locked: the table checked, the runs it lacks run, the
+    table, metadata (``describe``) and figure written."""
     order = [r.run_id for r in runs]
     table = _open_table(out, study, resume, runs)
     done = table.finished()
     pending = [r for r in runs if r.run_id not in done]
     summary = SweepSummary(len(runs), skipped=len(runs) - len(pending),
                            set_aside=table.found.reasons())
-    where = "serial" if serial else scheduler or f"LocalCluster({workers or os.cpu_count()})"
 
     def write_metadata(state: str) -> None:
         summary.rows = [table.rows[i] for i in order if i in table.rows]
-        _write_whole(out / METADATA, json.dumps(_metadata(study, packed, path, where, summary,
-                                                          state), indent=2))
+        _write_whole(out / METADATA, json.dumps(describe(summary, state), indent=2))
 
     def finish(run: Run, outcome: Outcome) -> None:
         row = _row(run, outcome)
@@ -709,11 +785,8 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
             table.close(order)
         raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
     bar = _bar(len(pending), progress)
-    failure = _run_then_close(
-        lambda: (_serial(study, system, pending, keep_series, finish, bar) if serial else
-                 _distributed(study, packed, pending, keep_series, finish, bar, workers,
-                              scheduler)),
-        summary, bar, lambda: table.close(order), write_metadata)
+    failure = _run_then_close(lambda: loop(pending, finish, bar), summary, bar,
+                              lambda: table.close(order), write_metadata)
     _conclude(study, out, summary, failure, len(runs), sum(1 for i in order
                                                           if i in table.finished()))
     return summary
@@ -738,9 +811,32 @@ def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError |
                                   f"{METADATA} are complete") from None
 
 
-def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """``out`` (made if need be) locked for this sweep: an exclusive flock on its `LOCK`
+    file, held until the sweep ends (the process's end lets it go too). Another sweep
+    holding it is `SweepBusyError`, before anything is read or written: two sweeps on one
+    table would interleave and truncate each other's rows."""
     try:
         out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    except OSError as error:
+        raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepBusyError(f"another sweep is writing into {out}") from None
+        except OSError as error:
+            raise SweepWriteError(f"cannot lock {_what(error, out / LOCK)}: nothing was "
+                                  f"run") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _open_table(out: Path, study: Study, resume: bool, runs: list[Run]) -> "Table":
+    try:
         return Table(out / TABLE, columns_of(study), resume, {r.run_id: r for r in runs})
     except OSError as error:
         raise SweepWriteError(f"cannot write {_what(error, out)}: nothing was run") from None
@@ -751,8 +847,9 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
                     ) -> OSError | None:
     """Run the sweep's loop, then close the table and write the metadata, whatever
     happened: Ctrl-C marks the summary interrupted; the first write that failed is
-    returned."""
+    returned; any other error is the state "failed: TYPE: MESSAGE" and goes on up."""
     failure: OSError | None = None
+    broke = ""  # what else stopped the loop (the error goes on up)
     try:
         with quieted_logs():
             run()
@@ -760,6 +857,9 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
         summary.interrupted = True
     except _Unwritable as stop:
         failure = stop.error
+    except Exception as error:
+        broke = f"failed: {type(error).__name__}: {(str(error).splitlines() or [''])[0]}"
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -767,8 +867,8 @@ def _run_then_close(run: Callable[[], None], summary: SweepSummary, bar: Any,
             close_table()
         except OSError as error:
             failure = failure or error
-        state = ("stopped: cannot write" if failure else
-                 "interrupted" if summary.interrupted else "finished")
+        state = ("stopped: cannot write" if failure else broke or
+                 ("interrupted" if summary.interrupted else "finished"))
         try:
             write_metadata(state)
         except OSError as error:
@@ -790,15 +890,44 @@ def _what(error: OSError, fallback: Path) -> str:
 
 
 def _write_whole(path: Path, text: str) -> None:
-    """Write a file under a temporary name, then put it in place (never half a file)."""
-    temporary = path.with_name(f".{path.name}.tmp")
+    """Write a text file with `_replace_whole` (never half a file)."""
+    _replace_whole(path, lambda f: f.write(text.encode()))
+
+
+def _replace_whole(path: Path, write: Callable[[BinaryIO], object]) -> None:
+    """Write a file under a temporary name of its own in the same folder (two processes
+    never share one), flush it to the disk, put it in place and flush the folder: after a
+    crash or a power loss the file is the old one or the new one, each whole."""
+    while True:
+        temporary = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:  # 0o666 less the umask, as open() gives
+            fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
     try:
-        temporary.write_text(text)
+        with open(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(temporary, path)
     except BaseException:
         with suppress(OSError):
             temporary.unlink()
         raise
+    _sync_folder(path.parent)
+
+
+def _sync_folder(folder: Path) -> None:
+    """Flush a folder's entries (a file put in place) to the disk."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError as error:
+        if error.errno != errno.EINVAL:  # a file system that cannot flush a folder
+            raise
+    finally:
+        os.close(fd)
 
 
 @contextmanager
@@ -843,58 +972,80 @@ def _serial(study: Study, system: SystemSpec, pending: list[Run], keep_series: b
         instances.close()
 
 
-def _distributed(study: Study, packed: SystemBundle, pending: list[Run], keep_series: bool,
-                 finish: Callable[[Run, Outcome], None], bar: Any, workers: int | None,
-                 scheduler: str | None) -> None:
-    from distributed import Client, KilledWorker, LocalCluster, as_completed
+@contextmanager
+def _connected(packed: SystemBundle, serial: bool, workers: int | None,
+               scheduler: str | None) -> Iterator[Any]:
+    """The Dask client of the sweep (None for a serial one): an embedded LocalCluster or
+    the scheduler at ``scheduler``, its workers given the system (`SystemOnWorker`).
+    Entered before the sweep touches its folder, so that a scheduler that cannot be
+    reached is a StudyError with nothing written; closed when the sweep ends."""
+    if serial:
+        yield None
+        return
+    from distributed import Client
 
-    cluster = None
-    if scheduler is None:
-        # worker processes start with SIGINT blocked (they inherit the mask): a Ctrl-C
-        # during the start is delivered here once it is unblocked
-        blocked = threading.current_thread() is threading.main_thread()
-        if blocked:
-            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    with quieted_logs():
+        cluster = _local_cluster(workers) if scheduler is None else None
         try:
-            # the scheduler's HTTP server on a free port: another cluster may hold 8787
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
-        finally:
-            if blocked:
-                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+            client = Client(cluster if cluster is not None else scheduler, timeout=20)
+        except (OSError, TimeoutError) as error:
+            if cluster is not None:
+                cluster.close()
+            where = scheduler or "the local cluster"
+            raise StudyError(f"cannot reach the Dask scheduler at {where}: {error}") from None
     try:
-        client = Client(cluster if cluster is not None else scheduler, timeout=20)
-    except (OSError, TimeoutError) as error:
-        if cluster is not None:
-            cluster.close()
-        where = scheduler or "the local cluster"
-        raise StudyError(f"cannot reach the Dask scheduler at {where}: {error}") from None
-    try:
-        plugin = SystemOnWorker(packed)
-        client.register_plugin(plugin, name=plugin.name)
-        futures = {}
-        for run in pending:
-            future = client.submit(_execute_on_worker, plugin.name, study, run, keep_series,
-                                   key=f"maglev-run-{run.run_id}", pure=False)
-            futures[future] = run
-        try:
-            for future in as_completed(futures):
-                run = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as error:  # the worker died too often, or the task broke
-                    status = "lost" if isinstance(error, KilledWorker) else "failed"
-                    outcome = Outcome(status, f"{type(error).__name__}: {error}")
-                finish(run, outcome)
-                if bar is not None:
-                    bar.update()
-        finally:
-            client.cancel(list(futures))
+        with quieted_logs():
+            plugin = SystemOnWorker(packed)
+            client.register_plugin(plugin, name=plugin.name)
+        yield client
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        with quieted_logs():
+            client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def _local_cluster(workers: int | None) -> Any:
+    from distributed import LocalCluster
+
+    # worker processes start with SIGINT blocked (they inherit the mask): a Ctrl-C during
+    # the start is delivered here once it is unblocked
+    blocked = threading.current_thread() is threading.main_thread()
+    if blocked:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        # the scheduler's HTTP server on a free port: another cluster may hold 8787
+        return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                            processes=True, dashboard_address=":0",
+                            silence_logs=logging.CRITICAL)
+    finally:
+        if blocked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _distributed(client: Any, study: Study, packed: SystemBundle, pending: list[Run],
+                 keep_series: bool, finish: Callable[[Run, Outcome], None], bar: Any) -> None:
+    from distributed import KilledWorker, as_completed
+
+    name = SystemOnWorker(packed).name
+    futures = {}
+    for run in pending:
+        future = client.submit(_execute_on_worker, name, study, run, keep_series,
+                               key=f"maglev-run-{run.run_id}", pure=False)
+        futures[future] = run
+    try:
+        for future in as_completed(futures):
+            run = futures[future]
+            try:
+                outcome = future.result()
+            except Exception as error:  # the worker died too often, or the task broke
+                status = "lost" if isinstance(error, KilledWorker) else "failed"
+                outcome = Outcome(status, f"{type(error).__name__}: {error}")
+            finish(run, outcome)
+            if bar is not None:
+                bar.update()
+    finally:
+        client.cancel(list(futures))
 
 
 @contextmanager

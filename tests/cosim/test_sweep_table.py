@@ -69,6 +69,10 @@ def test_a_table_reads_back_as_it_was_written(tmp_path, study) -> None:
     (lambda line: line.replace(b",20.0,", b",\xff\xfe,"), "not UTF-8 text"),
     (lambda line: line.replace(b",20.0,", b",21.0,"), "not the design's values"),
     (lambda line: b"x" + line[1:], "bad run id"),
+    (lambda line: line[:-1], "torn: the last line has no line break"),  # 0.25 cut to 0.2
+    (lambda line: line[:-2], "torn: the last line has no line break"),  # 0.25 cut to 0.
+    (lambda line: (b"1" if line[:1] == b"0" else b"0") + line[1:], "bad run id: "),  # a typo
+    (lambda line: line[:2] + line[3:4] + line[2:3] + line[4:], "bad run id: "),  # swapped
 ])
 def test_damaged_rows_are_set_aside_with_why(tmp_path, study, damage, why) -> None:
     runs = study.runs("system")
@@ -77,12 +81,12 @@ def test_damaged_rows_are_set_aside_with_why(tmp_path, study, damage, why) -> No
     index = 3  # the row of runs[2]: 20 kg, magnet model 0
     assert damage(lines[index]) != lines[index]
     lines[index] = damage(lines[index])
-    if why == "torn: ":
+    if why.startswith("torn: "):
         lines = lines[:index + 1]  # the last line, cut
     found = check_table(b"\r\n".join(lines), columns_of(study), design)
     assert [(line, reason[:len(why)]) for line, reason, _ in found.set_aside] == [(index + 1, why)]
     kept = {r.run_id for r in runs} - {runs[index - 1].run_id}
-    if why == "torn: ":
+    if why.startswith("torn: "):
         kept -= {runs[3].run_id}
     assert set(found.rows) == kept and not found.foreign
 
@@ -114,6 +118,23 @@ def test_resuming_sets_damaged_rows_aside_and_cuts_a_torn_line(tmp_path, study) 
     assert aside.endswith(b"bd2345aa95274617,1,0.0,1,compl\n")
 
 
+def test_a_damaged_run_id_is_set_aside_not_taken_for_another_study(tmp_path, study) -> None:
+    """A run id with a wrong digit (or two) of the design's run at the row's index is
+    damage: that row is set aside and run again, the table resumed."""
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    data = path.read_bytes()
+    typo = runs[1].run_id[:5] + ("0" if runs[1].run_id[5] != "0" else "1") + runs[1].run_id[6:]
+    path.write_bytes(data.replace(runs[1].run_id.encode(), typo.encode()))
+    table = Table(path, columns_of(study), True, design)
+    assert table.found.set_aside[0][:2] == (3, f"bad run id: {typo} for run 1, whose id is "
+                                               f"{runs[1].run_id}")
+    assert table.finished() == {r.run_id for r in runs} - {runs[1].run_id}
+    table.append(row(runs[1]))
+    table.close([r.run_id for r in runs])
+    assert path.read_bytes() == data
+
+
 def test_rows_of_another_design_are_refused_and_the_table_left_alone(tmp_path, study) -> None:
     path, _, _ = written(tmp_path, study, [row(r) for r in study.runs("system")])
     before = path.read_bytes()
@@ -140,6 +161,53 @@ def test_an_empty_or_torn_header_starts_anew_another_is_refused(tmp_path, study,
     assert path.read_text().splitlines() == [",".join(columns_of(study))]
 
 
+@pytest.mark.parametrize("damage", [
+    lambda data: b"\x00" * data.index(b"\r\n") + data[data.index(b"\r\n"):],  # NULs
+    lambda data: b"run_id,ind\xff\xfex" + data[data.index(b"\r\n"):],  # not UTF-8
+    lambda data: b"\x00" * len(data),  # all of it: delayed allocation after a power loss
+])
+def test_a_damaged_header_is_set_aside_and_the_rows_read_with_this_studys_columns(
+        tmp_path, study, damage) -> None:
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    data = path.read_bytes()
+    path.write_bytes(damage(data))
+    table = Table(path, columns_of(study), True, design)
+    assert [why.split(":")[0] for _, why, _ in table.found.set_aside] == ["damaged header"]
+    lost = set() if b"\r\n" in damage(data) else {r.run_id for r in runs}
+    assert table.finished() == {r.run_id for r in runs} - lost
+    for r in runs:
+        if r.run_id in lost:
+            table.append(row(r))
+    table.close([r.run_id for r in runs])
+    assert path.read_bytes() == data
+    assert damage(data).split(b"\r\n")[0] in (tmp_path / SET_ASIDE).read_bytes()
+
+
+def test_a_record_is_set_aside_once_when_the_rewrite_after_it_fails(tmp_path, study,
+                                                                    monkeypatch) -> None:
+    """The table's rewrite fails (a full disk) after its damaged rows were set aside: the
+    next --resume finds them again, and does not set them aside a second time."""
+    runs = study.runs("system")
+    path, _, design = written(tmp_path, study, [row(r) for r in runs])
+    path.write_bytes(path.read_bytes().replace(b"completed", b"bogus", 2) + b"garbage")
+    real = sweeping._replace_whole
+
+    def full(*args) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(sweeping, "_replace_whole", full)
+    with pytest.raises(OSError, match="No space left"):
+        Table(path, columns_of(study), True, design)
+    monkeypatch.setattr(sweeping, "_replace_whole", real)
+    table = Table(path, columns_of(study), True, design)
+    assert table.found.reasons() == {"unknown status": 2, "torn": 1}
+    aside = (tmp_path / SET_ASIDE).read_bytes().splitlines()
+    assert [line.split(b": ", 1)[1] for line in aside if line.startswith(b"# ")] == [
+        b"unknown status: 'bogus'", b"unknown status: 'bogus'",
+        b"torn: 1 of 9 cells"]
+    assert len(aside) == 6 and aside[-1] == b"garbage"
+
+
 def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeypatch) -> None:
     """A full disk in the middle of a row (simulated: os.write takes half, then ENOSPC)."""
     runs = study.runs("system")
@@ -162,6 +230,24 @@ def test_a_row_that_cannot_be_written_whole_is_cut_back(tmp_path, study, monkeyp
     table.append(row(runs[2]))
     found = check_table((tmp_path / "runs.csv").read_bytes(), columns_of(study), design)
     assert not found.set_aside and set(found.rows) == {runs[0].run_id, runs[2].run_id}
+
+
+def test_a_row_that_fails_is_cut_back_to_the_file_as_it_is_not_as_it_was(
+        tmp_path, study, monkeypatch) -> None:
+    """What reached the file since the table was opened is not cut with the failed row."""
+    runs = study.runs("system")
+    table = Table(tmp_path / "runs.csv", columns_of(study), False,
+                  {r.run_id: r for r in runs})
+    with open(tmp_path / "runs.csv", "ab") as f:
+        f.write(table._line(row(runs[0])))
+    before = (tmp_path / "runs.csv").read_bytes()
+
+    def full(fd: int, data) -> int:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(sweeping.os, "write", full)
+    with pytest.raises(OSError, match="No space left"):
+        table.append(row(runs[1]))
+    assert (tmp_path / "runs.csv").read_bytes() == before
 
 
 # ----- checks before the first run, against the model descriptions -----
@@ -206,3 +292,38 @@ def test_the_shipped_studies_pass_the_checks(system) -> None:
     for name, _ in list_studies():
         study = load_study(name)
         check_study(system, study, study.runs(system.digest))
+
+
+@pytest.mark.parametrize("rewritten", ["runs.csv", "study.json"])
+def test_a_file_rewritten_is_on_the_disk_before_it_replaces_the_old_one(
+        tmp_path, study, monkeypatch, rewritten) -> None:
+    """The temporary file is flushed (fsync) before os.replace puts it in place, the folder
+    after; its name is its own: another sweep's temporary file is left alone."""
+    events: list[tuple[str, str]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def replace(source, target) -> None:
+        events.append(("replace", str(source)))
+        real_replace(source, target)
+    others = {tmp_path / f".{rewritten}.tmp": b"another sweep's"}
+    for path, data in others.items():
+        path.write_bytes(data)
+    monkeypatch.setattr(sweeping.os, "fsync", fsync)
+    monkeypatch.setattr(sweeping.os, "replace", replace)
+    if rewritten == "runs.csv":
+        written(tmp_path, study, [row(r) for r in study.runs("system")])
+    else:
+        sweeping._write_whole(tmp_path / rewritten, "{}")
+    replaced = [k for k, (what, _) in enumerate(events) if what == "replace"]
+    assert replaced and len(events) == 3 * len(replaced)
+    for k in replaced:
+        temporary = events[k][1]
+        assert events[k - 1:k + 2] == [("fsync", temporary), ("replace", temporary),
+                                       ("fsync", str(tmp_path))]
+        assert Path(temporary).parent == tmp_path and Path(temporary).name.startswith(
+            f".{rewritten}.") and not Path(temporary).exists()
+    assert {p: p.read_bytes() for p in others} == others
