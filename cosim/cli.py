@@ -1,12 +1,13 @@
 """`maglev`: run scenarios, sweep studies, list them, validate FMUs and system, plot results.
 
-Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged), or
-no run of a sweep completed; 2 bad input (unknown scenario, bad file, bad option, unknown
-variable to plot or record, a study that does not fit the system, a design over
-`--max-runs`, a table of another study in a sweep's `--out`, an `--out` folder that cannot
-be written), with one line on stderr and nothing written; 3 could not write (a full disk
-while a result or a sweep's table was written: one line saying what was kept); 130
-Ctrl-C; 141 the reader of the output went away (`maglev list | head -1`).
+Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged), no
+run of a sweep completed, or the FMUs could not be built; 2 bad input (unknown scenario,
+bad file, bad option, unknown variable to plot or record, a study that does not fit the
+system, a design over `--max-runs`, a table of another study in a sweep's `--out` or
+another sweep writing into it, an `--out` folder that cannot be written), with one line on
+stderr and nothing written; 3 could not write (a full disk while a result or a sweep's
+table was written: one line saying what was kept); 130 Ctrl-C; 141 the reader of the
+output went away (`maglev list | head -1`).
 
 `run` checks everything it can (options, files, the `--out` folder, the variables to set,
 plot and record) before any FMU is instantiated. A completed run writes
@@ -48,7 +49,8 @@ EXITS = """exit codes:
   0    success
   1    an FMU stopped the run (partial results kept), no run of a sweep completed, or
        the FMUs could not be built (the line says why)
-  2    bad input: one line on stderr, nothing written
+  2    bad input, or another sweep writing into --out: one line on stderr, nothing
+       written
   3    could not write (a full disk): one line saying what was kept
   130  Ctrl-C
   141  the reader of the output went away"""
