@@ -328,6 +328,29 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def add_sweep(sub: Any) -> None:
+    """The ``sweep`` command's arguments."""
+    sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask",
+                        epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("study", help="study name (see `maglev list`) or .toml path")
+    sw.add_argument("--workers", type=int, help="local worker processes (default: one per "
+                    "core)")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
+    sw.add_argument("--serial", action="store_true", help="run in this process, no Dask")
+    sw.add_argument("--out", help="output folder (default results/sweeps/STUDY)")
+    sw.add_argument("--resume", action="store_true",
+                    help="keep the table in --out and run only the runs it lacks")
+    sw.add_argument("--keep-series", action="store_true",
+                    help="also write each run's time series (series/RUN_ID.csv)")
+    sw.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
+    sw.add_argument("--max-runs", type=int, metavar="N",
+                    help="refuse a design of more than N runs before drawing it (default: "
+                    "one million)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)",
@@ -361,25 +384,7 @@ def parser() -> argparse.ArgumentParser:
     report.add_argument("--out", default="report")
     report.add_argument("--quiet", action="store_true")
     report.set_defaults(func=cmd_report)
-    sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask",
-                        epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sw.add_argument("study", help="study name (see `maglev list`) or .toml path")
-    sw.add_argument("--workers", type=int, help="local worker processes (default: one per "
-                    "core)")
-    sw.add_argument("--scheduler", metavar="ADDRESS",
-                    help="an existing Dask cluster, e.g. tcp://10.0.0.5:8786")
-    sw.add_argument("--serial", action="store_true", help="run in this process, no Dask")
-    sw.add_argument("--out", help="output folder (default results/sweeps/STUDY)")
-    sw.add_argument("--resume", action="store_true",
-                    help="keep the table in --out and run only the runs it lacks")
-    sw.add_argument("--keep-series", action="store_true",
-                    help="also write each run's time series (series/RUN_ID.csv)")
-    sw.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
-    sw.add_argument("--max-runs", type=int, metavar="N",
-                    help="refuse a design of more than N runs before drawing it (default: "
-                    "one million)")
-    sw.add_argument("--quiet", action="store_true", help="no progress bar")
-    sw.set_defaults(func=cmd_sweep)
+    add_sweep(sub)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
                           "the master's compiled step loop for this Python; the FMUs also "
                           "become those of the product's system (`maglev run`'s default)")

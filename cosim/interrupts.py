@@ -47,6 +47,19 @@ class Interrupt:
 _HELD: list[Interrupt] = []
 
 
+def _caused_by_ctrl_c(error: BaseException | None) -> bool:
+    """True for a KeyboardInterrupt, also one wrapped by the C function it hit (a handler
+    raising inside ``dict.get`` comes out as SystemError "returned a result with an
+    exception set", the KeyboardInterrupt as its context)."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, KeyboardInterrupt):
+            return True
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return False
+
+
 @contextmanager
 def held_interrupts() -> Iterator[Interrupt]:
     """Hold SIGINT: the first Ctrl-C only sets ``requested`` (see `Interrupt`).
@@ -67,7 +80,7 @@ def held_interrupts() -> Iterator[Interrupt]:
     def swallow(info: Any) -> None:
         # a KeyboardInterrupt raised in a ctypes callback (the FMU logger) cannot
         # propagate; ctypes would print it as a traceback
-        if isinstance(info.exc_value, KeyboardInterrupt):
+        if _caused_by_ctrl_c(info.exc_value):
             interrupt.requested = True
         else:
             unraisable(info)

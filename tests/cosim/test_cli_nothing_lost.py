@@ -230,6 +230,36 @@ def assert_interrupted(done: subprocess.CompletedProcess, out: Path) -> tuple[di
     return info, loaded.columns
 
 
+def test_ctrl_c_inside_an_fmu_callback_is_a_request_not_a_traceback(monkeypatch) -> None:
+    """A Ctrl-C inside the FMU logger callback cannot propagate through ctypes. Raised by
+    the handler inside a C function (``dict.get``), it comes out as SystemError with the
+    KeyboardInterrupt as its context: both are taken as the request (seen in CI at 0.03 s
+    between two Ctrl-C), and any other error in a callback is still reported."""
+    import ctypes
+    from cosim.interrupts import held_interrupts
+
+    def wrapped() -> None:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise SystemError("<method 'get' of 'dict' objects> returned a result with an "
+                              "exception set")
+
+    def other() -> None:
+        raise ValueError("not a Ctrl-C")
+    reported: list[BaseException] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: reported.append(info.exc_value))
+    for body in (lambda: (_ for _ in ()).throw(KeyboardInterrupt), wrapped):
+        with held_interrupts() as interrupt:
+            ctypes.CFUNCTYPE(None)(body)()
+            assert interrupt.requested
+    assert reported == []
+    with held_interrupts() as interrupt:
+        ctypes.CFUNCTYPE(None)(other)()
+        assert not interrupt.requested
+    assert [str(e) for e in reported] == ["not a Ctrl-C"]
+
+
 def test_ctrl_c_right_after_start(product_system, tmp_path) -> None:
     done = interrupt_at("start", tmp_path / "out")
     assert done.returncode == 130, done.stderr
