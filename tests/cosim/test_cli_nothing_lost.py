@@ -239,11 +239,10 @@ def test_ctrl_c_inside_an_fmu_callback_is_a_request_not_a_traceback(monkeypatch)
     from cosim.interrupts import held_interrupts
 
     def wrapped() -> None:
-        try:
-            raise KeyboardInterrupt
-        except KeyboardInterrupt:
-            raise SystemError("<method 'get' of 'dict' objects> returned a result with an "
-                              "exception set")
+        error = SystemError("<method 'get' of 'dict' objects> returned a result with an "
+                            "exception set")
+        error.__context__ = KeyboardInterrupt()
+        raise error
 
     def other() -> None:
         raise ValueError("not a Ctrl-C")
