@@ -26,6 +26,7 @@ partial result is written leaves nothing of this run.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import signal
@@ -94,7 +95,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .results import ResultFolderError, check_folder
     from .system import PRODUCT_SYSTEM, load_system
 
-    scenario = load_scenario(args.scenario)
+    scenario = _with_options(load_scenario(args.scenario), args)
     system = load_system(args.system or scenario.system or PRODUCT_SYSTEM)
     overrides = _parse_params(args.param)
     out = Path(args.out) if args.out else RESULTS / scenario.name
@@ -126,6 +127,22 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
+
+
+def _with_options(scenario: Scenario, args: argparse.Namespace) -> Scenario:
+    """The scenario with the run's input file, parameter file, plot and record lists."""
+    scenario = scenario.with_files(args.input_file, args.parameters)
+    names: dict[str, Any] = {}
+    for key in ("plot", "record"):
+        given = [name.strip() for item in getattr(args, key) for name in item.split(",")]
+        if any(given):
+            names[key] = tuple(dict.fromkeys(name for name in given if name))
+    plot = names.get("plot", scenario.plot)
+    if "record" in names:
+        flat = [n for entry in plot
+                for n in (entry if isinstance(entry, (list, tuple)) else [entry])]
+        names["record"] += tuple(n for n in flat if n not in names["record"])
+    return dataclasses.replace(scenario, **names)
 
 
 def _close_quietly(worker: PlotWorker) -> None:
@@ -256,8 +273,34 @@ def cmd_plot(args: argparse.Namespace) -> int:
     try:
         png = plot_result(result, variables, Path(args.out or Path(args.result).with_suffix(".png")))
     except KeyError as error:
-        raise BadInput(str(error.args[0])) from None
+        from .catalog import did_you_mean
+
+        missing = [n for v in variables for n in (v if isinstance(v, list) else [v])
+                   if n not in result.names]
+        raise BadInput(str(error.args[0]) + "".join(did_you_mean(n, result.names[1:])
+                                                    for n in missing)) from None
     print(f"plot    {png}")
+    return EXIT_OK
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from .catalog import catalog, did_you_mean, table
+    from .system import PRODUCT_SYSTEM, load_system
+
+    system = load_system(args.system or PRODUCT_SYSTEM)
+    sources = {spec.name: spec.source for spec in system.components}
+    for name, source in sources.items():
+        if not source.is_file():
+            raise BadInput(f"component {name}: no FMU at {source} (run `make fmus`)")
+    component, text = args.component, args.filter
+    if component not in sources and component is not None and not text:
+        component, text = None, component  # `maglev info mass`: a filter of every component
+    rows = catalog(sources, component, text)
+    if not rows:
+        known = [*sources, *(e.name for e in catalog(sources))]
+        raise BadInput(f"no variable of {component or 'the system'} matches {text!r}"
+                       f"{did_you_mean(text, known)}")
+    print("\n".join(table(rows)))
     return EXIT_OK
 
 
@@ -328,6 +371,33 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def add_run(sub: Any) -> None:
+    """The ``run`` command's arguments."""
+    run = sub.add_parser("run", help="run a scenario", epilog=EXITS,
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("scenario", help="scenario name (see `maglev list`) or .toml path")
+    run.add_argument("--param", action="append", default=[], metavar="COMP.NAME=VALUE",
+                     help="override a parameter or input start value (repeatable)")
+    run.add_argument("--step", type=float, help="communication step, s")
+    run.add_argument("--stop", type=float, help="stop time, s")
+    run.add_argument("--algorithm", choices=ALGORITHMS)
+    run.add_argument("--system", help="system folder, .ssd or .ssp (default: the product's)")
+    run.add_argument("--out", help="output folder (default results/SCENARIO)")
+    run.add_argument("--output-interval", type=float, metavar="DT",
+                     help="record every DT seconds (a multiple of the step), not every step")
+    run.add_argument("--no-plot", action="store_true", help="write no PNG")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--input-file", metavar="CSV", help="input signals: a time column and "
+                     "inputs as component.variable (FMPy's input CSV)")
+    run.add_argument("--parameters", metavar="SSV", help="an SSP parameter set (.ssv); "
+                     "--param values win over it")
+    for option, what in (("--plot", "plot"), ("--record", "record (the plotted ones too)")):
+        run.add_argument(option, action="append", default=[], metavar="VARS",
+                         help=f"variables to {what} instead of the scenario's (comma-"
+                         f"separated or repeated)")
+    run.set_defaults(func=cmd_run)
+
+
 def add_sweep(sub: Any) -> None:
     """The ``sweep`` command's arguments."""
     sw = sub.add_parser("sweep", help="run a study (many runs over factors) on Dask",
@@ -356,21 +426,13 @@ def parser() -> argparse.ArgumentParser:
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)",
                                 epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a scenario", epilog=EXITS,
-                         formatter_class=argparse.RawDescriptionHelpFormatter)
-    run.add_argument("scenario", help="scenario name (see `maglev list`) or .toml path")
-    run.add_argument("--param", action="append", default=[], metavar="COMP.NAME=VALUE",
-                     help="override a parameter or input start value (repeatable)")
-    run.add_argument("--step", type=float, help="communication step, s")
-    run.add_argument("--stop", type=float, help="stop time, s")
-    run.add_argument("--algorithm", choices=ALGORITHMS)
-    run.add_argument("--system", help="system folder, .ssd or .ssp (default: the product's)")
-    run.add_argument("--out", help="output folder (default results/SCENARIO)")
-    run.add_argument("--output-interval", type=float, metavar="DT",
-                     help="record every DT seconds (a multiple of the step), not every step")
-    run.add_argument("--no-plot", action="store_true", help="write no PNG")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.set_defaults(func=cmd_run)
+    add_run(sub)
+    info = sub.add_parser("info", help="list the FMUs' parameters, inputs and outputs")
+    info.add_argument("component", nargs="?", help="one component (default: all)")
+    info.add_argument("filter", nargs="?", default="",
+                      help="only names or descriptions containing this (any case)")
+    info.add_argument("--system", help="system folder, .ssd or .ssp (default: the product's)")
+    info.set_defaults(func=cmd_info)
     sub.add_parser("list", help="list the scenarios").set_defaults(func=cmd_list)
     val = sub.add_parser("validate", help="validate the FMUs and the system file")
     val.add_argument("--system", help="system folder, .ssd or .ssp")

@@ -10,6 +10,8 @@ A scenario is a TOML file::
                                # folder's parent; default: the product system
     base = "z-step"            # optional: start from another scenario (its keys, merged
                                # parameters) and change what this file says
+    input_file = "signals.csv" # optional: input tables from a CSV (cosim.inputs), paths
+    parameters_file = "set.ssv"  # and an SSP parameter set; relative to this file
     [parameters]               # overrides of FMU parameters, "component.variable" = value
     "plant.magnet_model" = 1   # an Integer choice: 0 = linear, 1 = nonlinear (its
                                # description in the modelDescription lists the values)
@@ -24,17 +26,20 @@ A scenario is a TOML file::
     record = []                        # default: every numeric output
 
 Inputs are set at each communication point t_k for the step that starts there; before
-the first table time the first value holds, after the last the last.
+the first table time the first value holds, after the last the last. The input file's
+tables replace the [[inputs]] of the same variables. Parameter values: the scenario's
+[parameters], then the parameter file's, then the run's overrides (each later one wins).
 """
 from __future__ import annotations
 
 import bisect
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
+from .catalog import did_you_mean
 from .errors import UsageError
 
 if sys.version_info >= (3, 11):
@@ -44,6 +49,7 @@ else:  # pragma: no cover
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 ALGORITHMS = ("gauss-seidel", "jacobi")
+FILE_KEYS = {"input_file", "parameters_file"}
 
 
 class ScenarioError(UsageError):
@@ -87,6 +93,27 @@ class Scenario:
     inputs: tuple[InputTable, ...] = ()
     plot: tuple[str, ...] = ()
     record: tuple[str, ...] = ()
+    input_file: Path | None = None
+    parameters_file: Path | None = None
+    file_parameters: tuple[Any, ...] = ()  # `cosim.inputs.FileParameter`s
+
+    def with_files(self, input_file: str | Path | None = None,
+                   parameters_file: str | Path | None = None) -> "Scenario":
+        """This scenario with an input file (CSV) and/or a parameter file (.ssv) instead
+        of its own; paths relative to the working folder."""
+        from .inputs import read_input_file, read_parameter_file
+
+        changes: dict[str, Any] = {}
+        if input_file is not None:
+            path = Path(input_file).resolve()
+            tables = read_input_file(path)
+            named = {t.variable for t in tables}
+            changes.update(input_file=path, inputs=tuple(
+                t for t in self.inputs if t.variable not in named) + tables)
+        if parameters_file is not None:
+            path = Path(parameters_file).resolve()
+            changes.update(parameters_file=path, file_parameters=read_parameter_file(path))
+        return replace(self, **changes)
 
 
 def described(folder: Path, load: Callable[[Path], Any], error: type[Exception]
@@ -123,9 +150,9 @@ def read_toml(name_or_path: str | Path, folder: Path, kind: str, error: type[Exc
     if path.suffix != ".toml":
         path = folder / f"{name_or_path}.toml"
         if not path.is_file():
-            known = (", ".join(sorted(p.stem for p in folder.glob("*.toml")))
-                     if folder.is_dir() else "")
-            raise error(f"unknown {kind} {str(name_or_path)!r}; known: {known}")
+            names = sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
+            raise error(f"unknown {kind} {str(name_or_path)!r}; known: {', '.join(names)}"
+                        f"{did_you_mean(str(name_or_path), names)}")
     if not path.is_file():
         raise error(f"no {kind} file at {path}")
     try:
@@ -141,10 +168,12 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         base = load_scenario(data.pop("base"), folder)
         _, inherited = read_toml(base.path, folder, "scenario", ScenarioError)
         inherited.pop("base", None)
+        for key in FILE_KEYS.intersection(inherited):  # relative to the base's file
+            inherited[key] = str(base.path.parent / str(inherited[key]))
         parameters = {**inherited.get("parameters", {}), **data.get("parameters", {})}
         data = {**inherited, **data, "parameters": parameters}
     known_keys = {"description", "stop_time", "step", "start_time", "algorithm", "system",
-                  "parameters", "inputs", "output"}
+                  "parameters", "inputs", "output", *FILE_KEYS}
     unknown = sorted(set(data) - known_keys)
     if unknown:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}")
@@ -175,7 +204,7 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
                                  interpolation))
     output = data.get("output", {})
     system = data.get("system")
-    return Scenario(
+    scenario = Scenario(
         name=path.stem, path=path, description=str(data.get("description", "")),
         stop_time=_number(f"{where} stop_time", data["stop_time"], positive=True),
         step=_number(f"{where} step", data["step"], positive=True),
@@ -185,3 +214,5 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
         plot=tuple(output.get("plot", ())),
         record=tuple(output.get("record", ())))
+    files = {key: path.parent / str(data[key]) for key in FILE_KEYS.intersection(data)}
+    return scenario.with_files(**files) if files else scenario

@@ -7,7 +7,10 @@ from typing import Any
 
 import numpy as np
 
+from .catalog import did_you_mean
+from .checks import ValueCheckError, checked_value
 from .errors import UsageError
+from .inputs import SSV_TYPES, resolved
 from .scenario import Scenario
 from .system import SystemSpec
 
@@ -20,46 +23,27 @@ class ConfigurationError(UsageError):
 
 
 def parse_value(variable: Any, text: Any, where: str) -> Any:
-    """A value for an FMI variable from text (or a TOML value), checked against its type."""
+    """A value for an FMI variable from text (or a TOML value), checked against its type,
+    range and choices (`cosim.checks.checked_value`)."""
     try:
-        if variable.type == "Real":
-            value = float(text)
-            if not math.isfinite(value):
-                raise ValueError
-            return value
-        if variable.type in ("Integer", "Enumeration"):
-            if isinstance(text, float) and not text.is_integer():
-                raise ValueError
-            return int(text)
-        if variable.type == "Boolean":
-            return _parse_boolean(text)
-        return str(text)
-    except (TypeError, ValueError):
-        described = f" ({variable.description})" if variable.description else ""
-        raise ConfigurationError(f"{where}: {text!r} is not a valid {variable.type} "
-                                 f"value{described}") from None
-
-
-def _parse_boolean(text: Any) -> bool:
-    if isinstance(text, bool):
-        return text
-    lowered = str(text).strip().lower()
-    if lowered in ("true", "1"):
-        return True
-    if lowered in ("false", "0"):
-        return False
-    raise ValueError(text)
+        return checked_value(variable, text, where)
+    except ValueCheckError as error:
+        raise ConfigurationError(str(error)) from None
 
 
 def split_name(name: str, components: dict[str, Any], where: str) -> tuple[str, Any]:
-    """(component, model variable) of 'component.variable'."""
+    """(component, model variable) of 'component.variable'; an unknown one is named with
+    the nearest known names."""
     comp, dot, var = name.partition(".")
+    known = [f"{c}.{v}" for c, component in components.items() for v in component.variables]
     if not dot or comp not in components:
         raise ConfigurationError(f"{where}: {name!r} is not 'component.variable' of the system "
-                                 f"(components: {', '.join(components)})")
+                                 f"(components: {', '.join(components)})"
+                                 f"{did_you_mean(name, known)}")
     variable = components[comp].variables.get(var)
     if variable is None:
-        raise ConfigurationError(f"{where}: {comp} has no variable {var!r}")
+        raise ConfigurationError(f"{where}: {comp} has no variable {var!r}"
+                                 f"{did_you_mean(name, known)}")
     return comp, variable
 
 
@@ -90,20 +74,29 @@ def steps_per_output(interval: float | None, h: float) -> int:
 
 def start_values(system: SystemSpec, scenario: Scenario, overrides: dict[str, Any],
                  components: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Per component, the values set in initialization mode: system bindings, then the
-    scenario's parameters, then command-line overrides (each later one wins)."""
+    """Per component, the values set in initialization mode, each checked against the
+    model description: system bindings, then the scenario's parameters, then its
+    parameter file's, then ``overrides`` (each later one wins)."""
     values: dict[str, dict[str, Any]] = {spec.name: {} for spec in system.components}
     for spec in system.components:
         for var_name, text in spec.parameters.items():
             comp, var = split_name(f"{spec.name}.{var_name}", components, "system parameter")
-            values[comp][var.name] = parse_value(var, text, f"{spec.name}.{var_name}")
-    for source, given in (("scenario parameter", scenario.parameters), ("--param", overrides)):
-        for name, text in given.items():
-            comp, var = split_name(name, components, source)
-            if var.causality not in ("parameter", "input"):
-                raise ConfigurationError(f"{source} {name} is a {var.causality}; only "
-                                         f"parameters and inputs take values")
-            values[comp][var.name] = parse_value(var, text, f"{source} {name}")
+            values[comp][var.name] = parse_value(var, text, f"system parameter "
+                                                            f"{spec.name}.{var_name}")
+    given = [(f"scenario parameter {name}", name, value, None)
+             for name, value in scenario.parameters.items()]
+    given += [(f"{p.where}: {p.name}", p.name, p.value, p.type)
+              for p in scenario.file_parameters]
+    given += [(f"override {name}", name, value, None) for name, value in overrides.items()]
+    for where, name, value, ssv_type in given:
+        comp, var = split_name(name, components, where)
+        if var.causality not in ("parameter", "input"):
+            raise ConfigurationError(f"{where} is a {var.causality}; only parameters and "
+                                     f"inputs take values")
+        if ssv_type is not None and var.type not in SSV_TYPES[ssv_type]:
+            raise ConfigurationError(f"{where}: ssv:{ssv_type} given for a {var.type} "
+                                     f"variable")
+        values[comp][var.name] = parse_value(var, value, where)
     return values
 
 
@@ -178,9 +171,11 @@ class Plan:
             if (comp, var.name) in connected:
                 raise ConfigurationError(f"scenario input {table.variable} is already fed by a "
                                          f"connection")
-            for value in table.value:
-                parse_value(var, value, f"scenario input {table.variable}")
-            tables[comp][var.type].append((var.valueReference, table))
+            where = f"input file {scenario.input_file}" if table.interpolation == "auto" else (
+                "scenario input")
+            for time, value in zip(table.time, table.value):
+                parse_value(var, value, f"{where}: {table.variable} at t={time:g} s")
+            tables[comp][var.type].append((var.valueReference, resolved(table, var)))
         return tables
 
     def _columns(self, record: list[str], recorded: list[tuple[str, Any]]

@@ -76,8 +76,8 @@ def test_output_interval_keeps_every_nth_point_and_no_plot_writes_no_png(product
     (["run", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
     (["run", "{short}", "--param", "plant.body_mas=3"], "plant has no variable 'body_mas'"),
     (["run", "{short}", "--param", "plant.body_mass=heavy"], "'heavy' is not a valid Real value"),
-    (["run", "{short}", "--param", "plant.magnet_model=nonlinear"],
-     "(0 = linear, 1 = nonlinear)"),  # the error lists the choices
+    (["run", "{short}", "--param", "plant.magnet_model=cubic"],
+     "'cubic' is not one of its choices 0 = linear, 1 = nonlinear"),  # the choices only
     (["run", "{short}", "--param", "nonsense"], "expected component.name=value"),
     (["run", "{short}", "--step", "0.0003"], "does not divide the run"),
     (["run", "{short}", "--output-interval", "0.0015"],

@@ -85,9 +85,12 @@ def test_a_failure_ends_with_the_python_loops_status_message_and_rows(product_sy
 
 
 def test_a_refused_set_ends_with_the_python_loops_status_message_and_rows(product_system,
-                                                                         tmp_path) -> None:
+                                                                         tmp_path,
+                                                                         monkeypatch) -> None:
     """A scenario table leaves the input's declared range at 0.03 s: the plant refuses
-    the fmi2SetReal of that step (before its doStep)."""
+    the fmi2SetReal of that step (before its doStep). The master's own check of the
+    range before the run (`cosim.checks`) is switched off to reach the FMU's."""
+    monkeypatch.setattr("cosim.checks.value_range", lambda variable: (None, None))
     text = SCENARIO.format(algorithm="jacobi") + """
 [[inputs]]
 variable = "plant.payload_mass"
