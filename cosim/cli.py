@@ -2,8 +2,9 @@
 
 Exit codes: 0 success; 1 an FMU stopped the run (partial results written and flagged), no
 run of a sweep completed, or the FMUs could not be built; 2 bad input (unknown scenario,
-bad file, bad option, unknown variable to plot or record, a study that does not fit the
-system, a design over `--max-runs`, a table of another study in a sweep's `--out` or
+bad file, bad option, unknown variable to plot or record, a value the model descriptions
+refuse (its type, range or choices; the controller's Ts against the step), a study that
+does not fit the system, a design over `--max-runs`, a table of another study in a sweep's `--out` or
 another sweep writing into it, an `--out` folder that cannot be written), with one line on
 stderr and nothing written; 3 could not write (a full disk while a result or a sweep's
 table was written: one line saying what was kept); 130 Ctrl-C; 141 the reader of the

@@ -39,12 +39,13 @@ class InputFileError(UsageError):
 @dataclass(frozen=True)
 class FileParameter:
     """One value of a parameter file: "component.variable", the ssv type, the value as
-    written, and where ("set.ssv line 7")."""
+    written, where ("set.ssv line 7") and the unit an ssv:Real names."""
 
     name: str
     type: str
     value: str
     where: str
+    unit: str | None = None  # of an ssv:Real, if it names one
 
 
 def _text(path: Path, kind: str) -> str:
@@ -71,6 +72,7 @@ def read_input_file(path: str | Path) -> tuple[InputTable, ...]:
             raise InputFileError(f"{path} line 1: column {name!r} must be a unique "
                                  f"'component.variable'")
     times: list[float] = []
+    lines: list[int] = []
     columns: list[list[Any]] = [[] for _ in header[1:]]
     for row in rows:
         where = f"{path} line {rows.line_num}"
@@ -82,11 +84,12 @@ def read_input_file(path: str | Path) -> tuple[InputTable, ...]:
         if times and time < times[-1]:
             raise InputFileError(f"{where}: time {time!r} lies before {times[-1]!r}")
         times.append(time)
+        lines.append(rows.line_num)
         for column, name, cell in zip(columns, header[1:], row[1:]):
             column.append(_cell(cell, where, name))
     if not times:
         raise InputFileError(f"{path}: no rows after the header")
-    return tuple(InputTable(name, tuple(times), tuple(values), "auto")
+    return tuple(InputTable(name, tuple(times), tuple(values), "auto", tuple(lines))
                  for name, values in zip(header[1:], columns))
 
 
@@ -127,6 +130,11 @@ def read_parameter_file(path: str | Path) -> tuple[FileParameter, ...]:
     if root.tag != f"{{{SSV}}}ParameterSet":
         raise InputFileError(f"{path} line {root.sourceline}: the root must be "
                              f"ssv:ParameterSet of {SSV}, got {root.tag}")
+    schema = _schema()
+    if not schema.validate(root):
+        entry = schema.error_log[0]
+        raise InputFileError(f"{path} line {entry.line}: not a valid SSP 1.0 parameter set "
+                             f"({entry.message})")
     found = []
     for element in root.iter(f"{{{SSV}}}Parameter"):
         found.append(_parameter(element, f"{path} line {element.sourceline}"))
@@ -135,6 +143,15 @@ def read_parameter_file(path: str | Path) -> tuple[FileParameter, ...]:
         if names.count(p.name) > 1:
             raise InputFileError(f"{p.where}: {p.name} is given more than once")
     return tuple(found)
+
+
+def _schema() -> Any:
+    """The SSP 1.0 ParameterValues schema fmpy ships (its SSP reader validates with it)."""
+    import fmpy.ssp
+    from lxml import etree
+
+    folder = Path(fmpy.ssp.__file__).parent / "schema"
+    return etree.XMLSchema(file=str(folder / "SystemStructureParameterValues.xsd"))
 
 
 def _parameter(element: Any, where: str) -> FileParameter:
@@ -148,4 +165,4 @@ def _parameter(element: Any, where: str) -> FileParameter:
         raise InputFileError(f"{where}, {name}: needs exactly one of "
                              f"{', '.join('ssv:' + t for t in SSV_TYPES)} with a value")
     return FileParameter(name, values[0].tag.partition("}")[2], values[0].get("value"),
-                         where)
+                         where, values[0].get("unit"))

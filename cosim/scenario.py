@@ -64,6 +64,8 @@ class InputTable:
     time: tuple[float, ...]
     value: tuple[float, ...]
     interpolation: str = "hold"
+    #: the line of each value in its input file (`cosim.inputs`), for errors
+    lines: tuple[int, ...] = field(default=(), compare=False)
 
     def at(self, t: float) -> float:
         """The value at time t (held or linearly interpolated, constant outside)."""

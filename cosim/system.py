@@ -15,6 +15,7 @@ from typing import Any
 
 from fmpy.ssp.ssd import read_ssd
 
+from .catalog import did_you_mean
 from .errors import UsageError
 from .fmu import Component
 
@@ -62,8 +63,9 @@ class SystemSpec:
         for c in self.components:
             if c.name == name:
                 return c
-        raise SystemFileError(f"the system has no component {name!r} "
-                           f"(components: {', '.join(c.name for c in self.components)})")
+        names = [c.name for c in self.components]
+        raise SystemFileError(f"the system has no component {name!r} (components: "
+                              f"{', '.join(names)}){did_you_mean(name, names)}")
 
 
 def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:

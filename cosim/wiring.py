@@ -83,21 +83,30 @@ def start_values(system: SystemSpec, scenario: Scenario, overrides: dict[str, An
             comp, var = split_name(f"{spec.name}.{var_name}", components, "system parameter")
             values[comp][var.name] = parse_value(var, text, f"system parameter "
                                                             f"{spec.name}.{var_name}")
-    given = [(f"scenario parameter {name}", name, value, None)
-             for name, value in scenario.parameters.items()]
-    given += [(f"{p.where}: {p.name}", p.name, p.value, p.type)
-              for p in scenario.file_parameters]
+    given: list[tuple[str, str, Any, Any]] = [
+        (f"scenario parameter {name}", name, value, None)
+        for name, value in scenario.parameters.items()]
+    given += [(f"{p.where}: {p.name}", p.name, p.value, p) for p in scenario.file_parameters]
     given += [(f"override {name}", name, value, None) for name, value in overrides.items()]
-    for where, name, value, ssv_type in given:
+    for where, name, value, in_file in given:
         comp, var = split_name(name, components, where)
         if var.causality not in ("parameter", "input"):
             raise ConfigurationError(f"{where} is a {var.causality}; only parameters and "
                                      f"inputs take values")
-        if ssv_type is not None and var.type not in SSV_TYPES[ssv_type]:
-            raise ConfigurationError(f"{where}: ssv:{ssv_type} given for a {var.type} "
-                                     f"variable")
+        if in_file is not None:
+            _check_file_type(in_file, var, where)
         values[comp][var.name] = parse_value(var, value, where)
     return values
+
+
+def _check_file_type(parameter: Any, variable: Any, where: str) -> None:
+    """A parameter file's value is of the variable's type (and unit, if it names one)."""
+    if variable.type not in SSV_TYPES[parameter.type]:
+        raise ConfigurationError(f"{where}: ssv:{parameter.type} given for the {variable.type} "
+                                 f"variable")
+    if parameter.unit is not None and parameter.unit != (variable.unit or ""):
+        raise ConfigurationError(f"{where}: unit {parameter.unit!r} given, the variable's is "
+                                 f"{variable.unit or 'none'!r}")
 
 
 def default_record(order: list[str], components: dict[str, Any]) -> list[str]:
@@ -171,10 +180,10 @@ class Plan:
             if (comp, var.name) in connected:
                 raise ConfigurationError(f"scenario input {table.variable} is already fed by a "
                                          f"connection")
-            where = f"input file {scenario.input_file}" if table.interpolation == "auto" else (
-                "scenario input")
-            for time, value in zip(table.time, table.value):
-                parse_value(var, value, f"{where}: {table.variable} at t={time:g} s")
+            for k, value in enumerate(table.value):
+                parse_value(var, value, f"{scenario.input_file} line {table.lines[k]}, "
+                            f"{table.variable}" if table.lines else f"scenario input "
+                            f"{table.variable} at t={table.time[k]:g} s")
             tables[comp][var.type].append((var.valueReference, resolved(table, var)))
         return tables
 

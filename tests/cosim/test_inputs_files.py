@@ -69,7 +69,7 @@ def test_a_parameter_set_is_read_with_types_and_lines(tmp_path) -> None:
     (['<ssv:Parameter name="body_mass"><ssv:Real value="45"/></ssv:Parameter>'],
      r"set.ssv line 4: parameter name 'body_mass' must be 'component.variable'"),
     (['<ssv:Parameter name="plant.body_mass"><ssv:Real/></ssv:Parameter>'],
-     r"set.ssv line 4, plant.body_mass: needs exactly one of ssv:Real"),
+     r"set.ssv line 4: not a valid SSP 1.0 parameter set .*value"),
     (['<ssv:Parameter name="plant.body_mass"><ssv:Real value="1"/></ssv:Parameter>',
       '<ssv:Parameter name="plant.body_mass"><ssv:Real value="2"/></ssv:Parameter>'],
      r"set.ssv line 4: plant.body_mass is given more than once"),
