@@ -36,7 +36,7 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from .algorithms import ALGORITHMS, Exchange, initialize
-from .checks import check_sampling
+from .checks import ValueCheckError, check_sampling
 from .fmu import Component, FmuError, KeptInstances
 from .interrupts import Interrupt, held_interrupts
 from .observers import Observer, Recorder
@@ -111,7 +111,10 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
         try:
             check_connections(system, components)
             starts = start_values(system, scenario, overrides or {}, components)
-            check_sampling(components, starts, h)
+            try:
+                check_sampling(components, starts, h)
+            except ValueCheckError as error:  # one class for every setup error of a run
+                raise ConfigurationError(str(error)) from None
             if record is None:
                 record = list(scenario.record) or default_record(order, components)
             plan = Plan(order, components, system, scenario, record)

@@ -58,7 +58,10 @@ class ScenarioError(UsageError):
 
 @dataclass(frozen=True)
 class InputTable:
-    """A time table for one FMU input, "component.variable"."""
+    """A time table for one FMU input, "component.variable": "hold" or "linear"; an input
+    file's tables say "auto" until the master resolves them for the variable
+    (`cosim.inputs.resolved`); their times may repeat (a step: the later value from then
+    on)."""
 
     variable: str
     time: tuple[float, ...]

@@ -183,3 +183,12 @@ def test_a_parameter_file_unit_must_be_the_variables(product_system, tmp_path) -
     with pytest.raises(ConfigurationError, match=r"set.ssv line 3: plant.body_mass: unit 'g' "
                                                  r"given, the variable's is 'kg'"):
         simulate(load_system(product_system), scenario, stop_time=0.05)
+
+
+@pytest.mark.slow  # FMUs loaded
+def test_the_api_refuses_a_sample_time_off_the_step_as_a_configuration_error(
+        product_system, tmp_path) -> None:
+    scenario = load_scenario(write_scenario(tmp_path, "short", SHORT))
+    with pytest.raises(ConfigurationError, match=r"^controller.Ts = 0.0025 s is not a whole "
+                                                 r"multiple of the communication step 0.001 s"):
+        simulate(load_system(product_system), scenario, overrides={"controller.Ts": 0.0025})

@@ -3,10 +3,13 @@ write them, refused with the file, line and variable when malformed; a run with 
 bitwise the run of the equivalent scenario TOML."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
-from cosim.inputs import InputFileError, read_input_file, read_parameter_file
+from cosim.inputs import (InputFileError, read_input_file, read_parameter_file,
+                          resolved)
 from cosim.master import simulate
 from cosim.scenario import load_scenario
 from cosim.system import load_system
@@ -32,6 +35,20 @@ def test_an_input_csv_as_fmpy_writes_it_becomes_tables(tmp_path) -> None:
     assert z_ref.variable == "controller.z_ref" and z_ref.time == (0.0, 0.2, 0.2)
     assert z_ref.value == (0.0, 0.0, 0.001) and zero_power.value == (False, False, True)
     assert z_ref.interpolation == "auto"  # linear or held by the variable, as in FMPy
+
+
+def test_a_continuous_real_is_interpolated_others_held_and_a_repeated_time_steps(
+        tmp_path) -> None:
+    path = tmp_path / "signals.csv"
+    path.write_text("time,controller.z_ref,controller.zero_power\n"
+                    "0,0,0\n0.1,0.001,1\n0.2,0.001,1\n0.2,0.002,0\n")
+    z_ref, zero_power = read_input_file(path)
+    real = resolved(z_ref, SimpleNamespace(type="Real", variability="continuous"))
+    boolean = resolved(zero_power, SimpleNamespace(type="Boolean", variability="discrete"))
+    assert (real.interpolation, boolean.interpolation) == ("linear", "hold")
+    assert real.at(0.05) == pytest.approx(0.0005) and real.at(0.15) == 0.001
+    assert real.at(0.2) == real.at(0.3) == 0.002  # the row after the repeated time holds
+    assert boolean.at(0.05) == 0 and boolean.at(0.1) == 1 and boolean.at(0.2) == 0
 
 
 @pytest.mark.parametrize("text, match", [
