@@ -179,6 +179,8 @@ def _metadata(system: SystemSpec, scenario: Scenario, components: dict[str, Comp
                         "fmi_version": c.description.fmiVersion}
                  for name, c in components.items()},
         "python": platform.python_version(), "plot": list(scenario.plot),
+        **{key: str(getattr(scenario, key)) for key in ("input_file", "parameters_file")
+           if getattr(scenario, key) is not None},
     }
 
 

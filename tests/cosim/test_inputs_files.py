@@ -170,6 +170,8 @@ def test_an_input_csv_and_a_parameter_set_change_a_run_as_the_toml_does(product_
     scenario = load_scenario(write_scenario(tmp_path, "files", bare)).with_files(
         tmp_path / "signals.csv", ssv(tmp_path, *SSV_SET))
     with_files = simulate(system, scenario)
+    assert with_files.metadata["input_file"] == str(tmp_path / "signals.csv")
+    assert with_files.metadata["parameters_file"] == str(tmp_path / "set.ssv")
     assert as_toml.completed and with_files.completed
     assert as_toml.names == with_files.names
     np.testing.assert_array_equal(as_toml.data, with_files.data)
