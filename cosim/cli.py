@@ -26,6 +26,7 @@ partial result is written leaves nothing of this run.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import logging
 import os
 import signal
@@ -35,7 +36,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, NoReturn, Sequence
 
 # only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
 # handled
-from .errors import CosimError, UsageError
+from .errors import CosimError, MissingDependency, UsageError, require
 from .scenario import ALGORITHMS, Scenario, list_scenarios, load_scenario
 
 if TYPE_CHECKING:
@@ -54,6 +55,18 @@ EXITS = """exit codes:
   3    could not write (a full disk): one line saying what was kept
   130  Ctrl-C
   141  the reader of the output went away"""
+
+
+#: the words of the Python API in shared messages, and the command line's for them
+CLI_WORDING = (("(max_runs)", "(--max-runs)"), ("resume=True", "--resume"),
+               ("another out folder", "another --out"))
+
+
+def cli_wording(message: str) -> str:
+    """A message of the Python API in the command line's words (its options)."""
+    for api, cli in CLI_WORDING:
+        message = message.replace(api, cli)
+    return message
 
 
 class BadInput(UsageError):
@@ -96,12 +109,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     system = load_system(args.system or scenario.system or PRODUCT_SYSTEM)
+    check_built(system)
     overrides = _parse_params(args.param)
     out = Path(args.out) if args.out else RESULTS / scenario.name
     try:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
+    if not args.no_plot and scenario.plot and importlib.util.find_spec("matplotlib") is None:
+        print("maglev: no plot: matplotlib is not installed (pip install "
+              "'maglev-cosim[plot]'; --no-plot skips the plot without this line)",
+              file=sys.stderr)
+        args.no_plot = True
     worker: PlotWorker | None = None
     if not args.no_plot and scenario.plot:
         from .plot_worker import PlotWorker
@@ -109,23 +128,31 @@ def cmd_run(args: argparse.Namespace) -> int:
         worker = PlotWorker()  # imports matplotlib on another core while the run goes on
     try:
         result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario,
-                              plot=not args.no_plot, worker=worker)
+                              plot=not args.no_plot, worker=worker, data_format=args.format)
     finally:
         if worker is not None:
             _close_quietly(worker)
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
-                    (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
+                    ((args.format, "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
     at = result.metadata.get("reached_time")
     where = f"at t={at:.9g} s" if at is not None else "before the first communication point"
     if result.status == "interrupted":
         print(f"maglev: {result.message} ({where.replace('at t=', 'reached t=')}); the rows "
-              f"so far are in {paths['csv']}", file=sys.stderr)
+              f"so far are in {paths[args.format]}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if not result.completed:
         print(f"maglev: run stopped {where} ({result.status}): {result.message}",
               file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
+
+
+def check_built(system: Any) -> None:
+    """`BadInput` naming the command that builds the FMUs if a component's FMU is not there."""
+    for spec in system.components:
+        if not spec.source.is_file():
+            raise BadInput(f"component {spec.name}: no FMU at {spec.source} (build the FMUs: "
+                           f"`make fmus` or `maglev build-fmus`)")
 
 
 def _close_quietly(worker: PlotWorker) -> None:
@@ -185,18 +212,20 @@ def _plotter(result: RunResult, scenario: Scenario, worker: PlotWorker | None = 
 
 
 def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True,
-          worker: PlotWorker | None = None) -> tuple[RunResult, dict[str, Path]]:
-    """Write the result (and its plot); Ctrl-C meanwhile writes it as interrupted."""
+          worker: PlotWorker | None = None, data_format: str = "csv"
+          ) -> tuple[RunResult, dict[str, Path]]:
+    """Write the result (and its plot) as ``data_format``; Ctrl-C meanwhile writes it as
+    interrupted."""
     from .results import write_result
 
     try:
         try:
             plotter = _plotter(result, scenario, worker) if plot else None
-            return result, write_result(result, out, scenario.name, plotter)
+            return result, write_result(result, out, scenario.name, plotter, data_format)
         except KeyboardInterrupt:
             result = result.interrupted("interrupted by the user while the result was written")
         try:
-            return result, write_result(result, out, scenario.name)
+            return result, write_result(result, out, scenario.name, data_format=data_format)
         except KeyboardInterrupt:
             raise Interrupted("interrupted again while the partial result was written; "
                               "nothing of this run was written") from None
@@ -224,11 +253,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .system import PRODUCT_SYSTEM, check_connections, load_system
 
     system = load_system(args.system or PRODUCT_SYSTEM)
+    check_built(system)
     components = {}
     try:
         for spec in system.components:
-            if not spec.source.is_file():
-                raise BadInput(f"component {spec.name}: no FMU at {spec.source} (run `make fmus`)")
             problems = validate_fmu(str(spec.source))
             if problems:
                 raise BadInput(f"{spec.source.name}: " + "; ".join(problems))
@@ -244,13 +272,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from .plot import plot_result
     from .results import load_result
 
-    try:
-        result = load_result(args.result)
-    except (OSError, ValueError) as error:
-        raise BadInput(str(error)) from None
+    result = load_result(args.result)
+    require("matplotlib", "maglev plot", "plot")
+    from .plot import plot_result
+
     variables = args.variables or result.metadata.get("plot") or [
         n for n in result.names[1:5]]
     try:
@@ -262,6 +289,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    require("matplotlib", "maglev report", "plot")
     from .report import make_report, run_experiment
 
     def runner(name: str, model: str) -> RunResult:
@@ -275,6 +303,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .results import ResultFolderError, check_folder
     from .study import MAX_RUNS, load_study
+
+    require("distributed", "maglev sweep", "sweep", package="dask")
     from .sweep import SweepWriteError, summary_lines, sweep
 
     max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
@@ -303,7 +333,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"now; `maglev sweep {args.study} --out {out} --resume` runs the rest",
               file=sys.stderr)
         return EXIT_INTERRUPTED
-    print(f"plot    {out / 'summary.png'}")
+    if (out / "summary.png").is_file():
+        print(f"plot    {out / 'summary.png'}")
     if summary.rows and all(r["status"] != "completed" for r in summary.rows):
         print("maglev: no run of the sweep completed (the table's messages say why)",
               file=sys.stderr)
@@ -368,6 +399,9 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default results/SCENARIO)")
     run.add_argument("--output-interval", type=float, metavar="DT",
                      help="record every DT seconds (a multiple of the step), not every step")
+    run.add_argument("--format", choices=("csv", "mat"), default="csv",
+                     help="the time series as a CSV (FMPy's: a row of names, numbers only) or "
+                     "a MATLAB .mat file (one column per variable; full precision, smaller)")
     run.add_argument("--no-plot", action="store_true", help="write no PNG")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
@@ -375,7 +409,7 @@ def parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", help="validate the FMUs and the system file")
     val.add_argument("--system", help="system folder, .ssd or .ssp")
     val.set_defaults(func=cmd_validate)
-    plot = sub.add_parser("plot", help="plot a result CSV")
+    plot = sub.add_parser("plot", help="plot a result (.csv, .mat or its .json)")
     plot.add_argument("result")
     plot.add_argument("--variables", nargs="+")
     plot.add_argument("--out", help="PNG path")
@@ -415,11 +449,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _dispatch(args: argparse.Namespace) -> int:
     try:
         return args.func(args)
-    except UsageError as error:  # bad arguments, files, names or values: one line
-        print(f"maglev: error: {error}", file=sys.stderr)
+    except (UsageError, MissingDependency) as error:  # bad arguments, files, names or
+        # values, or a part not installed: one line
+        print(f"maglev: error: {cli_wording(str(error))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except CannotWrite as error:  # a full disk: one line saying what was kept
-        print(f"maglev: error: {error}", file=sys.stderr)
+        print(f"maglev: error: {cli_wording(str(error))}", file=sys.stderr)
         return EXIT_CANNOT_WRITE
 
 

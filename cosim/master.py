@@ -121,6 +121,7 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             raise
         metadata = _metadata(system, scenario, components, algorithm, h, t0, stop, every,
                              overrides or {})
+        metadata["descriptions"] = _descriptions(plan.names, components)
         started = clock.perf_counter()
         status, message, warnings = _run(
             exchange, recorder, algorithm, starts, interrupt, (t0, h, n_steps, stop), progress,
@@ -175,6 +176,15 @@ def _metadata(system: SystemSpec, scenario: Scenario, components: dict[str, Comp
                  for name, c in components.items()},
         "python": platform.python_version(), "plot": list(scenario.plot),
     }
+
+
+def _descriptions(names: list[str], components: dict[str, Component]) -> dict[str, str]:
+    """The model descriptions' text of the recorded variables, by column name."""
+    out = {"time": "time"}
+    for name in names[1:]:
+        component, _, variable = name.partition(".")
+        out[name] = components[component].variables[variable].description or ""
+    return out
 
 
 def _run(exchange: Exchange, recorder: Recorder, algorithm: str,

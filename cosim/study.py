@@ -267,7 +267,7 @@ def _check_size(where: str, design: str, samples: int, factors: dict[str, Any],
     if design != "grid":
         if samples > max_runs:
             raise StudyError(f"{where}: samples = {samples} exceeds the cap of {max_runs} runs "
-                             f"(--max-runs)")
+                             f"(max_runs)")
         return
     counts = []
     for variable, spec in factors.items():
@@ -276,13 +276,13 @@ def _check_size(where: str, design: str, samples: int, factors: dict[str, Any],
             counts.append(_range_num(at, spec, design))
             if counts[-1] > max_runs:
                 raise StudyError(f"{at}: num = {counts[-1]} values alone exceed the cap of "
-                                 f"{max_runs} runs (--max-runs)")
+                                 f"{max_runs} runs (max_runs)")
         else:  # a list; what else a factor is, `_factor` refuses
             counts.append(len(spec) if isinstance(spec, list) else 1)
     size = math.prod(counts)
     if size > max_runs:
         raise StudyError(f"{where}: the grid has {' x '.join(map(str, counts))} = {size} runs, "
-                         f"more than the cap of {max_runs} (--max-runs)")
+                         f"more than the cap of {max_runs} (max_runs)")
 
 
 def _distribution_factor(where: str, variable: str, spec: dict, design: str) -> Factor:

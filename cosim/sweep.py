@@ -46,6 +46,7 @@ import csv
 import errno
 import fcntl
 import hashlib
+import importlib.util
 import io
 import json
 import logging
@@ -593,15 +594,15 @@ class Table:
         if found.header != self.columns:
             raise StudyError(f"{self.path} has other columns than this study ("
                              f"{', '.join(map(str, found.header or []))[:200]}); choose "
-                             f"another --out")
+                             f"another out folder")
         if found.records and not resume:
-            raise StudyError(f"{self.path} holds a sweep's table already; --resume finishes "
-                             f"it, or choose another --out")
+            raise StudyError(f"{self.path} holds a sweep's table already; resume=True finishes "
+                             f"it, or choose another out folder")
         if found.foreign:
             raise StudyError(f"{self.path} holds {len(found.foreign)} run(s) of another study "
                              f"(run id {found.foreign[0]} is not in this design: the study, "
                              f"its scenario or the system changed); the table is left as it "
-                             f"was: choose another --out")
+                             f"was: choose another out folder")
 
     def _set_aside(self, records: list[tuple[int, str, str]]) -> None:
         """Append the records to `SET_ASIDE` and flush it to the disk before the table is
@@ -797,12 +798,16 @@ def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError |
     """After the loop: the write that failed as one `SweepWriteError` saying what the table
     keeps, else the figure (if the sweep was not interrupted)."""
     if failure is not None:
-        rest = ("--resume runs the rest once it can write" if kept < total else
-                "in the order they finished; --resume puts them in run order once it can "
+        rest = ("resume=True runs the rest once it can write" if kept < total else
+                "in the order they finished; resume=True puts them in run order once it can "
                 "write")
         raise SweepWriteError(f"cannot write {_what(failure, out)}: the sweep stopped; "
                               f"{TABLE} keeps {kept} of {total} runs, each row whole, {rest}")
     if summary.rows and not summary.interrupted:
+        if importlib.util.find_spec("matplotlib") is None:
+            logging.getLogger("cosim").warning("no %s: matplotlib is not installed (pip "
+                                               "install 'maglev-cosim[plot]')", FIGURE)
+            return
         from .plot import plot_study
         try:
             plot_study(study, summary.rows, out / FIGURE)

@@ -97,7 +97,7 @@ def start_values(system: SystemSpec, scenario: Scenario, overrides: dict[str, An
         for var_name, text in spec.parameters.items():
             comp, var = split_name(f"{spec.name}.{var_name}", components, "system parameter")
             values[comp][var.name] = parse_value(var, text, f"{spec.name}.{var_name}")
-    for source, given in (("scenario parameter", scenario.parameters), ("--param", overrides)):
+    for source, given in (("scenario parameter", scenario.parameters), ("parameter override", overrides)):
         for name, text in given.items():
             comp, var = split_name(name, components, source)
             if var.causality not in ("parameter", "input"):

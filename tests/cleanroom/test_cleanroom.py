@@ -151,7 +151,7 @@ def test_the_fmus_run_where_only_their_requirements_are_equal_to_the_master_bit_
         (room / "plan.json").read_text())["names"]))
     assert np.array_equal(ours, theirs)  # bit for bit (no NaN in either)
     csv = (cli / "feed-2m.csv").read_text().splitlines()
-    assert len(csv) == 8001 + 2  # names, units, rows
+    assert len(csv) == 8001 + 1  # names, rows (the units are in the JSON sidecar)
     x = ours[:, 1 + json.loads((room / "plan.json").read_text())["names"][1:].index("plant.x")]
     assert x[-1] > 1.9  # the move was made (to the rest position nearest 2 m)
 

@@ -1,9 +1,11 @@
-"""Results on disk and plots: round trip, units header, partial flag, axis grouping."""
+"""Results on disk and plots: round trip (CSV and .mat), the CSV as FMPy and pandas read it,
+the partial flag, axis grouping."""
 import json
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from cosim.master import RunResult
 from cosim.plot import plot_result
@@ -20,7 +22,8 @@ def result(status: str = "completed") -> RunResult:
 def test_round_trip_keeps_names_units_values_and_metadata(tmp_path) -> None:
     paths = write_result(result("discard"), tmp_path, "run")
     first, second = paths["csv"].read_text().splitlines()[:2]
-    assert first == "time,plant.d[1],plant.alpha,plant.x" and second == "s,m,rad,m"
+    assert first == '"time","plant.d[1]","plant.alpha","plant.x"'  # as fmpy writes it
+    assert second == "0,0.003,0,0"  # numbers only: the units are in the sidecar
     loaded = load_result(paths["json"])
     np.testing.assert_allclose(loaded["plant.alpha"], np.sin(np.linspace(0, 1, 11)), rtol=1e-11)
     assert loaded.units["plant.d[1]"] == "m"
@@ -100,3 +103,78 @@ def test_the_plot_worker_draws_while_the_caller_goes_on_and_cleans_up(tmp_path) 
     abandoned.close()
     assert not folder.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["here.png", "there.png"]
+
+
+def test_fmpy_and_pandas_read_the_csv_as_floats(tmp_path) -> None:
+    from fmpy.util import read_csv
+    pandas = pytest.importorskip("pandas")
+    path = write_result(result(), tmp_path, "run")["csv"]
+    rows = read_csv(path)
+    assert rows.dtype.names == ("time", "plant.d[1]", "plant.alpha", "plant.x")
+    np.testing.assert_allclose(rows["plant.alpha"], np.sin(np.linspace(0, 1, 11)), rtol=1e-11)
+    frame = pandas.read_csv(path)
+    assert list(frame.columns) == list(rows.dtype.names)
+    assert all(dtype == np.float64 for dtype in frame.dtypes)
+
+
+def test_the_mat_file_round_trips_bit_for_bit_and_replaces_the_csv(tmp_path) -> None:
+    from scipy.io import loadmat
+    run = result()
+    csv_paths = write_result(run, tmp_path, "run")
+    paths = write_result(run, tmp_path, "run", data_format="mat")
+    assert not csv_paths["csv"].exists()  # the files of a stem come from one run
+    assert json.loads(paths["json"].read_text())["mat"] == "run.mat"
+    for loaded in (load_result(paths["mat"]), load_result(paths["json"])):
+        assert loaded.names == run.names and loaded.units["plant.alpha"] == "rad"
+        for i, name in enumerate(run.names):
+            assert np.array_equal(loaded[name], run.data[:, i])
+    raw = loadmat(paths["mat"])  # as MATLAB sees it: one column vector per variable
+    assert raw["plant_d_1_"].shape == (11, 1)
+    assert [str(n[0]) for n in raw["names"].ravel()] == run.names
+
+
+def test_matlab_names_are_valid_and_distinct() -> None:
+    from cosim.results import matlab_names
+    names = matlab_names(["time", "plant.d[1]", "plant_d_1_", "1x", "names", "a" * 70])
+    assert names[:5] == ["time", "plant_d_1_", "plant_d_1__2", "x1x", "names_2"]
+    assert len(names[5]) == 63
+
+
+def test_a_csv_of_an_earlier_version_with_a_units_row_is_still_read(tmp_path) -> None:
+    path = tmp_path / "old.csv"
+    path.write_text("time,plant.x\ns,m\n0,1.5\n0.1,2.5\n")
+    loaded = load_result(path)
+    assert loaded.units == {"time": "s", "plant.x": "m"}
+    assert loaded["plant.x"].tolist() == [1.5, 2.5]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", "no header row"), ('"time","x"\n0,1\n0.1,oops\n', "is not a result file"),
+    ('"time","x"\n0,1,2\n', "3 columns but 2 names")])
+def test_a_file_that_is_not_a_result_is_named(tmp_path, text, match) -> None:
+    from cosim.results import ResultFileError
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ResultFileError, match=match):
+        load_result(path)
+    with pytest.raises(ResultFileError, match="no result at"):
+        load_result(tmp_path / "none.mat")
+
+
+def test_the_result_as_a_data_frame_keeps_time_units_and_status(tmp_path) -> None:
+    pytest.importorskip("pandas")
+    frame = load_result(write_result(result("discard"), tmp_path, "run")["json"]).to_pandas()
+    assert frame.index.name == "time" and list(frame.columns) == ["plant.d[1]", "plant.alpha",
+                                                                  "plant.x"]
+    assert frame.attrs["units"]["plant.x"] == "m" and frame.attrs["status"] == "discard"
+    assert frame["plant.x"].iloc[-1] == 2.0
+
+
+def test_without_pandas_to_pandas_says_how_to_install_it(tmp_path, monkeypatch) -> None:
+    import sys
+
+    from cosim.errors import MissingDependency
+    monkeypatch.setitem(sys.modules, "pandas", None)  # import pandas raises ImportError
+    loaded = load_result(write_result(result(), tmp_path, "run")["csv"])
+    with pytest.raises(MissingDependency, match=r"to_pandas\(\) needs pandas.*pip install pandas"):
+        loaded.to_pandas()
