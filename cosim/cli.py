@@ -104,6 +104,7 @@ def _parse_params(items: Sequence[str]) -> dict[str, str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .api import check_built
     from .results import ResultFolderError, check_folder
     from .system import PRODUCT_SYSTEM, load_system
 
@@ -145,14 +146,6 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
-
-
-def check_built(system: Any) -> None:
-    """`BadInput` naming the command that builds the FMUs if a component's FMU is not there."""
-    for spec in system.components:
-        if not spec.source.is_file():
-            raise BadInput(f"component {spec.name}: no FMU at {spec.source} (build the FMUs: "
-                           f"`make fmus` or `maglev build-fmus`)")
 
 
 def _close_quietly(worker: PlotWorker) -> None:
@@ -249,6 +242,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
+    from .api import check_built
     from .fmu import Component
     from .system import PRODUCT_SYSTEM, check_connections, load_system
 

@@ -2,8 +2,9 @@
 JSON sidecar of metadata and optionally a PNG.
 
 - `STEM.csv`: one header row of names (quoted, as `fmpy.util.write_csv` writes it), then
-  one row of numbers per recorded point; `fmpy.util.read_csv`, `pandas.read_csv` and
-  spreadsheets read it as it is.
+  one row of numbers per recorded point (12 significant digits; Real columns always with a
+  decimal point or exponent, Integers and Booleans as whole numbers); `fmpy.util.read_csv`,
+  `pandas.read_csv` and spreadsheets read it as it is.
 - `STEM.mat` (``data_format="mat"``, `maglev run --format mat`): one column vector per
   variable, its name made a valid MATLAB name (`plant.d[1]` -> `plant_d_1_`), plus the cell
   arrays `names` (the original names, in column order), `variables` (the MATLAB names) and
@@ -140,7 +141,19 @@ def as_loaded(result: RunResult) -> Result:
 def _write_csv(result: RunResult, path: Path) -> None:
     with open(path, "w", newline="") as f:
         csv.writer(f, quoting=csv.QUOTE_ALL, lineterminator="\n").writerow(result.names)
-        np.savetxt(f, result.data, delimiter=",", fmt="%.12g")
+        np.savetxt(f, result.data, delimiter=",", fmt=csv_formats(result.units, result.data))
+
+
+def csv_formats(units: list[str], data: np.ndarray) -> list[str]:
+    """A number format per column: 12 significant digits, and a Real column (one with a
+    unit; Integers and Booleans have none) of whole numbers only with ".0", so that
+    pandas reads every Real column as floats (and Integers, Booleans as integers)."""
+    formats = []
+    for unit, column in zip(units, data.T):
+        whole = (np.isfinite(column).all() and np.all(column == np.round(column))
+                 and np.all(np.abs(column) < 1e15))
+        formats.append("%.1f" if unit and whole else "%.12g")
+    return formats
 
 
 def matlab_names(names: list[str]) -> list[str]:
