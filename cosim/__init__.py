@@ -5,7 +5,7 @@
     result.column("plant.z")           # numpy, in result.units["plant.z"] (m)
     frame = result.to_pandas()          # index "time", a column per variable
 
-`run`, `sweep`, `load_result`, `load_sweep`, `load_scenario`, `load_study`, `load_system`,
+`run`, `run_study`, `load_result`, `load_sweep`, `load_scenario`, `load_study`, `load_system`,
 the result classes and the errors (`CosimError` and beneath it) are imported on first use:
 ``import cosim`` itself loads neither numpy nor fmpy (the command line starts from it).
 """
@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import CosimError, MissingDependency, RunFailed, UsageError
 
 if TYPE_CHECKING:
-    from .api import SweepResult, load_study, load_sweep, run, sweep
+    from .api import SweepResult, load_study, load_sweep, run, run_study
     from .fmu import FmuError
     from .results import Result, ResultFileError, load_result
     from .scenario import Scenario, ScenarioError, load_scenario
@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 #: public name -> the module it is imported from on first use
 _LAZY = {
-    "run": "api", "sweep": "api", "load_sweep": "api", "load_study": "api",
+    "run": "api", "run_study": "api", "load_sweep": "api", "load_study": "api",
     "SweepResult": "api", "Result": "results", "load_result": "results",
     "ResultFileError": "results", "Scenario": "scenario", "load_scenario": "scenario",
     "ScenarioError": "scenario", "Study": "study", "StudyError": "study",
@@ -35,8 +35,10 @@ _LAZY = {
     "ConfigurationError": "wiring", "FmuError": "fmu",
 }
 
+# (the studies' runner is `run_study`, not `sweep`: `cosim.sweep` is the module of the
+# sweeps, which would replace a function of that name once it is imported)
 __all__ = [
-    "run", "sweep", "load_result", "load_sweep", "load_scenario", "load_study", "load_system",
+    "run", "run_study", "load_result", "load_sweep", "load_scenario", "load_study", "load_system",
     "Result", "SweepResult", "Scenario", "Study", "SystemSpec",
     "CosimError", "UsageError", "RunFailed", "MissingDependency", "ConfigurationError",
     "ScenarioError", "StudyError", "SystemFileError", "ResultFileError", "FmuError",

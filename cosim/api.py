@@ -1,4 +1,4 @@
-"""The Python API (`cosim.run`, `cosim.sweep`, ...), re-exported by `cosim/__init__.py`.
+"""The Python API (`cosim.run`, `cosim.run_study`, ...), re-exported by `cosim/__init__.py`.
 
 A notebook's whole workflow without the command line: run a scenario (by name, path or
 `Scenario`) with parameter overrides, get a `Result` (names, units, columns, metadata,
@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from .study import Study
     from .system import SystemSpec
 
-#: where `sweep` writes when no folder is given (as `maglev sweep`)
+#: where `run_study` writes when no folder is given (as `maglev sweep`)
 SWEEPS = Path("results") / "sweeps"
 
 
@@ -150,7 +150,7 @@ class SweepResult:
         return load_result(self.folder / "series" / f"{run_id}.csv")
 
 
-def sweep(study: str | Path | Study, out: str | Path | None = None, *,
+def run_study(study: str | Path | Study, out: str | Path | None = None, *,
           workers: int | None = None, scheduler: str | None = None, serial: bool = False,
           resume: bool = False, keep_series: bool = False,
           system: str | Path | None = None, progress: bool = False,
@@ -167,7 +167,7 @@ def sweep(study: str | Path | Study, out: str | Path | None = None, *,
     extra). Runs that fail are rows with their status, not exceptions; bad input raises
     `UsageError` before anything runs.
     """
-    require("distributed", "cosim.sweep()", "sweep", package="dask")
+    require("distributed", "cosim.run_study()", "sweep", package="dask")
     from .study import Study
     from .sweep import sweep as run_sweep
 

@@ -10,6 +10,8 @@ from . import metrics as metric
 from .master import RunResult
 
 LOSS_PARTS = ("P_periphery", "P_fe_lev", "P_fe_prop", "P_cu_prop", "P_electronics", "P_cu_lev")
+#: line styles of traces that share an axis (the four gaps, the coil currents), in turn
+STYLES = ("-", "--", ":", "-.")
 
 
 def steps(results: dict[str, dict[str, RunResult]], path: Path) -> None:
@@ -23,8 +25,8 @@ def steps(results: dict[str, dict[str, RunResult]], path: Path) -> None:
         r = runs["delta-step"]
         axes[1].plot(r.column("time"), 1e3 * r.column("plant.delta"), style,
                      label=f"delta ({model})")
-    axes[0].set_ylabel("z [mm]")
-    axes[1].set_ylabel("delta [mrad]")
+    axes[0].set_ylabel("z: vertical position [mm]")
+    axes[1].set_ylabel("delta: torsion angle [mrad]")
     for ax, title in zip(axes, ("z step 0 -> 1 mm at 0.2 s", "delta step 0 -> 1 mrad at 0.2 s")):
         ax.set_xlabel("time [s]")
         ax.set_title(title)
@@ -41,10 +43,10 @@ def move(r: RunResult, path_x: Path, path_power: Path) -> None:
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
     axes[0].plot(t, r.column("plant.x"), label="x")
     axes[0].plot(t, r.column("controller.x_target"), "--", label="target (6 cm grid)")
-    axes[0].set_ylabel("x [m]")
+    axes[0].set_ylabel("x: feed position [m]")
     axes[1].plot(t, 1e3 * r.column("plant.z"), label="z (true)")
     axes[1].plot(t, 1e3 * r.column("controller.z_est"), alpha=0.7, label="z estimated")
-    axes[1].set_ylabel("z [mm]")
+    axes[1].set_ylabel("z: vertical position [mm]")
     axes[1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -57,7 +59,7 @@ def move(r: RunResult, path_x: Path, path_power: Path) -> None:
     ax.plot(t, p, label="levitation input power")
     ax.axhline(p[moving].mean(), color="k", linestyle="--", label="average while moving")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("P_lev [W]")
+    ax.set_ylabel("P_lev: levitation power [W]")
     ax.set_title("levitation power during the 2 m move (electronics + coils)")
     ax.grid(True, alpha=0.3)
     ax.legend()
@@ -78,7 +80,7 @@ def losses(r: RunResult, hold: tuple[float, float], path: Path) -> None:
     ax.bar(x - 0.2, values, 0.4, label=f"simulated (total {sum(values):.0f} W)")
     ax.bar(x + 0.2, paper, 0.4, label="paper (total ~800 W)", alpha=0.7)
     ax.set_xticks(x, labels, rotation=20)
-    ax.set_ylabel("W")
+    ax.set_ylabel("power [W]")
     ax.set_title("power at 10 m/s")
     ax.legend()
     ax.grid(True, axis="y", alpha=0.3)
@@ -90,15 +92,15 @@ def liftoff_suitcase(results: dict[str, RunResult], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     r = results["liftoff"]
-    for g in metric.GAPS:
-        axes[0].plot(r.column("time"), 1e3 * r.column(g), label=g.split(".")[1])
+    for g, style in zip(metric.GAPS, STYLES):
+        axes[0].plot(r.column("time"), 1e3 * r.column(g), style, label=g.split(".")[1])
     axes[0].set_title("lift-off from the skids (lev_on at 0.1 s)")
-    axes[0].set_ylabel("gap [mm]")
+    axes[0].set_ylabel("d: air gap [mm]")
     r = results["suitcase"]
-    for c in metric.COIL_CURRENTS:
-        axes[1].plot(r.column("time"), r.column(c), label=c.split(".")[1])
+    for c, style in zip(metric.COIL_CURRENTS, STYLES):
+        axes[1].plot(r.column("time"), r.column(c), style, label=c.split(".")[1])
     axes[1].set_title("20 kg off-centre at 0.5 s, zero-power from 3 s")
-    axes[1].set_ylabel("coil current [A]")
+    axes[1].set_ylabel("i_meas: coil current [A]")
     for ax in axes:
         ax.set_xlabel("time [s]")
         ax.grid(True, alpha=0.3)

@@ -1,5 +1,10 @@
-"""PNGs: chosen variables of a result (one axis per unit, labelled with it) and the metrics
-of a sweep."""
+"""PNGs: chosen variables of a result and the metrics of a sweep.
+
+A result's plot has one axis per unit (or per list of names), labelled with what it shows
+and its unit, the unit scaled to the range of the values (a 2 m move in m, a gap of 3 mm
+in mm); traces that share an axis differ in line style and carry markers at staggered
+points, so identical traces stay visible; discrete variables (unitless and whole-numbered:
+Booleans, Integer choices) are drawn as steps, held until the next point."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,8 +19,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from .results import LoadedResult  # noqa: E402
 
-#: units shown in a handier scale
-SCALES = {"m": (1e3, "mm"), "rad": (1e3, "mrad")}
+#: units that take a prefix (milli, micro) when their values are small
+PREFIXED = ("m", "rad", "A", "V", "W", "N", "Wb", "T")
+#: what a unit measures, for the axis label
+QUANTITIES = {"m": "length", "rad": "angle", "A": "current", "V": "voltage", "W": "power",
+              "N": "force", "m/s": "speed", "m/s2": "acceleration", "rad/s": "angular speed",
+              "kg": "mass", "s": "time", "Wb": "flux linkage", "T": "flux density",
+              "Ohm": "resistance", "H": "inductance", "1": "ratio"}
+#: line styles and markers of the traces on one axis, in turn
+STYLES = ("-", "--", ":", "-.")
+MARKERS = ("o", "s", "^", "v", "D", "x")
+#: markers per trace
+MARKS = 12
 #: a result's plot: the margins around its axes, inches (room for tick labels of up to
 #: 7 characters, the unit and the title), and the gap between axes, as a fraction of an
 #: axis's height. Fixed, so that drawing lays the ticks out once: `fig.tight_layout()`,
@@ -66,15 +81,51 @@ def plot_result(result: LoadedResult, variables: list, path: Path, title: str = 
     return path
 
 
+def scaled_unit(unit: str, values: list[np.ndarray]) -> tuple[float, str]:
+    """(factor, unit shown) for values in ``unit``: m for a peak of 0.1 m and more, mm
+    down to 0.1 mm, um below (likewise for the other `PREFIXED` units)."""
+    finite = [np.abs(v[np.isfinite(v)]) for v in values]
+    peak = max((float(v.max()) for v in finite if v.size), default=0.0)
+    if unit not in PREFIXED or peak == 0.0 or peak >= 0.1:
+        return 1.0, unit
+    return (1e3, f"m{unit}") if peak >= 1e-4 else (1e6, f"\u00b5{unit}")
+
+
+def is_discrete(unit: str, values: np.ndarray) -> bool:
+    """A variable without unit whose values are whole numbers (a Boolean, an Integer)."""
+    finite = values[np.isfinite(values)]
+    return unit == "" and finite.size > 0 and bool(np.all(finite == np.round(finite)))
+
+
+def axis_label(names: list[str], unit: str, shown: str, discrete: bool = False) -> str:
+    """What the axis shows and its unit: the variables (without their component and
+    index, while they are few) and the quantity their unit measures; short enough to
+    fit along the axis."""
+    bases = list(dict.fromkeys(n.split(".", 1)[-1].split("[")[0] for n in names))
+    what = ", ".join(bases) if len(bases) <= 3 else f"{len(names)} variables"
+    if not unit:
+        return f"{what} (state)" if discrete else f"{what} [-]"
+    quantity = QUANTITIES.get(unit)
+    label = f"{what}: {quantity} [{shown}]" if quantity else f"{what} [{shown}]"
+    return label if len(label) <= 30 or not quantity else f"{quantity} [{shown}]"
+
+
 def _draw(result: LoadedResult, groups: dict[str, list[str]], axes: Any, title: str,
           fig: Any) -> None:
     t = result["time"]
+    every = max(1, len(t) // MARKS)
     for ax, names in zip(axes[:, 0], groups.values()):
         unit = result.units.get(names[0], "")
-        scale, shown = SCALES.get(unit, (1.0, unit))
-        for name in names:
-            ax.plot(t, result[name] * scale, label=name, linewidth=1.0)
-        ax.set_ylabel(f"[{shown}]" if shown else "[-]")
+        scale, shown = scaled_unit(unit, [result[n] for n in names])
+        discrete = [is_discrete(unit, result[n]) for n in names]
+        for k, name in enumerate(names):
+            ax.plot(t, result[name] * scale, label=name, linewidth=1.0,
+                    linestyle=STYLES[k % len(STYLES)], marker=MARKERS[k % len(MARKERS)],
+                    markersize=3.5, markevery=(k * every // len(names), every),
+                    drawstyle="steps-post" if discrete[k] else "default")
+        ax.set_ylabel(axis_label(names, unit, shown, all(discrete)))
+        if all(discrete) and all(np.isin(result[n], (0.0, 1.0)).all() for n in names):
+            ax.set_yticks([0.0, 1.0], ["false", "true"])
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axes[-1, 0].set_xlabel("time [s]")
@@ -85,13 +136,16 @@ def _draw(result: LoadedResult, groups: dict[str, list[str]], axes: Any, title: 
                         top=1.0 - (TOP + (TITLE if title else 0.0)) / height, hspace=GAP)
 
 
-def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
+def plot_study(study: Any, rows: list[dict[str, Any]], path: Path,
+               units: dict[str, str] | None = None) -> Path:
     """The metrics of a sweep's completed runs, one panel per metric: over the factor (one
-    factor in a grid), a heat map (two), else a histogram with median and 99th percentile."""
+    factor in a grid), a heat map (two), else a histogram with median and 99th percentile.
+    ``units`` (factor variable -> unit) label the factor axes."""
     from .metrics import METRICS
 
     ok = [r for r in rows if r["status"] == "completed"]
     factors = [f.variable for f in study.factors]
+    labels = {f: f"{f} [{(units or {}).get(f) or '-'}]" for f in factors}
     kind = ("line" if study.design == "grid" and len(factors) == 1 else
             "map" if study.design == "grid" and len(factors) == 2 else "histogram")
     n = len(study.metrics)
@@ -105,9 +159,9 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
             label = f"{m.column} [{unit}]" if unit else m.column
             values = [(r, r[m.column]) for r in ok if isinstance(r.get(m.column), (int, float))]
             if kind == "line":
-                _line_panel(ax, factors[0], label, values)
+                _line_panel(ax, factors[0], labels[factors[0]], label, values)
             elif kind == "map":
-                _map_panel(fig, ax, study.factors, label, values)
+                _map_panel(fig, ax, study.factors, [labels[f] for f in factors], label, values)
             else:
                 _histogram_panel(ax, label, values)
             ax.set_title(m.column, fontsize="medium")
@@ -128,15 +182,16 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def _line_panel(ax: Any, factor: str, label: str, values: list) -> None:
+def _line_panel(ax: Any, factor: str, factor_label: str, label: str, values: list) -> None:
     """A metric over the one factor of a grid."""
     pairs = sorted((r[factor], v) for r, v in values)
     ax.plot([p[0] for p in pairs], [p[1] for p in pairs], "o-")
-    ax.set_xlabel(factor)
+    ax.set_xlabel(factor_label)
     ax.set_ylabel(label)
 
 
-def _map_panel(fig: Any, ax: Any, factors: Any, label: str, values: list) -> None:
+def _map_panel(fig: Any, ax: Any, factors: Any, factor_labels: list[str], label: str,
+               values: list) -> None:
     """A metric as a heat map over the two factors of a grid."""
     xs = list(dict.fromkeys(factors[0].values))
     ys = list(dict.fromkeys(factors[1].values))
@@ -146,8 +201,8 @@ def _map_panel(fig: Any, ax: Any, factors: Any, label: str, values: list) -> Non
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
     ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
     ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
-    ax.set_xlabel(factors[0].variable)
-    ax.set_ylabel(factors[1].variable)
+    ax.set_xlabel(factor_labels[0])
+    ax.set_ylabel(factor_labels[1])
     fig.colorbar(image, ax=ax, label=label)
 
 

@@ -742,7 +742,17 @@ def sweep(study: Study, out: Path, *, workers: int | None = None, scheduler: str
             _serial(study, system, pending, keep_series, finish, bar) if client is None else
             _distributed(client, study, packed, pending, keep_series, finish, bar)),
             lambda summary, state: _metadata(study, packed, path, where, summary, state),
-            progress, on_row)
+            progress, on_row, factor_units(packed, study))
+
+
+def factor_units(system: SystemBundle, study: Study) -> dict[str, str]:
+    """The unit of each factor's variable, as its model description declares it."""
+    units = {}
+    for factor in study.factors:
+        component, _, name = factor.variable.partition(".")
+        variable = system.variables.get(component, {}).get(name)
+        units[factor.variable] = variable.unit if variable is not None else ""
+    return units
 
 
 #: a sweep's loop: runs the pending runs, giving each outcome to ``finish``
@@ -751,9 +761,10 @@ Loop = Callable[[list[Run], Callable[[Run, "Outcome"], None], Any], None]
 
 def _sweep_locked(study: Study, out: Path, runs: list[Run], resume: bool, loop: Loop,
                   describe: Callable[["SweepSummary", str], dict[str, Any]], progress: bool,
-                  on_row: Callable[[dict[str, Any]], None] | None) -> SweepSummary:
+                  on_row: Callable[[dict[str, Any]], None] | None,
+                  units: dict[str, str] | None = None) -> SweepSummary:
     """The sweep once ``out`` is locked: the table checked, the runs it lacks run, the
-    table, metadata (``describe``) and figure written."""
+    table, metadata (``describe``) and figure (its factor axes in ``units``) written."""
     order = [r.run_id for r in runs]
     table = _open_table(out, study, resume, runs)
     done = table.finished()
@@ -789,12 +800,12 @@ def _sweep_locked(study: Study, out: Path, runs: list[Run], resume: bool, loop: 
     failure = _run_then_close(lambda: loop(pending, finish, bar), summary, bar,
                               lambda: table.close(order), write_metadata)
     _conclude(study, out, summary, failure, len(runs), sum(1 for i in order
-                                                          if i in table.finished()))
+                                                          if i in table.finished()), units)
     return summary
 
 
 def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError | None,
-              total: int, kept: int) -> None:
+              total: int, kept: int, units: dict[str, str] | None = None) -> None:
     """After the loop: the write that failed as one `SweepWriteError` saying what the table
     keeps, else the figure (if the sweep was not interrupted)."""
     if failure is not None:
@@ -810,7 +821,7 @@ def _conclude(study: Study, out: Path, summary: SweepSummary, failure: OSError |
             return
         from .plot import plot_study
         try:
-            plot_study(study, summary.rows, out / FIGURE)
+            plot_study(study, summary.rows, out / FIGURE, units)
         except OSError as error:
             raise SweepWriteError(f"cannot write {_what(error, out / FIGURE)}; {TABLE} and "
                                   f"{METADATA} are complete") from None

@@ -125,3 +125,18 @@ def test_import_cosim_loads_nothing_heavy() -> None:
     assert cosim.run.__module__ == "cosim.api" and "run" in dir(cosim)
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         cosim.nothing  # noqa: B018
+
+
+@pytest.mark.slow
+def test_run_study_returns_the_table_and_the_series(product_system, tmp_path) -> None:
+    pytest.importorskip("pandas")
+    from tests.cosim.test_sweep import write_study
+    path = write_study(tmp_path, "two", "[0.0, 20.0]", 0.2, models="[1]")
+    table = cosim.run_study(path, tmp_path / "out", serial=True, keep_series=True)
+    frame = table.to_pandas()
+    assert len(frame) == 2 and set(frame["status"]) == {"completed"}
+    assert list(frame["plant.payload_mass"]) == [0.0, 20.0]
+    assert frame.index.name == "run_id" and not table.failed
+    series = table.series(frame.index[1])
+    assert series.units["plant.z"] == "m" and series["time"][-1] == pytest.approx(0.2)
+    assert cosim.load_sweep(tmp_path / "out").rows == table.rows

@@ -178,3 +178,56 @@ def test_without_pandas_to_pandas_says_how_to_install_it(tmp_path, monkeypatch) 
     loaded = load_result(write_result(result(), tmp_path, "run")["csv"])
     with pytest.raises(MissingDependency, match=r"to_pandas\(\) needs pandas.*pip install pandas"):
         loaded.to_pandas()
+
+
+def test_units_scale_to_the_range_of_the_values_and_labels_name_the_quantity() -> None:
+    from cosim.plot import axis_label, scaled_unit
+    assert scaled_unit("m", [np.array([0.0, 1.98])]) == (1.0, "m")  # the 2 m move in m
+    assert scaled_unit("m", [np.array([3e-3, 2.5e-3])]) == (1e3, "mm")  # gaps in mm
+    assert scaled_unit("m", [np.array([2e-6, np.nan])]) == (1e6, "\u00b5m")
+    assert scaled_unit("m/s", [np.array([1e-3])]) == (1.0, "m/s")  # no prefix for m/s
+    assert axis_label(["plant.x", "controller.x_target"], "m", "m") == "x, x_target: length [m]"
+    assert axis_label([f"plant.d[{i}]" for i in range(1, 5)], "m", "mm") == "d: length [mm]"
+    assert axis_label(["plant.contact"], "", "", discrete=True) == "contact (state)"
+    assert axis_label(["a.u", "a.v", "a.w", "a.y"], "kg", "kg") == "4 variables: mass [kg]"
+
+
+def test_traces_on_one_axis_differ_and_booleans_are_steps(tmp_path, monkeypatch) -> None:
+    import matplotlib.pyplot as plt
+    t = np.linspace(0.0, 1.0, 101)
+    same = 3e-3 + 0 * t
+    contact = (t < 0.3).astype(float)
+    loaded = load_result(write_result(RunResult(
+        "completed", "", ["time", "plant.d[1]", "plant.d[2]", "plant.contact"],
+        ["s", "m", "m", ""], np.column_stack([t, same, same, contact])), tmp_path, "r")["csv"])
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to look at it
+    plot_result(loaded, ["plant.d[1]", "plant.d[2]", "plant.contact"], tmp_path / "p.png")
+    gaps, state = figures[0].axes
+    first, second = gaps.get_lines()
+    assert first.get_linestyle() != second.get_linestyle()
+    assert first.get_marker() != second.get_marker()
+    assert first.get_markevery() != second.get_markevery()  # staggered: both visible
+    assert gaps.get_ylabel() == "d: length [mm]" and first.get_ydata()[0] == pytest.approx(3.0)
+    assert state.get_lines()[0].get_drawstyle() == "steps-post"
+    assert first.get_drawstyle() == "default"
+    assert [label.get_text() for label in state.get_yticklabels()] == ["false", "true"]
+    plt.close("all")
+
+
+def test_the_sweep_figure_labels_its_factor_axes_with_units(tmp_path, monkeypatch) -> None:
+    import matplotlib.pyplot as plt
+
+    from cosim.plot import plot_study
+    from cosim.study import load_study
+    study = load_study("payload")
+    rows = [{"status": "completed", **run.factors, **{m.column: 1.0 for m in study.metrics}}
+            for run in study.runs("digest")]
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)
+    plot_study(study, rows, tmp_path / "s.png", {"plant.payload_mass": "kg",
+                                                "plant.payload_x": "m"})
+    panel = figures[0].axes[0]
+    assert panel.get_xlabel() == "plant.payload_mass [kg]"
+    assert panel.get_ylabel() == "plant.payload_x [m]"
+    plt.close("all")

@@ -295,7 +295,7 @@ def test_a_simulated_full_disk_stops_the_sweep_and_resume_finishes(six, tmp_path
     monkeypatch.setattr(sweeping.os, "write", full)
     with pytest.raises(SweepWriteError, match=r"runs.csv \(No space left on device\): the sweep "
                                               r"stopped; runs.csv keeps 3 of 6 runs, each row "
-                                              r"whole, --resume runs the rest"):
+                                              r"whole, resume=True runs the rest"):
         sweep(load_study(study), out, serial=True)
     monkeypatch.setattr(sweeping.os, "write", real)
     summary = sweep(load_study(study), out, serial=True, resume=True)
@@ -320,7 +320,7 @@ def test_a_figure_that_cannot_be_written_is_one_error_with_the_table_whole(six, 
     out = tmp_path / "out"
     shutil.copytree(reference, out)
 
-    def full(study, rows, path):
+    def full(study, rows, path, units=None):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
     monkeypatch.setattr(cosim.plot, "plot_study", full)
     with pytest.raises(SweepWriteError, match=r"cannot write \S+summary.png \(No space left on "
