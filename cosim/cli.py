@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import logging
 import os
 import signal
@@ -37,7 +38,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterator, NoReturn, Sequence
 
 # only light imports here: numpy, fmpy and matplotlib load inside main(), where Ctrl-C is
 # handled
-from .errors import CosimError, UsageError
+from .errors import CosimError, MissingDependency, UsageError, require
 from .scenario import ALGORITHMS, Scenario, list_scenarios, load_scenario
 
 if TYPE_CHECKING:
@@ -56,6 +57,18 @@ EXITS = """exit codes:
   3    could not write (a full disk): one line saying what was kept
   130  Ctrl-C
   141  the reader of the output went away"""
+
+
+#: the words of the Python API in shared messages, and the command line's for them
+CLI_WORDING = (("(max_runs)", "(--max-runs)"), ("resume=True", "--resume"),
+               ("another out folder", "another --out"))
+
+
+def cli_wording(message: str) -> str:
+    """A message of the Python API in the command line's words (its options)."""
+    for api, cli in CLI_WORDING:
+        message = message.replace(api, cli)
+    return message
 
 
 class BadInput(UsageError):
@@ -93,17 +106,24 @@ def _parse_params(items: Sequence[str]) -> dict[str, str]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from .api import check_built
     from .results import ResultFolderError, check_folder
     from .system import PRODUCT_SYSTEM, load_system
 
     scenario = _with_options(load_scenario(args.scenario), args)
     system = load_system(args.system or scenario.system or PRODUCT_SYSTEM)
+    check_built(system)
     overrides = _parse_params(args.param)
     out = Path(args.out) if args.out else RESULTS / scenario.name
     try:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
+    if not args.no_plot and scenario.plot and importlib.util.find_spec("matplotlib") is None:
+        print("maglev: no plot: matplotlib is not installed (pip install "
+              "'maglev-cosim[plot]'; --no-plot skips the plot without this line)",
+              file=sys.stderr)
+        args.no_plot = True
     worker: PlotWorker | None = None
     if not args.no_plot and scenario.plot:
         from .plot_worker import PlotWorker
@@ -111,17 +131,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         worker = PlotWorker()  # imports matplotlib on another core while the run goes on
     try:
         result, paths = _save(_simulate(args, system, scenario, overrides), out, scenario,
-                              plot=not args.no_plot, worker=worker)
+                              plot=not args.no_plot, worker=worker, data_format=args.format)
     finally:
         if worker is not None:
             _close_quietly(worker)
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
-                    (("csv", "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
+                    ((args.format, "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
     at = result.metadata.get("reached_time")
     where = f"at t={at:.9g} s" if at is not None else "before the first communication point"
     if result.status == "interrupted":
         print(f"maglev: {result.message} ({where.replace('at t=', 'reached t=')}); the rows "
-              f"so far are in {paths['csv']}", file=sys.stderr)
+              f"so far are in {paths[args.format]}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if not result.completed:
         print(f"maglev: run stopped {where} ({result.status}): {result.message}",
@@ -203,18 +223,20 @@ def _plotter(result: RunResult, scenario: Scenario, worker: PlotWorker | None = 
 
 
 def _save(result: RunResult, out: Path, scenario: Scenario, plot: bool = True,
-          worker: PlotWorker | None = None) -> tuple[RunResult, dict[str, Path]]:
-    """Write the result (and its plot); Ctrl-C meanwhile writes it as interrupted."""
+          worker: PlotWorker | None = None, data_format: str = "csv"
+          ) -> tuple[RunResult, dict[str, Path]]:
+    """Write the result (and its plot) as ``data_format``; Ctrl-C meanwhile writes it as
+    interrupted."""
     from .results import write_result
 
     try:
         try:
             plotter = _plotter(result, scenario, worker) if plot else None
-            return result, write_result(result, out, scenario.name, plotter)
+            return result, write_result(result, out, scenario.name, plotter, data_format)
         except KeyboardInterrupt:
             result = result.interrupted("interrupted by the user while the result was written")
         try:
-            return result, write_result(result, out, scenario.name)
+            return result, write_result(result, out, scenario.name, data_format=data_format)
         except KeyboardInterrupt:
             raise Interrupted("interrupted again while the partial result was written; "
                               "nothing of this run was written") from None
@@ -238,15 +260,15 @@ def cmd_list(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     from fmpy.validation import validate_fmu
 
+    from .api import check_built
     from .fmu import Component
     from .system import PRODUCT_SYSTEM, check_connections, load_system
 
     system = load_system(args.system or PRODUCT_SYSTEM)
+    check_built(system)
     components = {}
     try:
         for spec in system.components:
-            if not spec.source.is_file():
-                raise BadInput(f"component {spec.name}: no FMU at {spec.source} (run `make fmus`)")
             problems = validate_fmu(str(spec.source))
             if problems:
                 raise BadInput(f"{spec.source.name}: " + "; ".join(problems))
@@ -262,13 +284,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from .plot import plot_result
     from .results import load_result
 
-    try:
-        result = load_result(args.result)
-    except (OSError, ValueError) as error:
-        raise BadInput(str(error)) from None
+    result = load_result(args.result)
+    require("matplotlib", "maglev plot", "plot")
+    from .plot import plot_result
+
     variables = args.variables or result.metadata.get("plot") or [
         n for n in result.names[1:5]]
     try:
@@ -285,14 +306,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    from .api import check_built
     from .catalog import catalog, did_you_mean, table
     from .system import PRODUCT_SYSTEM, load_system
 
     system = load_system(args.system or PRODUCT_SYSTEM)
+    check_built(system)
     sources = {spec.name: spec.source for spec in system.components}
-    for name, source in sources.items():
-        if not source.is_file():
-            raise BadInput(f"component {name}: no FMU at {source} (run `make fmus`)")
     component, text = args.component, args.filter
     if component not in sources and component is not None and not text:
         component, text = None, component  # `maglev info mass`: a filter of every component
@@ -306,6 +326,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    require("matplotlib", "maglev report", "plot")
     from .report import make_report, run_experiment
 
     def runner(name: str, model: str) -> RunResult:
@@ -319,6 +340,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from .results import ResultFolderError, check_folder
     from .study import MAX_RUNS, load_study
+
+    require("distributed", "maglev sweep", "sweep", package="dask")
     from .sweep import SweepWriteError, summary_lines, sweep
 
     max_runs = MAX_RUNS if args.max_runs is None else args.max_runs
@@ -347,7 +370,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"now; `maglev sweep {args.study} --out {out} --resume` runs the rest",
               file=sys.stderr)
         return EXIT_INTERRUPTED
-    print(f"plot    {out / 'summary.png'}")
+    if (out / "summary.png").is_file():
+        print(f"plot    {out / 'summary.png'}")
     if summary.rows and all(r["status"] != "completed" for r in summary.rows):
         print("maglev: no run of the sweep completed (the table's messages say why)",
               file=sys.stderr)
@@ -386,6 +410,9 @@ def add_run(sub: Any) -> None:
     run.add_argument("--out", help="output folder (default results/SCENARIO)")
     run.add_argument("--output-interval", type=float, metavar="DT",
                      help="record every DT seconds (a multiple of the step), not every step")
+    run.add_argument("--format", choices=("csv", "mat"), default="csv",
+                     help="the time series as a CSV (FMPy's: a row of names, numbers only) or "
+                     "a MATLAB .mat file (one column per variable; full precision, smaller)")
     run.add_argument("--no-plot", action="store_true", help="write no PNG")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--input-file", metavar="CSV", help="input signals: a time column and "
@@ -438,7 +465,7 @@ def parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", help="validate the FMUs and the system file")
     val.add_argument("--system", help="system folder, .ssd or .ssp")
     val.set_defaults(func=cmd_validate)
-    plot = sub.add_parser("plot", help="plot a result CSV")
+    plot = sub.add_parser("plot", help="plot a result (.csv, .mat or its .json)")
     plot.add_argument("result")
     plot.add_argument("--variables", nargs="+")
     plot.add_argument("--out", help="PNG path")
@@ -478,11 +505,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _dispatch(args: argparse.Namespace) -> int:
     try:
         return args.func(args)
-    except UsageError as error:  # bad arguments, files, names or values: one line
-        print(f"maglev: error: {error}", file=sys.stderr)
+    except (UsageError, MissingDependency) as error:  # bad arguments, files, names or
+        # values, or a part not installed: one line
+        print(f"maglev: error: {cli_wording(str(error))}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except CannotWrite as error:  # a full disk: one line saying what was kept
-        print(f"maglev: error: {error}", file=sys.stderr)
+        print(f"maglev: error: {cli_wording(str(error))}", file=sys.stderr)
         return EXIT_CANNOT_WRITE
 
 

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import cosim
 from cosim.inputs import (InputFileError, read_input_file, read_parameter_file,
                           resolved)
 from cosim.master import simulate
@@ -177,3 +178,8 @@ def test_an_input_csv_and_a_parameter_set_change_a_run_as_the_toml_does(product_
     np.testing.assert_array_equal(as_toml.data, with_files.data)
     plain = simulate(system, load_scenario(write_scenario(tmp_path, "plain", bare)))
     assert not np.array_equal(plain.data, as_toml.data)  # the files did change the run
+    from_api = cosim.run(write_scenario(tmp_path, "api", bare), system=system,
+                         input_file=tmp_path / "signals.csv", parameters_file=tmp_path / "set.ssv")
+    assert from_api.metadata["parameters_file"] == str(tmp_path / "set.ssv")
+    for index, name in enumerate(as_toml.names):
+        np.testing.assert_array_equal(as_toml.data[:, index], from_api.column(name), name)

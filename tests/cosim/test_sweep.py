@@ -64,14 +64,17 @@ def test_kept_instances_give_the_results_of_new_ones(product_system) -> None:
     try:
         other = simulate(system, scenario, stop_time=0.3, overrides={"plant.k_theta": 0.17},
                          instances=kept)
+        # within its declared range (the master's checks pass it), refused by the model
         refused = simulate(system, scenario, stop_time=0.3,
-                           overrides={"plant.payload_mass": -5.0}, instances=kept)
+                           overrides={"plant.skid_gap": 0.002}, instances=kept)
         again = simulate(system, scenario, stop_time=0.3, instances=kept)
     finally:
         kept.close()
     assert other.completed and not np.array_equal(other.data, fresh.data)
-    assert refused.status == "error" and "payload_mass" in refused.message
-    assert kept.loaded == 3  # the plant that refused was freed and loaded anew
+    assert refused.status == "error" and "skid_gap" in refused.message
+    # the plant that refused and the controller it left in initialization mode (where
+    # fmi2Terminate is not allowed) were freed and loaded anew
+    assert kept.loaded == 4
     assert again.metadata["warnings"] == fresh.metadata["warnings"]
     np.testing.assert_array_equal(again.data, fresh.data)
 
