@@ -65,7 +65,7 @@ def checked_value(variable: Any, given: Any, where: str) -> Any:
     against its type, range and choices; ``where`` names the variable in the error."""
     named = choices(variable)
     if named:
-        return _choice(named, given, where)
+        return choice_value(named, given, where)
     try:
         value = _typed(variable.type, given)
     except (TypeError, ValueError):
@@ -101,7 +101,8 @@ def _typed(type_: str, given: Any) -> Any:
     return str(given)
 
 
-def _choice(named: dict[str, int], given: Any, where: str) -> int:
+def choice_value(named: dict[str, int], given: Any, where: str) -> int:
+    """The number of a choice given by its name or its number."""
     text = str(given).strip()
     if text in named:
         return named[text]
@@ -124,9 +125,14 @@ def check_sampling(components: dict[str, Any], starts: dict[str, dict[str, Any]]
         if parameter is None or parameter not in component.variables:
             continue
         sample = starts.get(name, {}).get(parameter, component.variables[parameter].start)
-        ratio = float(sample) / step
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > SAMPLE_TOLERANCE * ratio:
-            raise ValueCheckError(f"{name}.{parameter} = {float(sample):g} s is not a whole "
-                                  f"multiple of the communication step {step:g} s (it samples "
-                                  f"every n-th step, n >= 1)")
+        check_sample_time(f"{name}.{parameter}", float(sample), step)
+
+
+def check_sample_time(name: str, sample: float, step: float) -> None:
+    """``sample`` (s) of the sample-time parameter ``name`` is n >= 1 whole ``step``s."""
+    ratio = sample / step
+    n = round(ratio) if math.isfinite(ratio) else 0
+    if n < 1 or abs(ratio - n) > SAMPLE_TOLERANCE * ratio:
+        raise ValueCheckError(f"{name} = {sample:g} s is not a whole multiple of the "
+                              f"communication step {step:g} s (it samples every n-th step, "
+                              f"n >= 1)")

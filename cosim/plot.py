@@ -199,11 +199,17 @@ def _map_panel(fig: Any, ax: Any, factors: Any, factor_labels: list[str], label:
     for r, v in values:
         grid[ys.index(r[factors[1].variable]), xs.index(r[factors[0].variable])] = v
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
-    ax.set_xticks(range(len(xs)), [f"{x:.3g}" for x in xs])
-    ax.set_yticks(range(len(ys)), [f"{y:.3g}" for y in ys])
+    ax.set_xticks(range(len(xs)), [_tick(x) for x in xs])
+    ax.set_yticks(range(len(ys)), [_tick(y) for y in ys])
     ax.set_xlabel(factor_labels[0])
     ax.set_ylabel(factor_labels[1])
     fig.colorbar(image, ax=ax, label=label)
+
+
+def _tick(value: Any) -> str:
+    """A factor value as a tick label: a number to 3 digits, a choice or Boolean as given."""
+    numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return f"{value:.3g}" if numeric else str(value).lower()
 
 
 def _histogram_panel(ax: Any, label: str, values: list) -> None:

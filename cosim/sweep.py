@@ -36,9 +36,9 @@ A run that fails (an FMU discards or errs, a value is refused, a metric has no d
 gives NaN) is a row with its status and message; a run whose worker dies is moved to
 another worker by the scheduler (up to its `allowed-failures`, then it is a "lost" row).
 One run never stops the sweep; what every run would refuse (an unknown variable, a value
-of the wrong type or outside its declared range, a step that does not divide the run) is
-refused before any (`check_study`). A file that cannot be written stops it with
-`SweepWriteError`, saying what the table keeps.
+of the wrong type or outside its declared range or choices, a step that does not divide
+the run or the controller's sample time) is refused before any (`check_study`). A file
+that cannot be written stops it with `SweepWriteError`, saying what the table keeps.
 """
 from __future__ import annotations
 
@@ -72,6 +72,7 @@ from typing import Any, BinaryIO, Callable, Iterator
 import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
+from .checks import SAMPLED, ValueCheckError, check_sample_time, choice_value, choices
 from .errors import CosimError, UsageError
 from .fmu import KeptInstances
 from .master import ConfigurationError, RunResult, simulate
@@ -114,6 +115,9 @@ class SystemBundle:
     outputs: frozenset[str]  # "component.variable" of the numeric outputs
     #: per component, what the checks before the first run need of each variable
     variables: dict[str, dict[str, "Variable"]] = field(default_factory=dict)
+    #: sampled components (`cosim.checks.SAMPLED`): name -> (sample-time parameter, its
+    #: value from the system file, else its start value)
+    sampled: dict[str, tuple[str, Any]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,7 @@ class Variable:
     unit: str = ""
     minimum: float | None = None
     maximum: float | None = None
+    choices: dict[str, int] = field(default_factory=dict)  # `cosim.checks.choices`
 
     @classmethod
     def of(cls, v: Any) -> "Variable":
@@ -134,7 +139,7 @@ class Variable:
                 return None if text is None else float(text)
             except ValueError:
                 return None
-        return cls(v.type, v.causality, v.unit or "", bound(v.min), bound(v.max))
+        return cls(v.type, v.causality, v.unit or "", bound(v.min), bound(v.max), choices(v))
 
 
 def bundle(system: SystemSpec) -> SystemBundle:
@@ -148,6 +153,7 @@ def bundle(system: SystemSpec) -> SystemBundle:
     digest = hashlib.sha256(ssd)
     buffer = io.BytesIO()
     guids, outputs, variables = {}, set(), {}
+    sampled: dict[str, tuple[str, Any]] = {}
     with zipfile.ZipFile(buffer, "w") as z:
         z.writestr("SystemStructure.ssd", ssd)
         for spec in system.components:
@@ -168,8 +174,13 @@ def bundle(system: SystemSpec) -> SystemBundle:
             outputs |= {f"{spec.name}.{v.name}" for v in description.modelVariables
                         if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")}
             variables[spec.name] = {v.name: Variable.of(v) for v in description.modelVariables}
+            parameter = SAMPLED.get(description.modelName or "", "")
+            starts = {v.name: v.start for v in description.modelVariables}
+            if parameter in starts:
+                sampled[spec.name] = (parameter, spec.parameters.get(parameter,
+                                                                     starts[parameter]))
     return SystemBundle(digest.hexdigest(), buffer.getvalue(), guids, frozenset(outputs),
-                        variables)
+                        variables, sampled)
 
 
 def check_recorded(system: SystemBundle, study: Study) -> None:
@@ -186,14 +197,14 @@ def check_study(system: SystemBundle, study: Study, runs: list[Run]) -> None:
     """What every run would refuse, refused once before any run (StudyError naming the
     study file and the setting): the outputs the metrics read; each fixed parameter and
     factor names a parameter or input of the system and takes the given values (their
-    type and the declared range; a distribution's drawn values); the step divides the
-    run."""
+    type and the declared range or choices; a distribution's drawn values); the step
+    divides the run and each run's sample times are whole multiples of it."""
     where = study.path.name
     check_recorded(system, study)
     scenario = study.scenario
+    start, stop = scenario.start_time, study.stop_time or scenario.stop_time
     try:
-        step_count(scenario.start_time, study.stop_time or scenario.stop_time,
-                   study.step or scenario.step)
+        step = (stop - start) / step_count(start, stop, study.step or scenario.step)
     except ConfigurationError as error:
         raise StudyError(f"{where}: {error}") from None
     for name, value in study.parameters.items():
@@ -210,6 +221,25 @@ def check_study(system: SystemBundle, study: Study, runs: list[Run]) -> None:
                           typed=False)
         else:
             _check_values(system, label, f.variable, list(f.values))
+    _check_sample_times(system, study, runs, step)
+
+
+def _check_sample_times(system: SystemBundle, study: Study, runs: list[Run],
+                        step: float) -> None:
+    """The sample time each run gives each sampled component (its factor or fixed
+    parameter, else the scenario's, else the system's) is a whole multiple of ``step``."""
+    scenario = study.scenario
+    given = {**scenario.parameters, **{p.name: p.value for p in scenario.file_parameters}}
+    for component, (parameter, value) in system.sampled.items():
+        name = f"{component}.{parameter}"
+        base = given.get(name, value)
+        for sample in _distinct([study.overrides(run).get(name, base) for run in runs]):
+            try:
+                check_sample_time(name, float(sample), step)
+            except ValueCheckError as error:
+                raise StudyError(f"{study.path.name}: {error}") from None
+            except (TypeError, ValueError):  # not a number: the run's own check names it
+                continue
 
 
 def _settable(system: SystemBundle, where: str, name: str) -> Variable:
@@ -242,6 +272,13 @@ ACCEPTS: dict[str, Callable[[Any], bool]] = {
 def _check_values(system: SystemBundle, where: str, name: str, values: list[Any],
                   typed: bool = True) -> None:
     variable = _settable(system, where, name)
+    if variable.choices:  # by number or by name, as `cosim.checks` takes them
+        for value in _distinct(values):
+            try:
+                choice_value(variable.choices, value, where)
+            except ValueCheckError as error:
+                raise StudyError(str(error)) from None
+        return
     accepts = ACCEPTS.get(variable.type, lambda v: True)
     for value in _distinct(values) if typed else ():
         if not accepts(value):

@@ -222,3 +222,22 @@ def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) 
         assert done.returncode == 2 and message in stderr, stderr
         assert len(stderr.strip().splitlines()) == 1 and stdout == ""
     assert not (tmp_path / "out").exists()  # the scheduler is reached before it is made
+
+
+def test_a_choice_factor_by_name_runs_as_by_number(product_system, tmp_path) -> None:
+    """``["linear", "nonlinear"]`` passes the checks, is kept by name in the table and its
+    runs give the metrics of ``[0, 1]``; the heat map labels the names."""
+    tables = {}
+    for models in ('["linear", "nonlinear"]', "[0, 1]"):
+        out = tmp_path / models[1:3]
+        summary = sweep(load_study(write_study(tmp_path, "s", "[0.0, 20.0]", 0.2, models)),
+                        out, serial=True)
+        assert summary.ran == 4 and (out / "summary.png").is_file()
+        tables[models] = read_table(out / "runs.csv")[1]
+    by_name, by_number = tables.values()
+    assert [r["plant.magnet_model"] for r in by_name] == ["linear", "nonlinear"] * 2
+    assert [r["status"] for r in by_name] == ["completed"] * 4
+    for named, numbered in zip(by_name, by_number):
+        assert [named[m] for m in ("overshoot", "min_gap", "peak_current")] == \
+            [numbered[m] for m in ("overshoot", "min_gap", "peak_current")]
+    assert by_name[0]["min_gap"] != by_name[1]["min_gap"]  # the model did change the run

@@ -262,15 +262,24 @@ def system(product_system):
                                            "plant, controller"),
     ('[factors]\n"plant.z" = [0.001]', "plant.z is an output; only parameters and inputs"),
     ('[factors]\n"plant.k_theta" = ["0.16"]', "'0.16' is not a Real value .a number, without"),
-    ('[factors]\n"plant.magnet_model" = [0, 0.5]', "0.5 is not an Integer value"),
+    ('[factors]\n"plant.magnet_model" = [0, 0.5]', "0.5 is not one of its choices 0 = linear, "
+                                                  "1 = nonlinear"),
+    ('[factors]\n"plant.magnet_model" = ["linear", "nonlinar"]',
+     "'nonlinar' is not one of its choices"),
+    ('[factors]\n"plant.magnet_model" = [true]', "True is not one of its choices"),
     ('[factors]\n"plant.k_theta" = [true, false]', "true is not a Real value"),
     ('[factors]\n"plant.payload_mass" = [0.0, -5.0]', "-5.0 is below its minimum 0 kg"),
     ('[factors]\n"plant.magnet_model" = { range = [0, 2], num = 3 }',
-     "2.0 is above its maximum 1"),
+     "2.0 is not one of its choices"),
     ('[parameters]\n"plant.gravity" = "9.81"\n[factors]\n"plant.k_theta" = [0.16]',
      "parameter plant.gravity: '9.81' is not a Real value"),
     ('stop_time = 0.3\nstep = 0.0007\n[factors]\n"plant.k_theta" = [0.16]',
      "step 0.0007 s does not divide the run from 0.0 s to 0.3 s"),
+    ('[parameters]\n"controller.Ts" = 0.0015\n[factors]\n"plant.k_theta" = [0.16]',
+     r"controller.Ts = 0.0015 s is not a whole multiple of the communication step 0.001 s"),
+    ('[factors]\n"controller.Ts" = [0.002, 0.0025]', r"controller.Ts = 0.0025 s is not a whole"),
+    ('step = 0.002\n[factors]\n"plant.k_theta" = [0.16]',  # the controller's 1 ms start value
+     r"controller.Ts = 0.001 s is not a whole multiple of the communication step 0.002 s"),
     ('design = "lhs"\nsamples = 2\n[factors]\n"plant.magnet_model" = { distribution = '
      '"uniform", low = 0.0, high = 1.0 }', "a uniform distribution draws Real values, and "
                                            "plant.magnet_model is an Integer"),
