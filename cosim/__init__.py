@@ -6,7 +6,8 @@
     frame = result.to_pandas()          # index "time", a column per variable
 
 `run`, `run_study`, `load_result`, `load_sweep`, `load_scenario`, `load_study`, `load_system`,
-the result classes and the errors (`CosimError` and beneath it) are imported on first use:
+a paced run that takes changes while it goes on (`LiveSession`, with its `Pacer` and
+`Manipulator`), the result classes and the errors (`CosimError` and beneath it) are imported on first use:
 ``import cosim`` itself loads neither numpy nor fmpy (the command line starts from it).
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ if TYPE_CHECKING:
     from .scenario import Scenario, ScenarioError, load_scenario
     from .study import Study, StudyError
     from .system import SystemFileError, SystemSpec, load_system
+    from .realtime import LiveSession, ManipulationError, Manipulator, Pacer
     from .wiring import ConfigurationError
 
 #: public name -> the module it is imported from on first use
@@ -32,14 +34,16 @@ _LAZY = {
     "ResultFileError": "results", "Scenario": "scenario", "load_scenario": "scenario",
     "ScenarioError": "scenario", "Study": "study", "StudyError": "study",
     "SystemSpec": "system", "load_system": "system", "SystemFileError": "system",
-    "ConfigurationError": "wiring", "FmuError": "fmu",
+    "ConfigurationError": "wiring", "FmuError": "fmu", "LiveSession": "realtime",
+    "Pacer": "realtime", "Manipulator": "realtime", "ManipulationError": "realtime",
 }
 
 # (the studies' runner is `run_study`, not `sweep`: `cosim.sweep` is the module of the
 # sweeps, which would replace a function of that name once it is imported)
 __all__ = [
     "run", "run_study", "load_result", "load_sweep", "load_scenario", "load_study", "load_system",
-    "Result", "SweepResult", "Scenario", "Study", "SystemSpec",
+    "Result", "SweepResult", "Scenario", "Study", "SystemSpec", "LiveSession", "Pacer",
+    "Manipulator", "ManipulationError",
     "CosimError", "UsageError", "RunFailed", "MissingDependency", "ConfigurationError",
     "ScenarioError", "StudyError", "SystemFileError", "ResultFileError", "FmuError",
 ]

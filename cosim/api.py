@@ -80,7 +80,7 @@ def run(scenario: str | Path | Scenario, *, parameters: Mapping[str, Any] | None
     """
     from .master import simulate
 
-    scenario, spec = _scenario_and_system(scenario, system)
+    scenario, spec = scenario_and_system(scenario, system)
     scenario = scenario.with_files(input_file, parameters_file)
     outcome = simulate(spec, scenario, overrides=dict(parameters or {}), step=step,
                        stop_time=stop_time, algorithm=algorithm,
@@ -89,7 +89,7 @@ def run(scenario: str | Path | Scenario, *, parameters: Mapping[str, Any] | None
     return _checked(outcome, scenario.name, check)
 
 
-def _scenario_and_system(scenario: str | Path | Scenario,
+def scenario_and_system(scenario: str | Path | Scenario,
                          system: str | Path | SystemSpec | None
                          ) -> tuple[Scenario, SystemSpec]:
     """The scenario and the system `run` was given (loaded), the system's FMUs built."""

@@ -137,6 +137,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             _close_quietly(worker)
     print("\n".join(f"{label:8s}{paths[kind]}" for kind, label in
                     ((args.format, "result"), ("json", "meta"), ("png", "plot")) if kind in paths))
+    if "pacing" in result.metadata:
+        print(_pacing_line(result.metadata["pacing"]))
     at = result.metadata.get("reached_time")
     where = f"at t={at:.9g} s" if at is not None else "before the first communication point"
     if result.status == "interrupted":
@@ -148,6 +150,28 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
+
+
+def _pacing_line(pacing: dict[str, Any]) -> str:
+    """"paced   1x real time: lag p50 0.08 ms, p99 0.43 ms, max 3.7 ms; 20 of 3000 steps
+    late by more than a step"."""
+    if not pacing["paced_steps"]:
+        return f"paced   {pacing['factor']:g}x real time: as fast as possible"
+    ms = {key: pacing[key] * 1e3 for key in ("lag_p50", "lag_p99", "lag_max")}
+    return (f"paced   {pacing['factor']:g}x real time: lag p50 {ms['lag_p50']:.2g} ms, p99 "
+            f"{ms['lag_p99']:.2g} ms, max {ms['lag_max']:.2g} ms; {pacing['overruns']} of "
+            f"{pacing['paced_steps']} steps late by more than a step")
+
+
+def _factor(text: str) -> float:
+    """--real-time's factor: a number > 0, or inf."""
+    from .realtime import checked_factor
+
+    try:
+        return checked_factor(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a real-time factor (a number > 0, "
+                                         f"or inf)") from None
 
 
 def _with_options(scenario: Scenario, args: argparse.Namespace) -> Scenario:
@@ -185,17 +209,25 @@ def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
 
     result: RunResult | None = None
     late = False
+    pacer = None
+    if args.real_time is not None:
+        from .realtime import Pacer
+
+        pacer = Pacer(args.real_time)
     try:
         with held_interrupts() as interrupt:
             result = simulate(system, scenario, overrides=overrides, step=args.step,
                               stop_time=args.stop, algorithm=args.algorithm,
                               plot=[] if args.no_plot else list(scenario.plot),
                               output_interval=args.output_interval,
-                              progress=_progress(args.quiet))
+                              progress=_progress(args.quiet),
+                              observers=[] if pacer is None else [pacer])
     except KeyboardInterrupt:  # pending as the holding ended
         if result is None:
             raise
         late = True
+    if pacer is not None:
+        result.metadata["pacing"] = pacer.stats()
     if (late or interrupt.requested) and result.status != "interrupted":
         result = result.interrupted("interrupted by the user after the last step")
     return result
@@ -413,6 +445,9 @@ def add_run(sub: Any) -> None:
     run.add_argument("--format", choices=("csv", "mat"), default="csv",
                      help="the time series as a CSV (FMPy's: a row of names, numbers only) or "
                      "a MATLAB .mat file (one column per variable; full precision, smaller)")
+    run.add_argument("--real-time", nargs="?", const=1.0, type=_factor, metavar="FACTOR",
+                     help="pace the run to the wall clock at FACTOR x real time (default 1; "
+                     "inf: as fast as possible), its lag in the metadata")
     run.add_argument("--no-plot", action="store_true", help="write no PNG")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--input-file", metavar="CSV", help="input signals: a time column and "

@@ -19,8 +19,13 @@ record (`cosim.observers.Recorder`), terminate in `finally`.
   (`cosim.interrupts.held_interrupts`): it stops the run at the next communication point
   (or between the initialization calls) with status "interrupted"; whatever fails after
   a Ctrl-C is reported as "interrupted", never blamed on an FMU.
-- Observers (`cosim.observers.Observer`) may wrap the master's FMI calls (to time them)
-  and are told of each completed step.
+- Observers (`cosim.observers.Observer`) may wrap the master's FMI calls (to time them),
+  see the run once it is set up, and are told of each completed step; one may end the
+  run there (`StopRun`: status "stopped", the rows kept).
+- A scenario with ``manipulations`` feeds every unconnected input from a table that
+  takes changes (`cosim.scenario.ManipulatedTable`); its ``end_time`` ends the run at
+  that communication point of the time base of its stop time (a live session stopped
+  there, replayed).
 """
 from __future__ import annotations
 
@@ -39,7 +44,7 @@ from .algorithms import ALGORITHMS, Exchange, initialize
 from .checks import ValueCheckError, check_sampling
 from .fmu import Component, FmuError, KeptInstances
 from .interrupts import Interrupt, held_interrupts
-from .observers import Observer, Recorder
+from .observers import Observer, Recorder, RunView, StopRun
 from .scenario import Scenario
 from .system import SystemSpec, check_connections
 from .wiring import (ConfigurationError, Plan, default_record, start_values, step_count,
@@ -93,18 +98,11 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     multiple of the step) records every n-th communication point (t0, its multiples and
     the last point), not every one. Ctrl-C stops the run with status "interrupted" (see
     the module docstring). With ``instances`` the FMU instances come from there and go
-    back there (reset) after the run instead of being loaded and freed. ``observers``
-    may wrap the FMI calls and are told of each completed step.
+    back there (reset) after the run instead of being loaded and freed. ``observers``:
+    see the module docstring.
     """
-    algorithm = algorithm or scenario.algorithm
-    if algorithm not in ALGORITHMS:
-        raise ConfigurationError(f"algorithm must be one of {tuple(ALGORITHMS)}, "
-                                 f"got {algorithm!r}")
-    t0 = scenario.start_time
-    stop = scenario.stop_time if stop_time is None else stop_time
-    n_steps = step_count(t0, stop, scenario.step if step is None else step)
-    h = (stop - t0) / n_steps  # the same step, rounded so that t_n is the stop time
-    every = steps_per_output(output_interval, h)
+    algorithm = _known(algorithm or scenario.algorithm)
+    t0, h, n_steps, stop, every, n_run = _time_base(scenario, step, stop_time, output_interval)
     with held_interrupts() as interrupt:
         components = load_components(system, instances)
         order = [spec.name for spec in system.components]
@@ -117,10 +115,14 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
                 raise ConfigurationError(str(error)) from None
             if record is None:
                 record = list(scenario.record) or default_record(order, components)
-            plan = Plan(order, components, system, scenario, record)
+            plan = Plan(order, components, system, scenario, record, starts)
             plan.check_plot(plot or [], components)
             exchange = Exchange(plan, components, observers)
-            recorder = Recorder(plan, exchange.values, n_steps, every)
+            recorder = Recorder(plan, exchange.values, n_run, every)
+            view = RunView(plan, components, recorder, (t0, h, n_steps, stop),
+                           lambda: interrupt.requested)
+            for observer in observers:
+                observer.attach(view)
         except BaseException:
             release_components(components, instances)
             raise
@@ -129,11 +131,13 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
         metadata["descriptions"] = _descriptions(plan.names, components)
         started = clock.perf_counter()
         status, message, warnings = _run(
-            exchange, recorder, algorithm, starts, interrupt, (t0, h, n_steps, stop), progress,
-            [recorder, *observers], instances)
+            exchange, recorder, algorithm, starts, interrupt, (t0, h, n_steps, stop), n_run,
+            progress, [recorder, *observers], instances)
     for w in warnings[:20]:
         log.warning("%s", w)
     table = recorder.table
+    if scenario.manipulations is not None:  # what the run was given and took
+        metadata["manipulations"] = _changes(plan)
     metadata.update(status=status, message=message, rows=len(table),
                     reached_time=float(table[-1, 0]) if len(table) else None,
                     wall_seconds=clock.perf_counter() - started, warnings=warnings[:200])
@@ -182,6 +186,7 @@ def _metadata(system: SystemSpec, scenario: Scenario, components: dict[str, Comp
         "python": platform.python_version(), "plot": list(scenario.plot),
         **{key: str(getattr(scenario, key)) for key in ("input_file", "parameters_file")
            if getattr(scenario, key) is not None},
+        **({} if scenario.end_time is None else {"end_time": scenario.end_time}),
     }
 
 
@@ -196,11 +201,12 @@ def _descriptions(names: list[str], components: dict[str, Component]) -> dict[st
 
 def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
          starts: dict[str, dict[str, Any]], interrupt: Interrupt,
-         time_base: tuple[float, float, int, float],
+         time_base: tuple[float, float, int, float], n_run: int,
          progress: Callable[[int], Iterator] | None, observers: list[Observer],
          instances: KeptInstances | None) -> tuple[str, str, list[str]]:
-    """Initialize, step to the stop time, release the components: (status, message,
-    warnings). The recorder keeps the rows of every complete communication point."""
+    """Initialize, take the first ``n_run`` steps of the time base, release the
+    components: (status, message, warnings). The recorder keeps the rows of every
+    complete communication point."""
     t0, h, n_steps, stop = time_base
     status, message = "completed", ""
     interrupt.escalate = True
@@ -208,12 +214,14 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
         initialize(exchange, starts, t0, stop, interrupt.check)
         recorder.record(t0)
         advance = _stepping(exchange, recorder, algorithm, interrupt, time_base, observers)
-        steps = iter(progress(n_steps)) if progress else None
-        for k0 in range(0, n_steps, CHUNK):
-            k1 = min(n_steps, k0 + CHUNK)
+        steps = iter(progress(n_run)) if progress else None
+        for k0 in range(0, n_run, CHUNK):
+            k1 = min(n_run, k0 + CHUNK)
             advance(k0, k1)
             if steps is not None:  # the progress bar: on by the steps taken
                 collections.deque(itertools.islice(steps, k1 - k0), maxlen=0)
+    except StopRun as stopped:
+        status, message = "stopped", str(stopped)
     except FmuError as error:
         if interrupt.requested:  # a second Ctrl-C inside the FMU's code: not its failure
             status, message = "interrupted", "interrupted by the user"
@@ -228,6 +236,46 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
         warnings = [f"{name}: {w}" for name, c in components.items() for w in c.warnings]
         release_components(components, instances)
     return status, message, warnings
+
+
+def _known(algorithm: str) -> str:
+    if algorithm not in ALGORITHMS:
+        raise ConfigurationError(f"algorithm must be one of {tuple(ALGORITHMS)}, "
+                                 f"got {algorithm!r}")
+    return algorithm
+
+
+def _changes(plan: Plan) -> list[dict[str, Any]]:
+    """The manipulations of the run's inputs, in time order."""
+    changes = [m for table in plan.manipulated.values() for m in table.changes()]
+    return [dataclasses.asdict(m) for m in sorted(changes, key=lambda m: m.time)]
+
+
+def _time_base(scenario: Scenario, step: float | None, stop_time: float | None,
+               output_interval: float | None) -> tuple[float, float, int, float, int, int]:
+    """(t0, step h, steps, stop time, steps per recorded row, steps to run): h is the
+    step rounded so that t_n is the stop time (s)."""
+    t0 = scenario.start_time
+    stop = scenario.stop_time if stop_time is None else stop_time
+    n_steps = step_count(t0, stop, scenario.step if step is None else step)
+    h = (stop - t0) / n_steps
+    every = steps_per_output(output_interval if output_interval is not None
+                             else scenario.output_interval, h)
+    n_run = n_steps if scenario.end_time is None else _end_step(scenario.end_time, t0, h,
+                                                                n_steps, every)
+    return t0, h, n_steps, stop, every, n_run
+
+
+def _end_step(end_time: float, t0: float, h: float, n_steps: int, every: int) -> int:
+    """The number of steps that end at ``end_time`` (s): a recorded communication point
+    after the start, at most the stop time."""
+    k = round((end_time - t0) / h)
+    if (not 1 <= k <= n_steps or abs(t0 + k * h - end_time) > 1e-9 * max(1.0, abs(end_time))
+            or (k % every and k != n_steps)):
+        raise ConfigurationError(f"end_time {end_time:g} s is not a recorded communication "
+                                 f"point after the start and up to the stop time (step "
+                                 f"{h:g} s, a row every {every} steps)")
+    return k
 
 
 #: steps per call of the step loop (between progress updates; Ctrl-C stops at the next step)

@@ -1,9 +1,11 @@
 """Observers of a run, as in libcosim: the `Recorder` of the result rows, a
-`CallTimer` of where the wall time goes, and the `Observer` base they share."""
+`CallTimer` of where the wall time goes, and the `Observer` base they share (the
+real-time pacer and the manipulator of `cosim.realtime` are observers too)."""
 from __future__ import annotations
 
 import time as clock
 from collections import defaultdict
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -11,8 +13,27 @@ import numpy as np
 from .wiring import Plan
 
 
+class StopRun(Exception):
+    """Raised by an observer's `step_complete` to end the run there, as planned: the run's
+    status is "stopped" with this message, every row so far kept."""
+
+
+@dataclass(frozen=True)
+class RunView:
+    """What an observer may see of a run once it is set up (`Observer.attach`)."""
+
+    plan: Plan
+    components: dict[str, Any]
+    recorder: "Recorder"
+    time_base: tuple[float, float, int, float]  # t0, step h (s), steps, stop time (s)
+    interrupted: Callable[[], bool] = lambda: False  # Ctrl-C was pressed (the run ends)
+
+
 class Observer:
     """Hooks into a run: override what you need."""
+
+    def attach(self, run: RunView) -> None:
+        """The run is set up (its FMUs loaded, not yet initialized)."""
 
     def wrap(self, component: str, call: str, function: Callable) -> Callable:
         """The function the master is to call for ``call`` ("get", "set" or "doStep") of

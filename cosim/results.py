@@ -187,7 +187,7 @@ def _write_mat(result: RunResult, path: Path) -> None:
 def _write_json(result: RunResult, path: Path, data_kind: str, data_name: str) -> None:
     meta = {**result.metadata, "status": result.status, "message": result.message,
             "columns": dict(zip(result.names, result.units)),
-            data_kind: data_name, "partial": not result.completed}
+            data_kind: data_name, "partial": not _whole(result)}
     path.write_text(json.dumps(meta, indent=2))
 
 
@@ -205,7 +205,7 @@ def write_result(result: RunResult, folder: Path, stem: str,
     if data_format not in FORMATS:
         raise UsageError(f"data_format must be one of {FORMATS}, got {data_format!r}")
     folder.mkdir(parents=True, exist_ok=True)
-    paths = result_paths(folder, stem, result.completed)
+    paths = result_paths(folder, stem, _whole(result))
     write_data = _write_csv if data_format == "csv" else _write_mat
     writers: dict[str, Callable[[Path], Any]] = {
         data_format: lambda p: write_data(result, p),
@@ -222,7 +222,7 @@ def write_result(result: RunResult, folder: Path, stem: str,
                 if kind in temporary:
                     os.replace(temporary[kind], paths[kind])
             stale = [paths[kind] for kind in KINDS if kind not in writers]
-            if result.completed:
+            if _whole(result):
                 stale += result_paths(folder, stem, False).values()
             for path in stale:
                 path.unlink(missing_ok=True)
@@ -230,6 +230,12 @@ def write_result(result: RunResult, folder: Path, stem: str,
         for path in temporary.values():
             path.unlink(missing_ok=True)
     return {kind: paths[kind] for kind in writers}
+
+
+def _whole(result: RunResult) -> bool:
+    """Did the run end as planned: completed, or stopped by its observer (a live session
+    ended from its page)?"""
+    return result.status in ("completed", "stopped")
 
 
 def load_result(path: str | Path) -> Result:

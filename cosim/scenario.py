@@ -20,10 +20,17 @@ A scenario is a TOML file::
     time = [0.0, 0.2]          # s, increasing
     value = [0.0, 0.001]
     interpolation = "hold"     # "hold" (default) or "linear"
+    manipulations = [          # optional: input changes, each from its time on (a live
+      { time = 1.2, variable = "plant.payload_mass", value = 20.0 },   # session's record,
+    ]                          # `cosim.realtime`); given (even empty), every unconnected
+                               # input is fed from a table, as in a live session
+    end_time = 2.5             # optional: end at this communication point of the time base
+                               # of stop_time (a live session stopped there)
     [output]
     plot = [["plant.x"], "plant.z", "plant.d[1]"]   # variables of the PNG: a list is one
                                                      # axis, names of one unit share one
     record = []                        # default: every numeric output
+    interval = 0.01                    # optional: record every 0.01 s (default: every step)
 
 Inputs are set at each communication point t_k for the step that starts there; before
 the first table time the first value holds, after the last the last. The input file's
@@ -83,6 +90,46 @@ class InputTable:
 
 
 @dataclass(frozen=True)
+class Manipulation:
+    """An input changed while a run goes on: ``value`` from the communication point
+    ``time`` (s) on, until the next change of the same input."""
+
+    time: float
+    variable: str  # "component.variable"
+    value: Any
+    source: str = "scenario"  # who asked for it: "api", "page", ...
+
+
+class ManipulatedTable:
+    """An input's signal in a run that takes manipulations: its scenario table, or else
+    its start value, until its first manipulation; then each manipulated value from its
+    time on (a later one at the same time wins)."""
+
+    def __init__(self, variable: str, base: InputTable | None, start: Any) -> None:
+        self.variable, self.base, self.start = variable, base, start
+        self.times: list[float] = []
+        self.values: list[Any] = []
+        self.sources: list[str] = []
+
+    def add(self, time: float, value: Any, source: str = "scenario") -> None:
+        """``value`` from ``time`` (s, not before the last change) on."""
+        self.times.append(time)
+        self.values.append(value)
+        self.sources.append(source)
+
+    def changes(self) -> list[Manipulation]:
+        """The changes added, in time order."""
+        return [Manipulation(t, self.variable, v, s)
+                for t, v, s in zip(self.times, self.values, self.sources)]
+
+    def at(self, t: float) -> Any:
+        k = bisect.bisect_right(self.times, t) - 1
+        if k >= 0:
+            return self.values[k]
+        return self.base.at(t) if self.base is not None else self.start
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A parsed scenario file."""
 
@@ -101,6 +148,11 @@ class Scenario:
     input_file: Path | None = None
     parameters_file: Path | None = None
     file_parameters: tuple[Any, ...] = ()  # `cosim.inputs.FileParameter`s
+    #: None: inputs only from tables; a tuple (even empty): every unconnected input is fed
+    #: from a `ManipulatedTable`, these changes applied
+    manipulations: tuple[Manipulation, ...] | None = None
+    end_time: float | None = None  # s, a communication point before stop_time
+    output_interval: float | None = None  # s, record every output_interval
 
     def with_files(self, input_file: str | Path | None = None,
                    parameters_file: str | Path | None = None) -> "Scenario":
@@ -178,7 +230,7 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         parameters = {**inherited.get("parameters", {}), **data.get("parameters", {})}
         data = {**inherited, **data, "parameters": parameters}
     known_keys = {"description", "stop_time", "step", "start_time", "algorithm", "system",
-                  "parameters", "inputs", "output", *FILE_KEYS}
+                  "parameters", "inputs", "output", "manipulations", "end_time", *FILE_KEYS}
     unknown = sorted(set(data) - known_keys)
     if unknown:
         raise ScenarioError(f"{path}: unknown key(s) {', '.join(unknown)}")
@@ -189,8 +241,34 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
     algorithm = data.get("algorithm", "gauss-seidel")
     if algorithm not in ALGORITHMS:
         raise ScenarioError(f"{where} algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    inputs = _input_tables(where, data.get("inputs", []))
+    output = data.get("output", {})
+    interval = output.get("interval")
+    end_time = data.get("end_time")
+    system = data.get("system")
+    scenario = Scenario(
+        name=path.stem, path=path, description=str(data.get("description", "")),
+        stop_time=_number(f"{where} stop_time", data["stop_time"], positive=True),
+        step=_number(f"{where} step", data["step"], positive=True),
+        start_time=_number(f"{where} start_time", data.get("start_time", 0.0)),
+        algorithm=algorithm,
+        system=(path.parent.parent / system).resolve() if system else None,
+        parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
+        plot=tuple(output.get("plot", ())),
+        record=tuple(output.get("record", ())),
+        manipulations=_manipulations(where, data["manipulations"]) if "manipulations" in data
+        else None,
+        end_time=None if end_time is None else _number(f"{where} end_time", end_time),
+        output_interval=None if interval is None else _number(f"{where} output.interval",
+                                                              interval, positive=True))
+    files = {key: path.parent / str(data[key]) for key in FILE_KEYS.intersection(data)}
+    return scenario.with_files(**files) if files else scenario
+
+
+def _input_tables(where: str, tables: Any) -> list[InputTable]:
+    """The ``[[inputs]]`` time tables."""
     inputs = []
-    for i, table in enumerate(data.get("inputs", [])):
+    for i, table in enumerate(tables):
         label = f"{where} inputs[{i}]"
         if not isinstance(table, dict) or "variable" not in table:
             raise ScenarioError(f"{label} needs a variable")
@@ -207,17 +285,29 @@ def load_scenario(name_or_path: str | Path, folder: Path = SCENARIOS) -> Scenari
         values = [v if isinstance(v, bool) else _number(f"{label}.value", v) for v in values]
         inputs.append(InputTable(str(table["variable"]), tuple(times), tuple(values),
                                  interpolation))
-    output = data.get("output", {})
-    system = data.get("system")
-    scenario = Scenario(
-        name=path.stem, path=path, description=str(data.get("description", "")),
-        stop_time=_number(f"{where} stop_time", data["stop_time"], positive=True),
-        step=_number(f"{where} step", data["step"], positive=True),
-        start_time=_number(f"{where} start_time", data.get("start_time", 0.0)),
-        algorithm=algorithm,
-        system=(path.parent.parent / system).resolve() if system else None,
-        parameters=dict(data.get("parameters", {})), inputs=tuple(inputs),
-        plot=tuple(output.get("plot", ())),
-        record=tuple(output.get("record", ())))
-    files = {key: path.parent / str(data[key]) for key in FILE_KEYS.intersection(data)}
-    return scenario.with_files(**files) if files else scenario
+    return inputs
+
+
+def _manipulations(where: str, entries: Any) -> tuple[Manipulation, ...]:
+    """``manipulations = [{ time, variable, value }, ...]``, in time order."""
+    if not isinstance(entries, list):
+        raise ScenarioError(f"{where} manipulations must be a list of {{ time, variable, "
+                            f"value }} tables")
+    out: list[Manipulation] = []
+    for i, entry in enumerate(entries):
+        label = f"{where} manipulations[{i}]"
+        if not isinstance(entry, dict) or set(entry) - {"time", "variable", "value",
+                                                        "source"} or not {
+                "time", "variable", "value"} <= set(entry):
+            raise ScenarioError(f"{label} needs time, variable and value (and nothing else "
+                                f"but source)")
+        time = _number(f"{label}.time", entry["time"])
+        if out and time < out[-1].time:
+            raise ScenarioError(f"{label}: times must not decrease ({time:g} s after "
+                                f"{out[-1].time:g} s)")
+        value = entry["value"]
+        if not isinstance(value, (bool, int, float, str)):
+            raise ScenarioError(f"{label}.value must be a number, a Boolean or a name")
+        out.append(Manipulation(time, str(entry["variable"]), value,
+                                str(entry.get("source", "scenario"))))
+    return tuple(out)

@@ -11,7 +11,7 @@ from .catalog import did_you_mean
 from .checks import ValueCheckError, checked_value
 from .errors import UsageError
 from .inputs import SSV_TYPES, resolved
-from .scenario import Scenario
+from .scenario import ManipulatedTable, Scenario
 from .system import SystemSpec
 
 NUMERIC = ("Real", "Integer", "Boolean")
@@ -127,13 +127,16 @@ class Plan:
       recorded (read only at the points that are recorded).
     - ``inputs[c][type]``: (value reference, source component, index into the source's
       ``out_refs``) per connected input; ``tables[c][type]``: (value reference, scenario
-      input table) per scheduled input.
+      input table) per scheduled input. In a run that takes manipulations (the scenario's
+      ``manipulations`` is not None) every unconnected numeric input has a
+      `ManipulatedTable` over its scenario table or its start value (``starts``).
     - ``names``, ``units``: the recorded columns ("time" first); ``columns[c][type]`` =
       (column numbers, indices into ``out_refs[c][type]``).
     """
 
     def __init__(self, order: list[str], components: dict[str, Any], system: SystemSpec,
-                 scenario: Scenario, record: list[str]) -> None:
+                 scenario: Scenario, record: list[str],
+                 starts: dict[str, dict[str, Any]] | None = None) -> None:
         self.order = order
         recorded = [self._recorded(name, components) for name in record]
         self.outputs: dict[str, dict[str, list]] = {c: _by_type() for c in order}
@@ -153,6 +156,9 @@ class Plan:
             self.inputs[conn.end_component][type_].append(
                 (var.valueReference, conn.start_component, index))
         self.tables = self._tables(system, scenario, components)
+        self.manipulated: dict[str, ManipulatedTable] = {}  # by "component.variable"
+        if scenario.manipulations is not None:
+            self._manipulated(system, scenario, components, starts or {})
         self.names, self.units = ["time"], ["s"]
         self.columns = self._columns(record, recorded)
 
@@ -186,6 +192,38 @@ class Plan:
                             f"{table.variable} at t={table.time[k]:g} s")
             tables[comp][var.type].append((var.valueReference, resolved(table, var)))
         return tables
+
+    def _manipulated(self, system: SystemSpec, scenario: Scenario,
+                     components: dict[str, Any], starts: dict[str, dict[str, Any]]) -> None:
+        """Every unconnected numeric input fed from a `ManipulatedTable`, the scenario's
+        manipulations added (each checked as a value of its input)."""
+        connected = {(c.end_component, c.end_variable) for c in system.connections}
+        by_name: dict[str, ManipulatedTable] = {}
+        for comp in self.order:
+            for var in components[comp].variables.values():
+                if (var.causality != "input" or var.type not in NUMERIC
+                        or (comp, var.name) in connected):
+                    continue
+                name = f"{comp}.{var.name}"
+                scheduled = self.tables[comp][var.type]
+                base = next((table for ref, table in scheduled
+                             if ref == var.valueReference), None)
+                start = starts.get(comp, {}).get(var.name)
+                if start is None:
+                    start = parse_value(var, var.start if var.start is not None else 0,
+                                        f"start value of {name}")
+                by_name[name] = ManipulatedTable(name, base, start)
+                self.tables[comp][var.type] = [
+                    entry for entry in scheduled if entry[0] != var.valueReference
+                ] + [(var.valueReference, by_name[name])]
+        for m in scenario.manipulations or ():
+            if m.variable not in by_name:
+                raise ConfigurationError(f"manipulation of {m.variable} at t={m.time:g} s: "
+                                         f"not an unconnected input of the system")
+            _, var = split_name(m.variable, components, "manipulation")
+            by_name[m.variable].add(m.time, parse_value(
+                var, m.value, f"manipulation of {m.variable} at t={m.time:g} s"), m.source)
+        self.manipulated = by_name
 
     def _columns(self, record: list[str], recorded: list[tuple[str, Any]]
                  ) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
