@@ -277,6 +277,64 @@ def instantiation() -> dict:
     return out
 
 
+#: the pacer's run: 60 s of the 2 m move (the move, then the vehicle at rest)
+PACED_STOP = 60.0
+
+
+def paced_run(factor: float) -> dict:
+    """One paced run of PACED_STOP s of the 2 m move in this process: the pacer's lag
+    statistics (s), overruns, and the run's wall time."""
+    import math
+
+    from cosim.realtime import Pacer
+
+    pacer = Pacer(factor)
+    start = time.perf_counter()
+    result = simulate(load_system(), load_scenario(SCENARIO), stop_time=PACED_STOP,
+                      observers=[pacer], record=["plant.x"])
+    wall = time.perf_counter() - start
+    stats = pacer.stats()
+    stats.update(wall_s=wall, status=result.status,
+                 overrun_share=(stats["overruns"] / stats["paced_steps"]
+                                if stats["paced_steps"] else math.nan))
+    return stats
+
+
+def pacer() -> dict:
+    """The pacer at real time and at the highest factor this machine holds: first as fast
+    as possible (the Python step loop a paced run takes), then 1x, then the largest of
+    16, 12, 8, 6, 4, 2 below 0.8 x that speed at which at most 1 % of the steps were late
+    by more than a step (one run each: 60 s at 1x is a minute of wall time)."""
+    fastest = paced_run(float("inf"))
+    out = {"as fast as possible": fastest, "1x": paced_run(1.0)}
+    speed = PACED_STOP / fastest["wall_s"]
+    for factor in (16, 12, 8, 6, 4, 2):
+        if factor <= 0.8 * speed:
+            measured = paced_run(float(factor))
+            out[f"{factor}x"] = measured
+            if measured["overrun_share"] <= 0.01:
+                out["highest factor held"] = factor
+                break
+    return out
+
+
+def pacer_rows(p: dict) -> list[str]:
+    """The pacer's rows of the table."""
+    rows = [f"| paced run, as fast as possible: 60 s of the 2 m move | "
+            f"{p['as fast as possible']['wall_s']:.2f} s (real-time factor "
+            f"{PACED_STOP / p['as fast as possible']['wall_s']:.1f}) | |"]
+    for label in [k for k in p if k.endswith("x")]:
+        r = p[label]
+        rows.append(f"| paced run at {label}: lag p50 / p95 / p99 / max, overruns | "
+                    f"{1e3 * r['lag_p50']:.2f} / {1e3 * r['lag_p95']:.2f} / "
+                    f"{1e3 * r['lag_p99']:.2f} / {1e3 * r['lag_max']:.0f} ms, "
+                    f"{r['overruns']} of {r['paced_steps']} steps ({100 * r['overrun_share']:.2f}"
+                    f" %) | late steps caught up, not stretched |")
+    rows.append(f"| paced run: highest factor held (<= 1 % of steps late by more than a "
+                f"step) | {p.get('highest factor held', 'none tried')} | |")
+    return rows
+
+
 def cpu_times() -> list[int]:
     """The machine's CPU time counters (/proc/stat: user ... steal), jiffies."""
     return [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:9]]
@@ -430,7 +488,8 @@ def main() -> None:
              ("plant accuracy vs solve_ivp", accuracy),
              ("memory", memory),
              ("instantiation", instantiation),
-             ("sweeps", lambda: sweeps(r))]
+             ("sweeps", lambda: sweeps(r)),
+             ("pacer", pacer)]
     if args.only:
         steps = [(name, fn) for name, fn in steps if name in args.only]
     for name, fn in steps:
@@ -440,6 +499,8 @@ def main() -> None:
         args.out.write_text(json.dumps(results, indent=2))
         if "sweeps" in results:
             print("\n".join(sweep_rows(results["sweeps"])))
+        if "pacer" in results:
+            print("\n".join(pacer_rows(results["pacer"])))
         print(f"\nsaved {args.out}")
         return
     ours_wall = results["ours, h = 1 ms"]["wall_per_simulated_s"]
@@ -516,6 +577,7 @@ def table(results: dict) -> str:
         rows.append(f"| {name}: instantiate + initialize, first / next instances in a process | "
                     f"{t['first_ms']:.0f} ms / {t['next_ms']:.0f} ms | {target} |")
     rows += sweep_rows(results["sweeps"])
+    rows += pacer_rows(results["pacer"])
     return "\n".join(rows)
 
 

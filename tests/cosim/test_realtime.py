@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -24,6 +25,8 @@ from cosim.scenario import ScenarioError, load_scenario
 from cosim.system import load_system
 from cosim.wiring import ConfigurationError
 from tests.cosim.conftest import write_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
 
 H = 0.002  # s, the step of the pacer's unit tests
 
@@ -227,3 +230,18 @@ def test_maglev_run_real_time_paces_the_run_and_reports_its_lag(product_system,
     assert "paced   2x real time: lag p50" in done.stdout
     pacing = json.loads((tmp_path / "z-step.json").read_text())["pacing"]
     assert pacing["factor"] == 2.0 and pacing["paced_steps"] == 500
+
+
+@pytest.mark.slow  # FMUs, 5 s of a paced session
+def test_the_readme_example_of_a_paced_session_runs(product_system, tmp_path, monkeypatch,
+                                                    capsys) -> None:
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("### Paced runs that take changes"):]
+    example = section[section.index("```python\n") + 10:section.index("```\n", 10)]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(example, "README.md (paced session)", "exec"), {})
+    status, _, rest = capsys.readouterr().out.partition(" ")
+    assert status == "stopped"
+    assert "'variable': 'plant.payload_mass', 'value': 20.0, 'source': 'api'" in rest
+    written = sorted(p.name for p in (tmp_path / "results" / "live-z-step").iterdir())
+    assert written == ["replay.toml", "z-step.csv", "z-step.json"]
