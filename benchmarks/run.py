@@ -300,19 +300,25 @@ def paced_run(factor: float) -> dict:
     return stats
 
 
+#: a factor is held if 99 % of the steps are at most this late (s): one frame of a
+#: display at 100 Hz
+HELD_LAG = 0.01
+
+
 def pacer() -> dict:
     """The pacer at real time and at the highest factor this machine holds: first as fast
     as possible (the Python step loop a paced run takes), then 1x, then the largest of
-    16, 12, 8, 6, 4, 2 below 0.8 x that speed at which at most 1 % of the steps were late
-    by more than a step (one run each: 60 s at 1x is a minute of wall time)."""
+    16, 12, 8, 6, 4, 2 below that speed whose lag p99 is at most HELD_LAG (one run each:
+    60 s at 1x is a minute of wall time). The load average before each is kept: another
+    busy process on the 2 cores shows in the lag."""
     fastest = paced_run(float("inf"))
-    out = {"as fast as possible": fastest, "1x": paced_run(1.0)}
+    out = {"load average": os.getloadavg()[0], "as fast as possible": fastest,
+           "1x": paced_run(1.0)}
     speed = PACED_STOP / fastest["wall_s"]
     for factor in (16, 12, 8, 6, 4, 2):
-        if factor <= 0.8 * speed:
-            measured = paced_run(float(factor))
-            out[f"{factor}x"] = measured
-            if measured["overrun_share"] <= 0.01:
+        if factor < speed:
+            out[f"{factor}x"] = paced_run(float(factor))
+            if out[f"{factor}x"]["lag_p99"] <= HELD_LAG:
                 out["highest factor held"] = factor
                 break
     return out
@@ -323,15 +329,16 @@ def pacer_rows(p: dict) -> list[str]:
     rows = [f"| paced run, as fast as possible: 60 s of the 2 m move | "
             f"{p['as fast as possible']['wall_s']:.2f} s (real-time factor "
             f"{PACED_STOP / p['as fast as possible']['wall_s']:.1f}) | |"]
-    for label in [k for k in p if k.endswith("x")]:
+    for label in [k for k in p if k.endswith("x") and k[0].isdigit()]:
         r = p[label]
         rows.append(f"| paced run at {label}: lag p50 / p95 / p99 / max, overruns | "
                     f"{1e3 * r['lag_p50']:.2f} / {1e3 * r['lag_p95']:.2f} / "
                     f"{1e3 * r['lag_p99']:.2f} / {1e3 * r['lag_max']:.0f} ms, "
                     f"{r['overruns']} of {r['paced_steps']} steps ({100 * r['overrun_share']:.2f}"
                     f" %) | late steps caught up, not stretched |")
-    rows.append(f"| paced run: highest factor held (<= 1 % of steps late by more than a "
-                f"step) | {p.get('highest factor held', 'none tried')} | |")
+    rows.append(f"| paced run: highest factor held (lag p99 <= {1e3 * HELD_LAG:.0f} ms; load "
+                f"average {p['load average']:.1f} before) | {p.get('highest factor held', 'none')}"
+                f" | |")
     return rows
 
 
