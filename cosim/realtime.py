@@ -77,10 +77,12 @@ class Pacer(Observer):
         self._interrupt: Callable[[], bool] = lambda: False
 
     def attach(self, run: RunView) -> None:
-        self._run = run
-        self._h = run.time_base[1]
-        self._lags = np.zeros(run.time_base[2])
-        self._interrupt = run.interrupted
+        with self._cond:
+            self._run, self._interrupt = run, run.interrupted
+            self._h = run.time_base[1]
+            self._lags = np.zeros(run.time_base[2])
+            self._steps = self.overruns = 0
+            self.paused_seconds, self.behind, self._restart = 0.0, False, True
 
     def set_factor(self, factor: float) -> None:
         """Run at ``factor`` x real time from the next communication point on."""
@@ -214,6 +216,9 @@ class Manipulator(Observer):
         return checked
 
     def attach(self, run: RunView) -> None:
+        if not run.plan.manipulated:
+            raise UsageError("a Manipulator needs a run whose scenario takes manipulations "
+                             "(Scenario.manipulations = (), as LiveSession sets it)")
         self._tables = run.plan.manipulated
         self._apply(run.time_base[0])  # asked for before the start: from t0 on
 
@@ -312,6 +317,8 @@ class LiveSession:
         its metadata with ``manipulations`` and ``pacing``."""
         from .master import simulate
 
+        if self._state != "ready":
+            raise UsageError("a LiveSession runs once: make a new one to run again")
         self._state = "running"
         try:
             self.result = simulate(self.system, self.scenario, overrides=self.parameters,

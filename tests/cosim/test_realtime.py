@@ -245,3 +245,16 @@ def test_the_readme_example_of_a_paced_session_runs(product_system, tmp_path, mo
     assert "'variable': 'plant.payload_mass', 'value': 20.0, 'source': 'api'" in rest
     written = sorted(p.name for p in (tmp_path / "results" / "live-z-step").iterdir())
     assert written == ["replay.toml", "z-step.csv", "z-step.json"]
+
+
+@pytest.mark.slow  # FMUs
+def test_a_manipulator_needs_a_run_that_takes_changes_and_a_session_runs_once(
+        product_system) -> None:
+    live = LiveSession("z-step", factor=math.inf, stop_time=0.05)
+    plain = load_scenario("z-step")  # manipulations None: its inputs only from its tables
+    with pytest.raises(cosim.UsageError, match="a Manipulator needs a run whose scenario "
+                                               "takes manipulations"):
+        simulate(load_system(), plain, stop_time=0.05, observers=[live.manipulator])
+    assert live.run().status == "completed"
+    with pytest.raises(cosim.UsageError, match="a LiveSession runs once"):
+        live.run()
