@@ -10,10 +10,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .errors import CosimError
 from .wiring import Plan
 
 
-class StopRun(Exception):
+class StopRun(CosimError):
     """Raised by an observer's `step_complete` to end the run there, as planned: the run's
     status is "stopped" with this message, every row so far kept."""
 
