@@ -379,6 +379,52 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_live(args: argparse.Namespace) -> int:
+    from .results import ResultFolderError, check_folder
+
+    require("bokeh", "maglev live", "live")
+    from .live import serve
+    from .realtime import LiveSession
+
+    scenario = load_scenario(args.scenario)
+    overrides = _parse_params(args.param)
+    out = Path(args.out) if args.out else RESULTS / "live" / scenario.name
+    try:
+        check_folder(out)
+    except ResultFolderError as error:
+        raise BadInput(f"--out {error}") from None
+    for option, value in (("--factor", args.factor), ("--stop-time", args.stop_time)):
+        if value is not None and not value > 0:
+            raise BadInput(f"{option} must be > 0, got {value}")
+
+    def new_session() -> LiveSession:
+        return LiveSession(scenario, system=args.system, parameters=overrides,
+                           factor=args.factor or 1.0, stop_time=args.stop_time)
+    sessions = [new_session()]  # bad input: exit 2 before the server starts
+    try:
+        outcomes = serve(lambda: sessions.pop() if sessions else new_session(), out,
+                         host=args.host, port=args.port, open_browser=not args.no_browser,
+                         announce=lambda url: print(f"live    {url}", flush=True))
+    except OSError as error:
+        raise CannotWrite(f"cannot write the live result into {out}: {error}") from None
+    for outcome in outcomes:
+        print("\n".join(f"{kind:8s}{path}" for kind, path in outcome.paths.items()))
+    result = outcomes[-1].result
+    if result.status == "interrupted":
+        print(f"maglev: {result.message}; the rows so far are in {outcomes[-1].folder}",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if result.status in ("discard", "error", "fatal"):
+        print(f"maglev: run stopped ({result.status}): {result.message}", file=sys.stderr)
+        return EXIT_FMU_FAILED
+    return EXIT_OK
+
+
+def _factor(text: str) -> float:
+    """``--factor``: a number, or "max" (as fast as possible)."""
+    return float("inf") if text.strip().lower() == "max" else float(text)
+
+
 def cmd_fmu_env(args: argparse.Namespace) -> int:
     from .fmu_env import exports
 
@@ -449,6 +495,28 @@ def add_sweep(sub: Any) -> None:
     sw.set_defaults(func=cmd_sweep)
 
 
+def add_live(sub: Any) -> None:
+    """The ``live`` command's arguments."""
+    lv = sub.add_parser("live", help="run a scenario paced to the wall clock, watched and "
+                        "driven from a browser page", epilog=EXITS,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    lv.add_argument("scenario", nargs="?", default="live",
+                    help="scenario name or .toml path (default: live)")
+    lv.add_argument("--factor", type=_factor, metavar="F",
+                    help="speed, x real time (default 1; max: as fast as possible)")
+    lv.add_argument("--stop-time", type=float, metavar="T", help="stop time, s")
+    lv.add_argument("--host", default="127.0.0.1",
+                    help="address to listen on (default 127.0.0.1, this machine only)")
+    lv.add_argument("--port", type=int, default=0, help="port (default: a free one)")
+    lv.add_argument("--no-browser", action="store_true", help="only print the page's URL")
+    lv.add_argument("--out", help="output folder (default results/live/SCENARIO); each "
+                    "session writes session-N/")
+    lv.add_argument("--param", action="append", default=[], metavar="COMP.NAME=VALUE",
+                    help="override a parameter or input start value (repeatable)")
+    lv.add_argument("--system", help="system folder, .ssd or .ssp (default: the product's)")
+    lv.set_defaults(func=cmd_live)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)",
@@ -475,6 +543,7 @@ def parser() -> argparse.ArgumentParser:
     report.add_argument("--quiet", action="store_true")
     report.set_defaults(func=cmd_report)
     add_sweep(sub)
+    add_live(sub)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
                           "the master's compiled step loop for this Python; the FMUs also "
                           "become those of the product's system (`maglev run`'s default)")
