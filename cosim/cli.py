@@ -425,9 +425,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         check_folder(out)
     except ResultFolderError as error:
         raise BadInput(f"--out {error}") from None
-    for option, value in (("--factor", args.factor), ("--stop-time", args.stop_time)):
-        if value is not None and not value > 0:
-            raise BadInput(f"{option} must be > 0, got {value}")
+    if args.stop_time is not None and not args.stop_time > 0:
+        raise BadInput(f"--stop-time must be > 0, got {args.stop_time}")
 
     def new_session() -> LiveSession:
         return LiveSession(scenario, system=args.system, parameters=overrides,
@@ -450,11 +449,6 @@ def cmd_live(args: argparse.Namespace) -> int:
         print(f"maglev: run stopped ({result.status}): {result.message}", file=sys.stderr)
         return EXIT_FMU_FAILED
     return EXIT_OK
-
-
-def _factor(text: str) -> float:
-    """``--factor``: a number, or "max" (as fast as possible)."""
-    return float("inf") if text.strip().lower() == "max" else float(text)
 
 
 def cmd_fmu_env(args: argparse.Namespace) -> int:
@@ -538,7 +532,7 @@ def add_live(sub: Any) -> None:
     lv.add_argument("scenario", nargs="?", default="live",
                     help="scenario name or .toml path (default: live)")
     lv.add_argument("--factor", type=_factor, metavar="F",
-                    help="speed, x real time (default 1; max: as fast as possible)")
+                    help="speed, x real time (default 1; inf: as fast as possible)")
     lv.add_argument("--stop-time", type=float, metavar="T", help="stop time, s")
     lv.add_argument("--host", default="127.0.0.1",
                     help="address to listen on (default 127.0.0.1, this machine only)")

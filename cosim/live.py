@@ -418,21 +418,23 @@ class LivePage:
         """Check boxes of the Boolean inputs; number fields with the buttons that send them."""
         from bokeh.models.widgets import Button, Checkbox, Spinner
 
-        inputs = {entry["name"]: entry for entry in self.server.session.manipulator.controllable()}
+        session = self.server.session
+        inputs = {entry["name"]: entry for entry in session.manipulator.controllable()}
         widgets: list[Any] = []
         for variable, label in SWITCHES:
             if variable in inputs:
-                box = Checkbox(label=label, active=bool(inputs[variable]["start"]),
+                box = Checkbox(label=label, active=bool(initial_value(session, variable)),
                                name=variable, css_classes=["maglev-switch"])
                 box.on_change("active", self._switched(variable))
                 widgets.append(box)
         for variable, label, scale, step in NUMBERS:
             if variable in inputs:
-                start = float(inputs[variable]["start"]) * scale
+                start = float(initial_value(session, variable)) * scale
                 if variable == "plant.payload_mass":
                     start = 20.0  # what the place button puts on: a suitcase
-                self.fields[variable] = Spinner(title=label, value=start, step=step,
-                                                name=variable, width=200, mode="float")
+                self.fields[variable] = Spinner(
+                    title=label, value=start, step=step, name=variable, width=200, mode="float",
+                    css_classes=["maglev-field", variable.replace(".", "-")])
         for name, label, variables in SENDS:
             shown = [self.fields[v] for v in variables if v in self.fields]
             if not shown:
@@ -577,6 +579,25 @@ class LivePage:
             self.source.stream(data, rollover=int(1.5 * WINDOW * POINTS_PER_SECOND))
 
 
+def initial_value(session: LiveSession, variable: str) -> float | bool:
+    """The value ``variable`` (an input of the session's system) starts the run with:
+    the session's override, the scenario's parameter or input table at t0, else the
+    model description's start (a Boolean as bool, else as float, in its unit)."""
+    scenario = session.scenario
+    tables = {table.variable: table for table in scenario.inputs}
+    if variable in session.parameters:
+        value = session.parameters[variable]
+    elif variable in scenario.parameters:
+        value = scenario.parameters[variable]
+    elif variable in tables:
+        value = tables[variable].at(scenario.start_time)
+    else:
+        value = session.manipulator.variables[variable].start
+    if session.manipulator.variables[variable].type == "Boolean":
+        return str(value).strip().lower() in ("true", "1", "1.0")
+    return float(value)
+
+
 def _factor_text(factor: float) -> str:
     """The speed menu's entry for ``factor`` (x real time)."""
     return "max" if math.isinf(factor) else f"{factor:g}"
@@ -585,10 +606,13 @@ def _factor_text(factor: float) -> str:
 def status_line(session: LiveSession, time: float, ended: str = "") -> str:
     """The page's status line: simulated time (s), state, factor, lag (ms), overruns."""
     stats = session.pacer.stats()
+
+    def ms(key: str) -> str:
+        return "-" if math.isnan(stats[key]) else f"{stats[key] * 1e3:.1f}"
     at = "-" if math.isnan(time) else f"{time:.3f}"
     parts = [f"<b>t = {at} s</b>", session.state, f"{_factor_text(stats['factor'])} x real time",
-             f"lag p50 {stats['lag_p50'] * 1e3:.1f} ms, p95 {stats['lag_p95'] * 1e3:.1f} ms, "
-             f"max {stats['lag_max'] * 1e3:.1f} ms", f"overruns {stats['overruns']}"]
+             f"lag p50 {ms('lag_p50')} ms, p95 {ms('lag_p95')} ms, max {ms('lag_max')} ms",
+             f"overruns {stats['overruns']}"]
     if session.pacer.behind:
         parts.append('<span style="color:#b00020"><b>behind real time</b></span>')
     if ended:
