@@ -415,7 +415,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from .results import ResultFolderError, check_folder
 
     require("bokeh", "maglev live", "live")
-    from .live import serve
+    from .live import check_settings, serve
     from .realtime import LiveSession
 
     scenario = load_scenario(args.scenario)
@@ -432,6 +432,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         return LiveSession(scenario, system=args.system, parameters=overrides,
                            factor=args.factor or 1.0, stop_time=args.stop_time)
     sessions = [new_session()]  # bad input: exit 2 before the server starts
+    check_settings(sessions[0])
     try:
         outcomes = serve(lambda: sessions.pop() if sessions else new_session(), out,
                          host=args.host, port=args.port, open_browser=not args.no_browser,

@@ -579,6 +579,18 @@ class LivePage:
             self.source.stream(data, rollover=int(1.5 * WINDOW * POINTS_PER_SECOND))
 
 
+def check_settings(session: LiveSession) -> None:
+    """Raise `cosim.wiring.ConfigurationError` (a UsageError) now, before a page is
+    served, for a parameter or start value the session's run would refuse (an unknown
+    name, a value outside its type, range or choices): `LiveSession` checks them only
+    when it runs. Reads the model descriptions only."""
+    from .realtime import _descriptions
+    from .wiring import start_values
+
+    start_values(session.system, session.scenario, session.parameters,
+                 _descriptions(session.system))
+
+
 def initial_value(session: LiveSession, variable: str) -> float | bool:
     """The value ``variable`` (an input of the session's system) starts the run with:
     the session's override, the scenario's parameter or input table at t0, else the

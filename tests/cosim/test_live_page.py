@@ -164,11 +164,11 @@ def chromium() -> Any:
                      "--window-size=1400,1250"):
         options.add_argument(argument)
     browser = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
-    browser.set_script_timeout(10)
+    browser.set_script_timeout(60)  # a loaded machine draws slowly
     return browser
 
 
-def wait_for(what: Callable[[], Any], seconds: float = 15.0) -> Any:
+def wait_for(what: Callable[[], Any], seconds: float = 40.0) -> Any:
     """``what()`` once it is truthy (polled every 50 ms), else AssertionError."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -230,12 +230,14 @@ class Visitor:
         self.seen["refused"] = b.page_source
         b.get(url)
         wait_for(lambda: self.sim_time() > 1.0)
-        # the page's update rate: distinct newest times seen in 3 s of polling
-        times, end = set(), time.monotonic() + 3.0
-        while time.monotonic() < end:
-            times.add(self.sim_time())
-            time.sleep(0.02)
-        self.seen["updates_per_s"] = (len(times) - 1) / 3.0
+        # the page's update rate: the data source's streams counted in the page for 3 s
+        b.execute_script("const m = Bokeh.documents[0].get_model_by_name('live-data'); "
+                         "window.streams = 0; m.streaming.connect(() => window.streams++)")
+        started, first = time.monotonic(), self.sim_time()
+        time.sleep(3.0)
+        streams, seconds = b.execute_script("return window.streams"), time.monotonic() - started
+        self.seen["updates_per_s"] = streams / seconds
+        self.seen["advanced"] = self.sim_time() - first
         self.seen["resources"] = b.execute_script(
             "return performance.getEntriesByType('resource').map(e => e.name)")
         self.type_into("plant.payload_mass", "500")
@@ -257,7 +259,7 @@ class Visitor:
         self.seen["status"] = self.model("status", "text")
 
 
-@pytest.mark.slow  # FMUs and a browser: about 25 s
+@pytest.mark.slow  # FMUs and a browser: about 15 s (40-70 s on a loaded machine)
 def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
         product_system, tmp_path) -> None:
     browser = chromium()
@@ -280,7 +282,9 @@ def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
     assert "403" in seen["refused"] and "token" in seen["refused"]
     origin = seen["url"].split("/?")[0]  # http://127.0.0.1:PORT: nothing from elsewhere
     assert seen["resources"] and all(url.startswith(origin + "/") for url in seen["resources"])
-    assert 2.0 <= seen["updates_per_s"] <= 4.5  # every REFRESH_MS (250 ms)
+    # every REFRESH_MS (250 ms): 3.7-4 a second here, fewer when other work loads the machine
+    assert 0.5 <= seen["updates_per_s"] <= 1e3 / live.REFRESH_MS + 0.5
+    assert seen["advanced"] > 0.5  # s of simulated time in those 3 s
     assert "refused: plant.payload_mass: 500.0 is above its maximum 200 kg" in seen["refusal"]
     # the gaps respond: the load at the rear corner (x 0.3 m, y -0.4 m) pulls them down
     # before the controller brings them back
@@ -290,7 +294,8 @@ def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
     assert drop.max() > 0.1  # mm (0.3 mm at the corner nearest the load)
 
     [outcome] = outcomes
-    assert outcome.result.status == "stopped" and "stopped from the page" in outcome.result.message
+    assert outcome.result.status == "stopped", outcome.result.message
+    assert "stopped from the page" in outcome.result.message, outcome.result.message
     written = json.loads(outcome.paths["json"].read_text())
     placed = [m for m in written["manipulations"] if m["variable"] == "plant.payload_mass"]
     assert [(m["value"], m["source"]) for m in placed] == [(20.0, "page")]
@@ -299,3 +304,22 @@ def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
     assert written["pacing"]["factor"] == 1.0
     print(f"page updates per second: {seen['updates_per_s']:.2f}; pacing: {written['pacing']}")
 
+
+@pytest.mark.slow  # reads the FMUs' model descriptions; about 1 s
+@pytest.mark.parametrize("arguments, message", [
+    (["--param", "plant.payload_mass=500"], "override plant.payload_mass: '500' is above its "
+                                             "maximum 200 kg"),
+    (["--param", "plant.body_mas=3"], "plant has no variable 'body_mas' (did you mean "
+                                      "'plant.body_mass'"),
+    (["--port", "70000"], "port must be 0 (any free one) .. 65535, got 70000"),
+    (["--stop-time", "-1"], "--stop-time must be > 0, got -1.0"),
+])
+def test_maglev_live_refuses_bad_input_before_serving_a_page(
+        product_system, tmp_path, capsys, arguments, message) -> None:
+    from cosim import cli
+
+    out = tmp_path / "out"
+    assert cli.main(["live", "--no-browser", "--out", str(out), *arguments]) == cli.EXIT_BAD_INPUT
+    captured = capsys.readouterr()
+    assert message in captured.err and "live    http" not in captured.out
+    assert not out.exists()
