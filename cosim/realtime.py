@@ -32,7 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .catalog import did_you_mean
-from .checks import ValueCheckError, checked_value, choices, value_range
+from .checks import ValueCheckError, check_sampling, checked_value, choices, value_range
 from .errors import UsageError
 from .observers import Observer, Recorder, RunView, StopRun
 from .scenario import Manipulation, Scenario
@@ -191,6 +191,12 @@ class Manipulator(Observer):
         self._lock = threading.Lock()
         self._tables: dict[str, Any] = {}
 
+    @property
+    def pending(self) -> list[tuple[str, Any, str]]:
+        """The changes asked for and not applied yet: (variable, value, source)."""
+        with self._lock:
+            return list(self._pending)
+
     def controllable(self) -> list[dict[str, Any]]:
         """What may change: name, type, unit, min, max, start, description, choices."""
         return [{"name": name, "type": v.type, "unit": v.unit or "",
@@ -270,7 +276,7 @@ class LiveSession:
                  stop_time: float | None = None, record: list[str] | None = None,
                  output_interval: float | None = None) -> None:
         from .api import scenario_and_system
-        from .wiring import NUMERIC, default_record
+        from .wiring import NUMERIC, ConfigurationError, default_record, start_values
 
         loaded, self.system = scenario_and_system(scenario, system)
         self.scenario = dataclasses.replace(loaded, manipulations=loaded.manipulations or ())
@@ -295,6 +301,12 @@ class LiveSession:
                                      else f"{'an' if v.causality[0] in 'aeiou' else 'a'} "
                                           f"{v.causality}")
         self.manipulator = Manipulator(changeable, refused)
+        # the run's start values and the sample time, checked now (ConfigurationError)
+        self._starts = start_values(self.system, self.scenario, self.parameters, described)
+        try:
+            check_sampling(described, self._starts, self.scenario.step)
+        except ValueCheckError as error:
+            raise ConfigurationError(str(error)) from None
         self.pacer = Pacer(factor)
         self.record = list(record or self.scenario.record
                            or default_record(list(described), described))
@@ -305,6 +317,19 @@ class LiveSession:
         self.result: Any = None
         self._tap = _Tap()
         self._state = "ready"
+
+    def initial_value(self, variable: str) -> Any:
+        """The value the input ``variable`` starts the run with: its scenario table at the
+        start time, else the session's or the scenario's value, else the model
+        description's start (as a bool, int or float)."""
+        described = self.manipulator.variables[variable]
+        table = next((t for t in self.scenario.inputs if t.variable == variable), None)
+        if table is not None:
+            return checked_value(described, table.at(self.scenario.start_time), variable)
+        component, _, name = variable.partition(".")
+        if name in self._starts.get(component, {}):
+            return self._starts[component][name]
+        return checked_value(described, described.start, variable)
 
     @property
     def state(self) -> str:
