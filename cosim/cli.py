@@ -156,7 +156,7 @@ def _pacing_line(pacing: dict[str, Any]) -> str:
     """"paced   1x real time: lag p50 0.08 ms, p99 0.43 ms, max 3.7 ms; 20 of 3000 steps
     late by more than a step"."""
     if not pacing["paced_steps"]:
-        return f"paced   {pacing['factor']:g}x real time: as fast as possible"
+        return "paced   as fast as possible"
     ms = {key: pacing[key] * 1e3 for key in ("lag_p50", "lag_p99", "lag_max")}
     return (f"paced   {pacing['factor']:g}x real time: lag p50 {ms['lag_p50']:.2g} ms, p99 "
             f"{ms['lag_p99']:.2g} ms, max {ms['lag_max']:.2g} ms; {pacing['overruns']} of "
@@ -227,7 +227,9 @@ def _simulate(args: argparse.Namespace, system: Any, scenario: Scenario,
             raise
         late = True
     if pacer is not None:
-        result.metadata["pacing"] = pacer.stats()
+        from .realtime import pacing_metadata
+
+        result.metadata["pacing"] = pacing_metadata(pacer)
     if (late or interrupt.requested) and result.status != "interrupted":
         result = result.interrupted("interrupted by the user after the last step")
     return result

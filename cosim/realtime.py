@@ -104,10 +104,11 @@ class Pacer(Observer):
             self._cond.notify_all()
 
     def step_once(self) -> None:
-        """While paused: let one more communication step run."""
+        """While paused: let one more communication step run (no effect while running)."""
         with self._cond:
-            self._single += 1
-            self._cond.notify_all()
+            if self.paused:
+                self._single += 1
+                self._cond.notify_all()
 
     def request_stop(self, reason: str) -> None:
         """End the run at the next recorded communication point (status "stopped")."""
@@ -147,8 +148,10 @@ class Pacer(Observer):
             self._cond.wait(0.2)
             self.paused_seconds += self._wall() - started
             self._restart = True
-        if self._single:
+        if self._single and self.paused:
             self._single -= 1
+        elif not self.paused:
+            self._single = 0
 
     def stats(self) -> dict[str, Any]:
         """Lag behind the schedule (s: median, 95th and 99th percentile, largest) over the
@@ -160,6 +163,13 @@ class Pacer(Observer):
                 "lag_p50": percentiles[0], "lag_p95": percentiles[1],
                 "lag_p99": percentiles[2], "lag_max": float(lags.max()) if len(lags) else math.nan,
                 "overruns": int(self.overruns), "paused_seconds": self.paused_seconds}
+
+
+def pacing_metadata(pacer: Pacer) -> dict[str, Any]:
+    """`Pacer.stats` as a result's metadata holds it (JSON: an infinite factor as "inf",
+    no lag where no step was paced as null)."""
+    return {key: ("inf" if value == math.inf else None if value != value else value)
+            for key, value in pacer.stats().items()}
 
 
 def checked_factor(factor: float) -> float:
@@ -352,7 +362,7 @@ class LiveSession:
                                    observers=[self.manipulator, self.pacer, self._tap])
         finally:
             self._state = "ended"
-        self.result.metadata["pacing"] = self.pacer.stats()
+        self.result.metadata["pacing"] = pacing_metadata(self.pacer)
         return self.result
 
     def stop(self, reason: str = "stopped from the page") -> None:

@@ -6,11 +6,15 @@ the gaps respond, stops the run, and the written result holds the payload at the
 was placed. With MAGLEV_SCREENSHOT=1 the browser test writes report/live_page.png."""
 from __future__ import annotations
 
+import contextlib
 import html
 import http.client
 import json
 import os
 import re
+import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -324,3 +328,57 @@ def test_maglev_live_refuses_bad_input_before_serving_a_page(
     captured = capsys.readouterr()
     assert message in captured.err and "live    http" not in captured.out
     assert not out.exists()
+
+
+def started_live(tmp_path: Path) -> tuple[subprocess.Popen, str]:
+    """`maglev live --no-browser` as a user starts it, and the URL it prints."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "live", "--no-browser", "--stop-time", "120",
+         "--out", str(tmp_path / "out")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, cwd=ROOT)
+    assert process.stdout is not None
+    for line in process.stdout:
+        if line.startswith("live "):
+            return process, line.split()[-1]
+    raise AssertionError(f"no URL printed: {process.communicate(timeout=30)}")
+
+
+def simulated_time(browser: Any) -> float:
+    text = browser.execute_script(
+        "const m = window.Bokeh && Bokeh.documents.length && Bokeh.documents[0]"
+        ".get_model_by_name('status'); return m ? m.text : ''") or ""
+    found = re.search(r"t = ([0-9.]+) s", text)
+    return float(found.group(1)) if found else 0.0
+
+
+@pytest.mark.slow  # a whole `maglev live` process and a browser: about 15 s
+@pytest.mark.parametrize("end", ["page closed", "ctrl-c"])
+def test_maglev_live_ends_with_its_result_when_the_page_goes_or_on_ctrl_c(
+        product_system, tmp_path, end) -> None:
+    """Closing the only page ends the run after the grace time, written whole (exit 0);
+    Ctrl-C with a page open ends it at once with the rows so far (exit 130)."""
+    browser = chromium()
+    process, url = started_live(tmp_path)
+    try:
+        browser.get(url)
+        wait_for(lambda: simulated_time(browser) > 1.0)
+        if end == "ctrl-c":
+            process.send_signal(signal.SIGINT)
+        else:
+            browser.quit()
+        out, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+        with contextlib.suppress(Exception):
+            browser.quit()
+    folder = tmp_path / "out" / "session-1"
+    written = json.loads((folder / ("live.json" if end == "page closed"
+                                    else "live.partial.json")).read_text())
+    if end == "page closed":
+        assert process.returncode == 0, err
+        assert written["status"] == "stopped" and "no page connected for 5 s" in written["message"]
+        assert (folder / "replay.toml").is_file()
+    else:
+        assert process.returncode == 130, err
+        assert written["status"] == "interrupted" and "Traceback" not in err
+    assert written["reached_time"] > 1.0 and written["rows"] > 100

@@ -20,7 +20,7 @@ import pytest
 import cosim
 from cosim.master import simulate
 from cosim.observers import StopRun
-from cosim.realtime import LiveSession, ManipulationError, Pacer
+from cosim.realtime import LiveSession, ManipulationError, Pacer, pacing_metadata
 from cosim.scenario import ScenarioError, load_scenario
 from cosim.system import load_system
 from cosim.wiring import ConfigurationError
@@ -258,3 +258,17 @@ def test_a_manipulator_needs_a_run_that_takes_changes_and_a_session_runs_once(
     assert live.run().status == "completed"
     with pytest.raises(cosim.UsageError, match="a LiveSession runs once"):
         live.run()
+
+
+def test_the_pacing_in_a_result_is_strict_json_and_a_step_while_running_is_no_step() -> None:
+    fast = attached(Pacer(math.inf), 10)
+    fast.step_once()  # not paused: nothing to let through later
+    paced(fast, 10)
+    recorded = pacing_metadata(fast)
+    assert recorded["factor"] == "inf" and recorded["lag_p99"] is None
+    json.dumps(recorded, allow_nan=False)  # no NaN or Infinity for a strict reader
+    fast.pause()
+    threading.Timer(0.2, fast.resume).start()
+    started = time.perf_counter()
+    fast.step_complete(0, H)
+    assert time.perf_counter() - started > 0.15  # held: the earlier step_once was dropped
