@@ -153,13 +153,13 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _pacing_line(pacing: dict[str, Any]) -> str:
-    """"paced   1x real time: lag p50 0.08 ms, p99 0.43 ms, max 3.7 ms; 20 of 3000 steps
-    late by more than a step"."""
+    """The pacing in one line: "paced   FACTORx real time: lag p50 ... ms, p99 ... ms, max
+    ... ms; N of M steps late by more than a step"."""
     if not pacing["paced_steps"]:
         return "paced   as fast as possible"
     ms = {key: pacing[key] * 1e3 for key in ("lag_p50", "lag_p99", "lag_max")}
-    return (f"paced   {pacing['factor']:g}x real time: lag p50 {ms['lag_p50']:.2g} ms, p99 "
-            f"{ms['lag_p99']:.2g} ms, max {ms['lag_max']:.2g} ms; {pacing['overruns']} of "
+    return (f"paced   {pacing['factor']:g}x real time: lag p50 {ms['lag_p50']:.3g} ms, p99 "
+            f"{ms['lag_p99']:.3g} ms, max {ms['lag_max']:.3g} ms; {pacing['overruns']} of "
             f"{pacing['paced_steps']} steps late by more than a step")
 
 

@@ -54,7 +54,7 @@ LOOPBACK = "127.0.0.1"
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 WINDOW = 10.0  # s of simulated time on the plots
 POINTS_PER_SECOND = 200  # plotted points per simulated second (the rows in between are not sent)
-REFRESH_MS = 250  # ms between the page's updates (a page costs the browser ~25 ms a plot each)
+REFRESH_MS = 250  # ms between the page's updates (10 Hz stalled a 2-core machine's chromium)
 GRACE = 5.0  # s without any connected page before the run is stopped
 WATCH_MS = 250  # ms between the server's looks at the connections
 FACTORS = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
@@ -351,7 +351,7 @@ class LivePage:
         from bokeh.models import ColumnDataSource
         from bokeh.models.widgets import Div
 
-        self.server, self.doc = server, doc
+        self.server = server
         self.id: str = doc.session_context.id if doc.session_context else ""
         self.session: LiveSession | None = None
         self.since, self.last_bin, self.time = 0, -1, math.nan

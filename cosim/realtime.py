@@ -305,11 +305,7 @@ class LiveSession:
                 if v.causality == "input" and v.type in NUMERIC and source is None:
                     changeable[name] = v
                 else:
-                    refused[name] = (f"fed by the connection from {source}" if source else
-                                     f"{v.variability} {v.causality}: set it for the whole "
-                                     f"run (parameters=...)" if v.causality == "parameter"
-                                     else f"{'an' if v.causality[0] in 'aeiou' else 'a'} "
-                                          f"{v.causality}")
+                    refused[name] = _why_fixed(v, source)
         self.manipulator = Manipulator(changeable, refused)
         # the run's start values and the sample time, checked now (ConfigurationError)
         self._starts = start_values(self.system, self.scenario, self.parameters, described)
@@ -321,9 +317,6 @@ class LiveSession:
         self.record = list(record or self.scenario.record
                            or default_record(list(described), described))
         self.names = ["time", *self.record]
-        self.units = {"time": "s"} | {name: described[name.partition(".")[0]].variables[
-            name.partition(".")[2]].unit or "" for name in self.record
-            if name.partition(".")[0] in described}
         self.result: Any = None
         self._tap = _Tap()
         self._state = "ready"
@@ -412,6 +405,16 @@ class LiveSession:
         lines += ["[output]", f"record = {json.dumps(self.record)}",
                   f"interval = {self.output_interval!r}", ""]
         return "\n".join(lines)
+
+
+def _why_fixed(variable: Any, source: str | None) -> str:
+    """Why a variable cannot change while a run goes on: it is fed by the connection from
+    ``source``, it is a parameter, or it is an output."""
+    if source is not None:
+        return f"fed by the connection from {source}"
+    if variable.causality == "parameter":
+        return f"{variable.variability} parameter: set it for the whole run (parameters=...)"
+    return f"{'an' if variable.causality[0] in 'aeiou' else 'a'} {variable.causality}"
 
 
 def _toml(value: Any) -> str:

@@ -205,7 +205,8 @@ def write_result(result: RunResult, folder: Path, stem: str,
     if data_format not in FORMATS:
         raise UsageError(f"data_format must be one of {FORMATS}, got {data_format!r}")
     folder.mkdir(parents=True, exist_ok=True)
-    paths = result_paths(folder, stem, _whole(result))
+    whole = _whole(result)
+    paths = result_paths(folder, stem, whole)
     write_data = _write_csv if data_format == "csv" else _write_mat
     writers: dict[str, Callable[[Path], Any]] = {
         data_format: lambda p: write_data(result, p),
@@ -222,7 +223,7 @@ def write_result(result: RunResult, folder: Path, stem: str,
                 if kind in temporary:
                     os.replace(temporary[kind], paths[kind])
             stale = [paths[kind] for kind in KINDS if kind not in writers]
-            if _whole(result):
+            if whole:
                 stale += result_paths(folder, stem, False).values()
             for path in stale:
                 path.unlink(missing_ok=True)
