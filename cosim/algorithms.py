@@ -3,6 +3,9 @@ algorithms `GaussSeidel` and `Jacobi`.
 
 - `Exchange` holds the values last read from each component and, per component, the
   calls that read its outputs and set its inputs (connections, then scenario tables).
+  A master part may modify what a connection passes (`Exchange.modify`: the value set
+  on a connected input is ``function(t, value read from its source)``), as libcosim's
+  input modifiers do; an excitation added at a loop's summing point is one.
 - `initialize`: parameters and scenario inputs in initialization mode; each component
   leaves initialization in system order and its outputs are passed to the connected
   inputs at once, so later components start from their predecessors' initial outputs.
@@ -22,7 +25,7 @@ from __future__ import annotations
 from typing import Any, Callable, Protocol, Sequence
 
 from .observers import Observer
-from .wiring import CAST, NUMERIC, Plan
+from .wiring import CAST, NUMERIC, ConfigurationError, Plan
 
 
 class Exchange:
@@ -61,6 +64,21 @@ class Exchange:
                                         [table for _, table in tables], CAST[t]))
         self.steppers = {c: self._hooked(c, "doStep", components[c].stepper())
                          for c in plan.order}
+        #: per component and type: (position among its connected inputs, function)
+        self.modifiers: dict[tuple[str, str], list[tuple[int, Callable]]] = {}
+
+    def modify(self, component: str, variable: str,
+               function: Callable[[float, Any], Any]) -> None:
+        """From now on the connected input ``component.variable`` is set to
+        ``function(t, value)`` of the value its connection passes at time t (s)."""
+        var = self.components[component].variables[variable]
+        links = self.plan.inputs[component][var.type]
+        position = next((k for k, (ref, _, _) in enumerate(links)
+                         if ref == var.valueReference), None)
+        if position is None:
+            raise ConfigurationError(f"{component}.{variable} is not a connected input: "
+                                     f"only what a connection passes can be modified")
+        self.modifiers.setdefault((component, var.type), []).append((position, function))
 
     def _hooked(self, comp: str, call: str, function: Callable) -> Callable:
         """``function`` as the observers wrap it."""
@@ -80,12 +98,21 @@ class Exchange:
     def feeder(self, comp: str) -> Callable[[float], None]:
         """Set comp's inputs at time t: its sources' outputs and its tables at t."""
         fed, values = self.fed[comp], self.values
+        modifiers = [self.modifiers.get((comp, type_), []) for type_, *_ in fed]
+        if not any(modifiers):
+            def feed(t: float) -> None:
+                for type_, write, links, tables, cast in fed:
+                    write([values[src][type_][i] for src, i in links]
+                          + [cast(table.at(t)) for table in tables])
+            return feed
 
-        def feed(t: float) -> None:
-            for type_, write, links, tables, cast in fed:
-                write([values[src][type_][i] for src, i in links]
-                      + [cast(table.at(t)) for table in tables])
-        return feed
+        def modified_feed(t: float) -> None:
+            for (type_, write, links, tables, cast), modify in zip(fed, modifiers):
+                passed = [values[src][type_][i] for src, i in links]
+                for position, function in modify:
+                    passed[position] = cast(function(t, passed[position]))
+                write(passed + [cast(table.at(t)) for table in tables])
+        return modified_feed
 
     def feed_initial(self, comp: str, t: float, ready: list[str]) -> None:
         """During initialization: set comp's inputs by name from the sources already

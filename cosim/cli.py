@@ -470,6 +470,81 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_margins(args: argparse.Namespace) -> int:
+    from .api import check_built
+    from .loop_analysis import analyse, write
+    from .loops import PRODUCT_LOOPS
+    from .results import ResultFolderError, check_folder
+    from .system import PRODUCT_SYSTEM, load_system
+
+    scenario = load_scenario(args.scenario)
+    where = Path(args.system or scenario.system or PRODUCT_SYSTEM)
+    system = load_system(where)
+    check_built(system)
+    beside = (where if where.is_dir() else where.parent) / "loops.toml"
+    loop_file = args.loops or (beside if beside.is_file() else PRODUCT_LOOPS)
+    out = Path(args.out) if args.out else RESULTS / "margins" / scenario.name
+    try:
+        check_folder(out)
+    except ResultFolderError as error:
+        raise BadInput(f"--out {error}") from None
+    if not args.no_plot:
+        require("matplotlib", "maglev margins' plots (--no-plot: none)", "plot")
+    analysis = analyse(scenario, loops=args.loop or None, loop_file=loop_file,
+                       parameters=_parse_params(args.param), system=system,
+                       linearity=args.linearity)
+    paths = write(analysis, out)
+    if not args.no_plot and analysis.loops:
+        from .loop_plots import figures
+
+        paths += figures(analysis, out)
+    print(_margin_table(analysis.table()))
+    print("\n".join(f"{path.suffix[1:]:8s}{path}" for path in paths))
+    for row in analysis.table():
+        if row["checks"]:
+            print(f"maglev: loop {row['loop']} may not be linear: {row['checks']} (lower its "
+                  f"rms in the loop file)", file=sys.stderr)
+    if analysis.status != "completed":
+        print(f"maglev: {analysis.status}", file=sys.stderr)
+        return EXIT_INTERRUPTED if analysis.interrupted else EXIT_FMU_FAILED
+    return EXIT_OK
+
+
+def _margin_table(rows: list[dict[str, Any]]) -> str:
+    """Measured / predicted margins per loop, one line each."""
+    def pair(row: dict[str, Any], key: str, scale: float = 1.0) -> str:
+        measured, predicted = row[f"measured_{key}"], row[f"predicted_{key}"]
+        return f"{measured * scale:.3g} / {predicted * scale:.3g}"
+    lines = ["loop    crossover Hz   phase margin deg  gain margin dB   delay margin ms  "
+             "modulus margin  (measured / design model)"]
+    for row in rows:
+        lines.append(f"{row['loop']:7s} {pair(row, 'crossover_hz'):14s} "
+                     f"{pair(row, 'phase_margin_deg'):17s} {pair(row, 'gain_margin_db'):16s} "
+                     f"{pair(row, 'delay_margin_s', 1e3):16s} {pair(row, 'modulus_margin')}")
+    return "\n".join(lines)
+
+
+def add_margins(sub: Any) -> None:
+    """The ``margins`` command's arguments."""
+    mg = sub.add_parser("margins", help="measure each loop's frequency response and "
+                        "stability margins through the co-simulation", epilog=EXITS,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    mg.add_argument("scenario", nargs="?", default="hover",
+                    help="scenario whose end is the operating point (default: hover)")
+    mg.add_argument("--loop", action="append", default=[], metavar="NAME",
+                    help="a loop of the loop file (repeatable; default: all)")
+    mg.add_argument("--loops", metavar="FILE", help="loop file (default: loops.toml beside "
+                    "the system file, else the product's)")
+    mg.add_argument("--linearity", action="store_true",
+                    help="measure each loop again at half the amplitude and compare")
+    mg.add_argument("--param", action="append", default=[], metavar="COMP.NAME=VALUE",
+                    help="override a parameter or input start value (repeatable)")
+    mg.add_argument("--system", help="system folder, .ssd or .ssp (default: the scenario's)")
+    mg.add_argument("--out", help="output folder (default results/margins/SCENARIO)")
+    mg.add_argument("--no-plot", action="store_true", help="write no figures")
+    mg.set_defaults(func=cmd_margins)
+
+
 def add_run(sub: Any) -> None:
     """The ``run`` command's arguments."""
     run = sub.add_parser("run", help="run a scenario", epilog=EXITS,
@@ -575,6 +650,7 @@ def parser() -> argparse.ArgumentParser:
     report.set_defaults(func=cmd_report)
     add_sweep(sub)
     add_live(sub)
+    add_margins(sub)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
                           "the master's compiled step loop for this Python; the FMUs also "
                           "become those of the product's system (`maglev run`'s default)")

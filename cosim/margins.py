@@ -100,7 +100,7 @@ def margins(frequency_hz: np.ndarray, loop: np.ndarray) -> Margins:
     k = int(np.argmin(distance))
     return Margins(
         crossover_hz=float(wc), phase_margin_deg=float(pm),
-        delay_margin_s=(math.radians(pm) / (2 * math.pi * wc) if not math.isnan(pm)
+        delay_margin_s=(float(math.radians(pm) / (2 * math.pi * wc)) if not math.isnan(pm)
                         else math.nan),
         gain_margins_db=tuple(float(gms[i]) for i in order),
         phase_crossovers_hz=tuple(float(pcs[i]) for i in order),

@@ -120,7 +120,7 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
             exchange = Exchange(plan, components, observers)
             recorder = Recorder(plan, exchange.values, n_run, every)
             view = RunView(plan, components, recorder, (t0, h, n_steps, stop),
-                           lambda: interrupt.requested)
+                           lambda: interrupt.requested, exchange.modify)
             for observer in observers:
                 observer.attach(view)
         except BaseException:

@@ -28,6 +28,14 @@ class RunView:
     recorder: "Recorder"
     time_base: tuple[float, float, int, float]  # t0, step h (s), steps, stop time (s)
     interrupted: Callable[[], bool] = lambda: False  # Ctrl-C was pressed (the run ends)
+    #: modify(component, variable, function(t, value)): what a connection passes to that
+    #: input (`cosim.algorithms.Exchange.modify`)
+    modify_input: Callable[[str, str, Callable[[float, Any], Any]], None] = (
+        lambda component, variable, function: _no_modifiers())
+
+
+def _no_modifiers() -> None:
+    raise CosimError("this run takes no input modifiers")
 
 
 class Observer:

@@ -1,0 +1,232 @@
+"""`maglev margins` and `cosim.margins_of`: every declared loop of a scenario measured
+(`cosim.loops`), set beside its design model (`cosim.design`) where the controller is
+ours, and written as a table (CSV), a JSON document and plots.
+
+- Predicted: the loop gain and plant of the design model at the controller parameters of
+  the run (the scenario's and the overrides'; one sample more of the master's delay on a
+  Jacobi master).
+- Deviations of the measured plant from the design model, dB and deg, over the lines
+  where the plant's coherence is at least `MIN_COHERENCE`.
+- Linearity, when asked for: the loop measured again at half the amplitude; the largest
+  change of L over the lines trusted in both runs.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from .errors import UsageError
+from .loops import (MIN_COHERENCE, LoopFile, LoopMeasurement, LoopRunError, excited_run,
+                    load_loops)
+from .margins import Margins
+
+#: our controller, whose design model `cosim.design` knows
+OUR_CONTROLLER = "MaglevController"
+#: the largest change of L between two amplitudes that counts as linear (dB, deg)
+LINEAR_CHANGE = (0.5, 3.0)
+
+
+@dataclass
+class LoopResult:
+    """One loop: measured, and predicted where the design is known."""
+
+    measured: LoopMeasurement
+    predicted: Margins | None = None
+    predicted_loop: np.ndarray | None = None  # the design's L at the measured lines
+    design_plant: np.ndarray | None = None  # the design model's plant at those lines
+    deviation: dict[str, float] = field(default_factory=dict)  # plant vs design
+    linearity: dict[str, float] = field(default_factory=dict)  # change at half amplitude
+
+    @property
+    def name(self) -> str:
+        return self.measured.spec.name
+
+
+@dataclass
+class LoopAnalysis:
+    """The loops measured, in the order asked for; ``status`` "completed", else why the
+    analysis stopped (the loops before it are kept)."""
+
+    scenario: str
+    loops: list[LoopResult]
+    metadata: dict[str, Any]
+    status: str = "completed"
+    interrupted: bool = False
+
+    def table(self) -> list[dict[str, Any]]:
+        """One row per loop: measured and predicted margins, checks."""
+        return [_row(result) for result in self.loops]
+
+
+def _row(result: LoopResult) -> dict[str, Any]:
+    m, trusted = result.measured, result.measured.trusted
+    row: dict[str, Any] = {"loop": result.name}
+    for prefix, margin in (("measured", m.margins), ("predicted", result.predicted)):
+        values = margin.as_dict() if margin is not None else {}
+        for key in ("crossover_hz", "phase_margin_deg", "gain_margin_db", "delay_margin_s",
+                    "modulus_margin"):
+            row[f"{prefix}_{key}"] = values.get(key, math.nan)
+    row.update(trusted_from_hz=float(m.frequency_hz[trusted].min()),
+               trusted_to_hz=float(m.frequency_hz[trusted].max()),
+               plant_deviation_db=result.deviation.get("max_db", math.nan),
+               plant_deviation_deg=result.deviation.get("max_deg", math.nan),
+               linear="yes" if not m.checks else "no", checks="; ".join(m.checks))
+    return row
+
+
+def _controller_parameters(component: str, scenario: Any, overrides: Mapping[str, Any]
+                           ) -> dict[str, Any]:
+    given = {**scenario.parameters, **overrides}
+    prefix = f"{component}."
+    return {name[len(prefix):]: value for name, value in given.items()
+            if name.startswith(prefix)}
+
+
+def _predict(result: LoopResult, scenario: Any, overrides: Mapping[str, Any],
+             algorithm: str) -> None:
+    """The design's margins, loop and plant at the measured lines, and the deviation."""
+    m = result.measured
+    component = m.spec.design
+    if component is None or m.metadata["fmus"].get(component, {}).get("model") != OUR_CONTROLLER:
+        return
+    from .design import design_loops
+
+    designs = design_loops(_controller_parameters(component, scenario, overrides),
+                           master_delay=1 if algorithm == "jacobi" else 0)
+    design = designs.get(m.spec.name)
+    if design is None:
+        return
+    result.predicted = design.predicted
+    result.predicted_loop = design.response(m.frequency_hz)
+    if m.plant is not None and m.plant_coherence is not None:
+        result.design_plant = design.plant_response(m.frequency_hz)
+        good = m.plant_coherence >= MIN_COHERENCE
+        if good.any():
+            ratio = m.plant[good] / result.design_plant[good]
+            result.deviation = {
+                "max_db": float(np.abs(20 * np.log10(np.abs(ratio))).max()),
+                "max_deg": float(np.abs(np.degrees(np.angle(ratio))).max()),
+                "from_hz": float(m.frequency_hz[good].min()),
+                "to_hz": float(m.frequency_hz[good].max())}
+
+
+def _linearity(result: LoopResult, half: LoopMeasurement) -> None:
+    m = result.measured
+    both = m.trusted & half.trusted
+    ratio = m.loop[both] / half.loop[both]
+    change = {"max_db": float(np.abs(20 * np.log10(np.abs(ratio))).max()),
+              "max_deg": float(np.abs(np.degrees(np.angle(ratio))).max())}
+    result.linearity = change
+    if change["max_db"] > LINEAR_CHANGE[0] or change["max_deg"] > LINEAR_CHANGE[1]:
+        m.checks.append(f"L changed by {change['max_db']:.2g} dB, {change['max_deg']:.2g} deg "
+                        f"at half the amplitude")
+
+
+def analyse(scenario: Any, *, loops: Iterable[str] | None = None,
+            loop_file: str | Path | LoopFile | None = None,
+            parameters: Mapping[str, Any] | None = None, system: Any = None,
+            linearity: bool = False) -> LoopAnalysis:
+    """Measure the loops (all of the loop file's, or those named) of ``scenario`` (a
+    `cosim.scenario.Scenario`) on ``system`` (a `SystemSpec`, default the scenario's)."""
+    from .system import load_system
+
+    spec_file = loop_file if isinstance(loop_file, LoopFile) else load_loops(loop_file)
+    names = list(loops) if loops is not None else list(spec_file.loops)
+    unknown = [n for n in names if n not in spec_file.loops]
+    if unknown or not names:
+        raise UsageError(f"no loop {', '.join(map(repr, unknown)) or 'named'} in "
+                         f"{spec_file.path}; its loops: {', '.join(spec_file.loops)}")
+    system = system if system is not None else load_system(scenario.system)
+    overrides = dict(parameters or {})
+    analysis = LoopAnalysis(scenario.name, [], {
+        "scenario": scenario.name, "scenario_file": str(scenario.path),
+        "algorithm": scenario.algorithm, "step": scenario.step, "overrides": overrides,
+        "loop_file": str(spec_file.path), "periods": spec_file.periods,
+        "transient_periods": spec_file.transient_periods,
+        "excitation_start": scenario.stop_time, "min_coherence": MIN_COHERENCE})
+    try:
+        for name in names:
+            spec = spec_file.loops[name]
+            result = LoopResult(excited_run(system, scenario, spec, spec_file, overrides))
+            _predict(result, scenario, overrides, scenario.algorithm)
+            if linearity:
+                _linearity(result, excited_run(system, scenario, spec, spec_file, overrides,
+                                               0.5))
+            analysis.loops.append(result)
+            analysis.metadata["fmus"] = result.measured.metadata.get("fmus")
+    except LoopRunError as error:
+        analysis.status, analysis.interrupted = str(error), error.interrupted
+    return analysis
+
+
+def _finite(value: Any) -> Any:
+    """JSON without NaN: nan and inf as null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _response_rows(result: LoopResult) -> list[dict[str, Any]]:
+    m = result.measured
+    columns: dict[str, np.ndarray | None] = {
+        "loop": m.loop, "predicted_loop": result.predicted_loop, "plant": m.plant,
+        "design_plant": result.design_plant}
+    rows = []
+    for k, f in enumerate(m.frequency_hz):
+        row: dict[str, Any] = {"loop_name": result.name, "frequency_hz": float(f),
+                               "loop_coherence": float(m.loop_coherence[k])}
+        for name, values in columns.items():
+            row[f"{name}_db"] = (float(20 * np.log10(abs(values[k]))) if values is not None
+                                 else math.nan)
+            row[f"{name}_deg"] = (float(np.degrees(np.angle(values[k]))) if values is not None
+                                  else math.nan)
+        row["plant_coherence"] = (float(m.plant_coherence[k]) if m.plant_coherence is not None
+                                  else math.nan)
+        rows.append(row)
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
+                         for row in rows)
+
+
+def write(analysis: LoopAnalysis, folder: Path) -> list[Path]:
+    """margins.csv (one row per loop), response.csv (one row per loop and line) and
+    margins.json (both, the deviations, the checks and the runs' metadata) in ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    table = analysis.table()
+    if not table:
+        return []
+    responses = [row for result in analysis.loops for row in _response_rows(result)]
+    _write_csv(folder / "margins.csv", table)
+    _write_csv(folder / "response.csv", responses)
+    document = {"scenario": analysis.scenario, "status": analysis.status, "loops": table,
+                "details": {r.name: {"measured": r.measured.margins.as_dict(),
+                                     "predicted": (r.predicted.as_dict() if r.predicted
+                                                   else None),
+                                     "plant_deviation": r.deviation,
+                                     "linearity": r.linearity,
+                                     "peak_command": r.measured.peak_command,
+                                     "peak_output": r.measured.peak_output,
+                                     "spec": dataclasses.asdict(r.measured.spec)}
+                            for r in analysis.loops},
+                "metadata": analysis.metadata}
+    (folder / "margins.json").write_text(json.dumps(_finite(document), indent=1,
+                                                    allow_nan=False))
+    return [folder / name for name in ("margins.csv", "response.csv", "margins.json")]
+

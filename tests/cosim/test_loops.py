@@ -1,0 +1,194 @@
+"""Loop analysis through the co-simulation (`maglev margins`): a loop with a known answer
+(two small FMUs of our own), the excitation master part, and the product's loops."""
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.loop_analysis import analyse
+from cosim.loops import load_loops
+from cosim.scenario import load_scenario
+from cosim.system import load_system
+
+LOOP_FMUS = Path(__file__).with_name("loop_fmus")
+
+
+@pytest.fixture(scope="module")
+def known_loop(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The double-integrator plant and the PD controller built with pythonfmu, with their
+    system file and loop file, in one folder."""
+    from pythonfmu.builder import FmuBuilder
+
+    folder = tmp_path_factory.mktemp("known-loop") / "loop_fmus"
+    (folder / "resources").mkdir(parents=True)
+    for name in ("LoopPlant", "LoopPD"):
+        FmuBuilder.build_FMU(LOOP_FMUS / f"{name}.py", dest=folder / "resources")
+    for name in ("SystemStructure.ssd", "loops.toml", "scenario.toml"):
+        shutil.copy(LOOP_FMUS / name, folder / name)
+    return folder
+
+
+def exact_loop(kp: float, kd: float, gain: float, h: float, delay: int):  # -> control.TransferFunction
+    """L(z) = C(z) P(z) z^-delay of the known loop: the ZOH double integrator
+    gain h^2 (z + 1) / (2 (z - 1)^2) and the PD law kp + kd (1 - 1/z) / h."""
+    import control
+
+    z = control.tf([1, 0], [1], h)
+    plant = gain * h * h * (z + 1) / (2 * (z - 1) ** 2)
+    pd = kp + kd * (z - 1) / (z * h)
+    return pd * plant * z ** -delay
+
+
+@pytest.mark.parametrize("algorithm, delay", [("gauss-seidel", 0), ("jacobi", 1)])
+def test_known_loop_margins_equal_python_controls_on_the_exact_discrete_loop(
+        known_loop: Path, algorithm: str, delay: int) -> None:
+    """Gauss-Seidel (the controller after the plant) closes the loop without delay, Jacobi
+    adds one step; the measured margins must be those of the exact L(z) either way."""
+    import control
+
+    scenario = dataclasses.replace(load_scenario(known_loop / "scenario.toml"),
+                                   algorithm=algorithm)
+    analysis = analyse(scenario, loop_file=known_loop / "loops.toml",
+                       system=load_system(known_loop))
+    assert analysis.status == "completed"
+    result, = analysis.loops
+    measured = result.measured.margins
+    exact = exact_loop(400.0, 30.0, 1.0, 0.001, delay)
+    with warnings.catch_warnings():  # python-control checks its polynomial method on a grid
+        warnings.simplefilter("ignore", UserWarning)
+        gm, pm, wpc, wgc = control.margin(exact)
+    assert measured.gain_margin_db == pytest.approx(20 * np.log10(gm), abs=0.5)
+    assert measured.phase_margin_deg == pytest.approx(pm, abs=2.0)
+    assert measured.crossover_hz == pytest.approx(wgc / (2 * np.pi), rel=0.01)
+    assert measured.phase_crossovers_hz[0] == pytest.approx(wpc / (2 * np.pi), rel=0.01)
+    assert result.predicted is None  # not our controller: nothing to set beside
+    # noise-free: every line coherent, the plant's response the exact ZOH double integrator
+    m = result.measured
+    assert m.trusted.all()
+    z = np.exp(2j * np.pi * m.frequency_hz * 0.001)
+    zoh = 0.001 ** 2 * (z + 1) / (2 * (z - 1) ** 2)
+    np.testing.assert_allclose(m.plant, zoh, rtol=1e-6)
+
+
+def test_the_excitation_is_added_where_the_connection_reaches_the_plant(known_loop: Path
+                                                                        ) -> None:
+    """The plant gets c + d, the controller's recorded output stays c: the double
+    integrator driven by passed + d from the recorded start gives the recorded y."""
+    from cosim.excitation import Excitation, Multisine
+    from cosim.master import simulate
+
+    scenario = load_scenario(known_loop / "scenario.toml")
+    signal = Multisine.log_spaced(0.2, (5.0, 200.0), 10, 0.5, 0.05, 0.001)
+    excitation = Excitation(["plant.u"], [2.0], signal)
+    result = simulate(load_system(known_loop), scenario, record=["pd.c", "plant.y", "plant.v"],
+                      observers=[excitation])
+    assert result.completed
+    c, y, v = (result.column(n) for n in ("pd.c", "plant.y", "plant.v"))
+    np.testing.assert_array_equal(excitation.passed[:-1, 0], c[:-1])  # what it passed
+    assert np.isnan(excitation.passed[-1, 0])  # no step starts at the stop time
+    assert np.abs(excitation.signal[:50]).max() == 0 and np.abs(excitation.signal).max() > 0.1
+    u = c + 2.0 * excitation.signal  # (the last one never applied)
+    y_model, v_model = np.zeros_like(y), np.zeros_like(v)
+    for k in range(len(y) - 1):
+        y_model[k + 1] = y_model[k] + v_model[k] * 0.001 + 0.5 * u[k] * 0.001 ** 2
+        v_model[k + 1] = v_model[k] + u[k] * 0.001
+    np.testing.assert_allclose(y, y_model, rtol=0, atol=1e-15)
+
+
+def test_only_a_connected_input_can_be_excited(known_loop: Path) -> None:
+    from cosim.excitation import Excitation, Multisine
+    from cosim.master import simulate
+    from cosim.wiring import ConfigurationError
+
+    signal = Multisine.log_spaced(0.2, (5.0, 200.0), 10, 0.5, 0.05, 0.001)
+    with pytest.raises(ConfigurationError, match=r"plant.gain is not a connected input"):
+        simulate(load_system(known_loop), load_scenario(known_loop / "scenario.toml"),
+                 observers=[Excitation(["plant.gain"], [1.0], signal)])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"into": [2.0]}, r"out_of . into = 2, it must be 1"),
+    ({"into": [1.0, 1.0]}, r"into has 2 numbers, one per input \(1\)"),
+    ({"rms": -1.0}, r"rms must be a positive number"),
+    ({"colour": "red"}, r"unknown keys \['colour'\]"),
+    ({"inputs": ["u"]}, r"inputs must be a list of 'component.variable' names"),
+    ({"band": [0.5, float("nan")]}, r"band must be a list of finite numbers"),
+])
+def test_a_wrong_loop_declaration_is_named(tmp_path: Path, change: dict, message: str) -> None:
+    import tomllib
+
+    from cosim.loops import LoopFileError
+
+    data = tomllib.loads((LOOP_FMUS / "loops.toml").read_text())
+    data["loop"][0].update(change)
+    lines = [f"periods = {data['periods']}", "[[loop]]"]
+    lines += [f"{k} = {v!r}".replace("'", '"').replace("nan", "nan")
+              for k, v in data["loop"][0].items()]
+    (tmp_path / "loops.toml").write_text("\n".join(lines))
+    with pytest.raises(LoopFileError, match=message):
+        load_loops(tmp_path / "loops.toml")
+
+
+@pytest.mark.parametrize("period, band, message", [
+    (0.0025, (0.5, 100.0), r"period 0.0025 s must be a whole number"),
+    (2.0, (0.1, 100.0), r"band 0.1-100 Hz must lie within 1/period = 0.5 Hz"),
+    (2.0, (0.5, 600.0), r"and the Nyquist frequency 500 Hz"),
+])
+def test_an_excitation_the_time_base_cannot_carry_is_refused(period: float, band: tuple,
+                                                             message: str) -> None:
+    from cosim.excitation import Multisine
+    from cosim.wiring import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match=message):
+        Multisine.log_spaced(period, band, 40, 1.0, 0.0, 0.001)
+
+
+def test_the_multisine_has_its_rms_and_only_its_lines() -> None:
+    from cosim.excitation import Multisine
+
+    signal = Multisine.log_spaced(2.0, (0.5, 400.0), 40, 0.3, 0.0, 0.001, rise_above=20.0)
+    period = signal.values(np.arange(2000) * 0.001)
+    assert np.sqrt(np.mean(period ** 2)) == pytest.approx(0.3, rel=1e-9)
+    spectrum = np.abs(np.fft.rfft(period))
+    lines = np.array(signal.lines)
+    assert spectrum[np.setdiff1d(np.arange(len(spectrum)), lines)].max() < 1e-9 * spectrum.max()
+    amplitude = spectrum[lines]
+    assert amplitude[-1] / amplitude[0] == pytest.approx(400.0 / 20.0, rel=1e-6)  # it rises
+    assert 80 < len(lines) < 125  # 40 a decade over 2.9 decades, fewer where harmonics are sparse
+
+
+def test_maglev_margins_writes_its_table_and_figures_and_names_an_unknown_loop(
+        known_loop: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import csv
+    import json
+
+    from cosim.cli import main
+    from cosim.excitation import Multisine
+
+    out = tmp_path / "out"
+    assert main(["margins", str(known_loop / "scenario.toml"), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.splitlines()[1].startswith("position")  # the loop file beside the system
+    with open(out / "margins.csv") as f:
+        row, = csv.DictReader(f)
+    assert float(row["measured_phase_margin_deg"]) == pytest.approx(66.0, abs=2.0)
+    assert row["predicted_phase_margin_deg"] == "nan" and row["linear"] == "yes"
+    document = json.loads((out / "margins.json").read_text())  # strict JSON: no NaN
+    assert document["status"] == "completed"
+    assert document["details"]["position"]["predicted"] is None
+    with open(out / "response.csv") as f:
+        rows = list(csv.DictReader(f))
+    lines = Multisine.log_spaced(2.0, (0.5, 450.0), 40, 1.0, 0.2, 0.001).frequencies
+    np.testing.assert_allclose([float(r["frequency_hz"]) for r in rows], lines, rtol=1e-5)
+    assert all(float(r["loop_coherence"]) > 0.999 for r in rows)
+    for figure in ("bode.png", "nyquist.png", "plant.png"):
+        assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["margins", str(known_loop / "scenario.toml"), "--loop", "speed",
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "no loop 'speed' in" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
