@@ -30,6 +30,7 @@ import argparse
 import dataclasses
 import importlib.util
 import logging
+import math
 import os
 import signal
 import sys
@@ -503,25 +504,30 @@ def cmd_margins(args: argparse.Namespace) -> int:
     for row in analysis.table():
         if row["checks"]:
             print(f"maglev: loop {row['loop']} may not be linear: {row['checks']} (lower its "
-                  f"rms in the loop file)", file=sys.stderr)
-    if analysis.status != "completed":
-        print(f"maglev: {analysis.status}", file=sys.stderr)
-        return EXIT_INTERRUPTED if analysis.interrupted else EXIT_FMU_FAILED
+                  f"amplitude in the loop file)", file=sys.stderr)
+    if not analysis.completed:
+        print(f"maglev: {analysis.message}", file=sys.stderr)
+        return EXIT_INTERRUPTED if analysis.status == "interrupted" else EXIT_FMU_FAILED
     return EXIT_OK
 
 
 def _margin_table(rows: list[dict[str, Any]]) -> str:
-    """Measured / predicted margins per loop, one line each."""
-    def pair(row: dict[str, Any], key: str, scale: float = 1.0) -> str:
-        measured, predicted = row[f"measured_{key}"], row[f"predicted_{key}"]
-        return f"{measured * scale:.3g} / {predicted * scale:.3g}"
-    lines = ["loop    crossover Hz   phase margin deg  gain margin dB   delay margin ms  "
-             "modulus margin  (measured / design model)"]
+    """Measured and predicted margins per loop, a line each ("-": no such crossing, or
+    no design model)."""
+    columns = (("crossover_hz", 1.0, 13), ("phase_margin_deg", 1.0, 17),
+               ("lower_gain_margin_db", 1.0, 7), ("upper_gain_margin_db", 1.0, 24),
+               ("delay_margin_s", 1e3, 16), ("modulus_margin", 1.0, 0))
+    lines = ["loop     source    crossover Hz  phase margin deg  gain margins dB (lower, "
+             "upper)  delay margin ms  modulus margin"]
     for row in rows:
-        lines.append(f"{row['loop']:7s} {pair(row, 'crossover_hz'):14s} "
-                     f"{pair(row, 'phase_margin_deg'):17s} {pair(row, 'gain_margin_db'):16s} "
-                     f"{pair(row, 'delay_margin_s', 1e3):16s} {pair(row, 'modulus_margin')}")
-    return "\n".join(lines)
+        for source in ("measured", "predicted"):
+            values = [float(row[f"{source}_{key}"]) * scale for key, scale, _ in columns]
+            if source == "predicted" and all(math.isnan(v) for v in values):
+                continue
+            cells = ["-" if math.isnan(v) else f"{v:.3g}" for v in values]
+            lines.append(f"{row['loop'] if source == 'measured' else '':8s} {source:9s} "
+                         + " ".join(f"{c:{w}s}" for c, (_, _, w) in zip(cells, columns)))
+    return "\n".join(line.rstrip() for line in lines)
 
 
 def add_margins(sub: Any) -> None:

@@ -20,26 +20,25 @@ from .wiring import ConfigurationError
 
 @dataclass(frozen=True)
 class Multisine:
-    """Cosines at the harmonics ``lines`` of 1/``period`` with Schroeder phases and
-    relative amplitudes ``weights``, of rms ``rms`` in total, from ``start`` (s) on; zero
+    """Cosines at the harmonics ``lines`` of 1/``period`` with Schroeder phases and the
+    ``amplitudes`` (in the unit of the excited inputs), from ``start`` (s) on; zero
     before."""
 
     period: float  # s
     lines: tuple[int, ...]  # harmonic numbers, increasing
-    weights: tuple[float, ...]  # relative amplitude per line
-    rms: float  # in the unit of the excited inputs
+    amplitudes: tuple[float, ...]  # per line
     start: float  # s
 
     @classmethod
     def log_spaced(cls, period: float, band: tuple[float, float], per_decade: float,
-                   rms: float, start: float, step: float, rise_above: float | None = None
-                   ) -> "Multisine":
+                   amplitude: float, start: float, step: float,
+                   rise_above: float | None = None) -> "Multisine":
         """Lines spread evenly in log frequency over ``band`` (Hz), about ``per_decade``
         of them a decade (every harmonic where they are denser than 1/period); the period
-        a whole number of communication steps ``step`` (s), the band below Nyquist. With
-        ``rise_above`` (Hz) the amplitude grows in proportion to the frequency above it
-        (where a loop's gain falls, its plant barely moves and noise would hide a flat
-        excitation)."""
+        a whole number of communication steps ``step`` (s), the band below Nyquist. Each
+        line has ``amplitude``; with ``rise_above`` (Hz) the amplitude grows in proportion
+        to the frequency above it (where a loop's gain falls, its plant barely moves and
+        noise would hide a flat excitation)."""
         samples = period / step
         if not (math.isfinite(samples) and samples >= 4 and abs(samples - round(samples))
                 < 1e-9 * samples):
@@ -52,9 +51,10 @@ class Multisine:
             raise ConfigurationError(f"excitation band {low:g}-{high:g} Hz must lie within "
                                      f"1/period = {1 / period:g} Hz and the Nyquist frequency "
                                      f"{nyquist:g} Hz")
-        if not (math.isfinite(rms) and rms > 0 and math.isfinite(per_decade) and per_decade > 0):
-            raise ConfigurationError(f"excitation rms {rms!r} and lines per decade "
-                                     f"{per_decade!r} must be positive numbers")
+        if not (math.isfinite(amplitude) and amplitude > 0 and math.isfinite(per_decade)
+                and per_decade > 0):
+            raise ConfigurationError(f"excitation amplitude {amplitude!r} and lines per "
+                                     f"decade {per_decade!r} must be positive numbers")
         count = max(2, math.ceil(per_decade * math.log10(high / low)) + 1)
         harmonics = np.unique(np.round(np.geomspace(low * period, high * period, count)))
         if rise_above is not None and not (math.isfinite(rise_above) and rise_above > 0):
@@ -62,8 +62,13 @@ class Multisine:
                                      f"positive number")
         weights = (np.ones(len(harmonics)) if rise_above is None
                    else np.maximum(1.0, harmonics / period / rise_above))
-        return cls(period, tuple(int(h) for h in harmonics), tuple(float(w) for w in weights),
-                   rms, start)
+        return cls(period, tuple(int(h) for h in harmonics),
+                   tuple(float(amplitude * w) for w in weights), start)
+
+    @property
+    def rms(self) -> float:
+        """The signal's rms over a period."""
+        return math.sqrt(0.5 * sum(a * a for a in self.amplitudes))
 
     @property
     def frequencies(self) -> np.ndarray:
@@ -74,11 +79,9 @@ class Multisine:
         """The signal at ``time`` (s)."""
         k = np.arange(1, len(self.lines) + 1)
         phases = -np.pi * k * (k - 1) / len(self.lines)
-        weights = np.array(self.weights)
-        amplitudes = self.rms * math.sqrt(2.0) * weights / np.sqrt(np.sum(weights ** 2))
         tau = np.asarray(time, dtype=float) - self.start
         out = np.zeros_like(tau)
-        for line, phase, amplitude in zip(self.lines, phases, amplitudes):
+        for line, phase, amplitude in zip(self.lines, phases, self.amplitudes):
             out += amplitude * np.cos(2 * np.pi * line * tau / self.period + phase)
         return np.where(tau >= 0, out, 0.0)
 

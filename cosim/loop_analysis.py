@@ -31,6 +31,9 @@ from .margins import Margins
 OUR_CONTROLLER = "MaglevController"
 #: the largest change of L between two amplitudes that counts as linear (dB, deg)
 LINEAR_CHANGE = (0.5, 3.0)
+#: the margins in a table row, a study's `loop_margin` metric (and with "predicted_")
+QUANTITIES = ("crossover_hz", "phase_margin_deg", "lower_gain_margin_db",
+              "upper_gain_margin_db", "delay_margin_s", "modulus_margin")
 
 
 @dataclass
@@ -51,18 +54,39 @@ class LoopResult:
 
 @dataclass
 class LoopAnalysis:
-    """The loops measured, in the order asked for; ``status`` "completed", else why the
-    analysis stopped (the loops before it are kept)."""
+    """The loops measured, in the order asked for; ``status`` "completed", else
+    "failed" or "interrupted" with ``message`` saying why (the loops before are kept)."""
 
     scenario: str
     loops: list[LoopResult]
     metadata: dict[str, Any]
     status: str = "completed"
-    interrupted: bool = False
+    message: str = ""
+
+    @property
+    def completed(self) -> bool:
+        return self.status == "completed"
 
     def table(self) -> list[dict[str, Any]]:
         """One row per loop: measured and predicted margins, checks."""
         return [_row(result) for result in self.loops]
+
+    def margin(self, loop: str, quantity: str) -> float:
+        """One of `QUANTITIES` of ``loop``, measured, or with "predicted_" the design's;
+        `MetricError` if the loop was not measured or did not stay linear."""
+        from .metrics import MetricError
+
+        result = next((r for r in self.loops if r.name == loop), None)
+        if result is None:
+            raise MetricError(f"loop {loop} was not measured")
+        if result.measured.checks:
+            raise MetricError(f"loop {loop} is not linear here (unstable or too close): "
+                              f"{'; '.join(result.measured.checks)}")
+        predicted = quantity.startswith("predicted_")
+        margins = result.predicted if predicted else result.measured.margins
+        if margins is None:
+            raise MetricError(f"loop {loop} has no design model to predict its margins")
+        return float(margins.as_dict()[quantity.removeprefix("predicted_")])
 
 
 def _row(result: LoopResult) -> dict[str, Any]:
@@ -70,8 +94,7 @@ def _row(result: LoopResult) -> dict[str, Any]:
     row: dict[str, Any] = {"loop": result.name}
     for prefix, margin in (("measured", m.margins), ("predicted", result.predicted)):
         values = margin.as_dict() if margin is not None else {}
-        for key in ("crossover_hz", "phase_margin_deg", "gain_margin_db", "delay_margin_s",
-                    "modulus_margin"):
+        for key in QUANTITIES:
             row[f"{prefix}_{key}"] = values.get(key, math.nan)
     row.update(trusted_from_hz=float(m.frequency_hz[trusted].min()),
                trusted_to_hz=float(m.frequency_hz[trusted].max()),
@@ -162,7 +185,8 @@ def analyse(scenario: Any, *, loops: Iterable[str] | None = None,
             analysis.loops.append(result)
             analysis.metadata["fmus"] = result.measured.metadata.get("fmus")
     except LoopRunError as error:
-        analysis.status, analysis.interrupted = str(error), error.interrupted
+        analysis.status = "interrupted" if error.interrupted else "failed"
+        analysis.message = str(error)
     return analysis
 
 
@@ -215,7 +239,8 @@ def write(analysis: LoopAnalysis, folder: Path) -> list[Path]:
     responses = [row for result in analysis.loops for row in _response_rows(result)]
     _write_csv(folder / "margins.csv", table)
     _write_csv(folder / "response.csv", responses)
-    document = {"scenario": analysis.scenario, "status": analysis.status, "loops": table,
+    document = {"scenario": analysis.scenario, "status": analysis.status,
+                "message": analysis.message, "loops": table,
                 "details": {r.name: {"measured": r.measured.margins.as_dict(),
                                      "predicted": (r.predicted.as_dict() if r.predicted
                                                    else None),

@@ -30,8 +30,9 @@ def _pair(axes: np.ndarray, f: np.ndarray, measured: np.ndarray, trusted: np.nda
     gain, phase = axes
     for ax, values in ((gain, _db(measured)), (phase, _phase(measured))):
         ax.semilogx(f[trusted], values[trusted], "o", ms=3, label=f"{label}, measured")
-        ax.semilogx(f[~trusted], values[~trusted], "o", ms=3, mfc="none", color="0.6",
-                    label="measured, coherence < 0.9")
+        if not trusted.all():
+            ax.semilogx(f[~trusted], values[~trusted], "o", ms=3, mfc="none", color="0.6",
+                        label="measured, coherence < 0.9")
     if predicted is not None:
         gain.semilogx(f, _db(predicted), "-", lw=1.2, label="design model")
         phase.semilogx(f, _phase(predicted), "-", lw=1.2, label="design model")
@@ -48,8 +49,10 @@ def _bode(result: LoopResult, axes: np.ndarray) -> None:
     axes[0].axhline(0.0, color="k", lw=0.6)
     axes[1].axhline(-180.0, color="k", lw=0.6)
     pm, wc = m.margins.phase_margin_deg, m.margins.crossover_hz
-    axes[0].set_title(f"loop {result.name}: crossover {wc:.3g} Hz, phase margin {pm:.3g} deg,"
-                      f" gain margin {m.margins.gain_margin_db:.3g} dB", fontsize=9)
+    gains = ", ".join(f"{g:+.3g}" for g in (m.margins.lower_gain_margin_db,
+                                            m.margins.upper_gain_margin_db) if g == g)
+    axes[0].set_title(f"loop {result.name}: crossover {wc:.3g} Hz, phase margin {pm:.3g} deg\n"
+                      f"gain margins {gains or '-'} dB (measured)", fontsize=9)
     axes[0].legend(fontsize=7)
 
 

@@ -5,9 +5,10 @@ margins measured, set beside the design model's (`cosim.design`).
 - A loop file (TOML, ``cosim/system/loops.toml`` for the product) declares per loop the
   connected inputs at the summing point, how the excitation spreads over them (``into``)
   and how the loop's command is read from them (``out_of``; ``out_of . into`` = 1), the
-  plant output of the loop (``measured``, ``measured_weights``), the multisine (rms,
-  period, band, lines per decade), the linearity checks (``limit`` of the command,
-  ``output_range`` of the measured output) and the component whose design is set beside.
+  plant output of the loop (``measured``, ``measured_weights``), the multisine (amplitude
+  per line, period, band, lines per decade, where its amplitude starts to rise), the
+  linearity checks (``limit`` of the command, ``output_range`` of the measured output)
+  and the component whose design is set beside.
 - The scenario runs as written (its operating point), then the excitation starts at its
   stop time; ``transient_periods`` are discarded, ``periods`` averaged.
 - Per excited line, from the spectra of one period each (the excitation d is the same in
@@ -33,7 +34,7 @@ from .system import SystemSpec
 #: the product system's loops
 PRODUCT_LOOPS = Path(__file__).with_name("system") / "loops.toml"
 LOOP_KEYS = {"name", "description", "inputs", "into", "out_of", "measured",
-             "measured_weights", "rms", "period", "band", "per_decade", "limit",
+             "measured_weights", "amplitude", "period", "band", "per_decade", "limit",
              "output_range", "design", "rise_above"}
 
 
@@ -65,7 +66,7 @@ class LoopSpec:
     out_of: tuple[float, ...]
     measured: tuple[str, ...]
     measured_weights: tuple[float, ...]
-    rms: float
+    amplitude: float  # of each excited line (below rise_above), in the inputs' unit
     period: float  # s
     band: tuple[float, float]  # Hz
     per_decade: float
@@ -132,7 +133,7 @@ def _loop(entry: dict[str, Any], defaults: dict[str, Any], where: str) -> LoopSp
     band = _numbers(values.get("band"), f"{where}: band", 2)
     return LoopSpec(
         name, str(values.get("description", "")), inputs, into, out_of, measured, weights,
-        _positive(values.get("rms"), f"{where}: rms") or 0.0,
+        _positive(values.get("amplitude"), f"{where}: amplitude") or 0.0,
         _positive(values.get("period"), f"{where}: period") or 0.0, (band[0], band[1]),
         _positive(values.get("per_decade", 40), f"{where}: per_decade") or 0.0,
         _positive(values.get("rise_above"), f"{where}: rise_above", optional=True),
@@ -209,7 +210,8 @@ def excited_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: L
     from .master import simulate
 
     h = scenario.step
-    signal = Multisine.log_spaced(spec.period, spec.band, spec.per_decade, spec.rms * scale,
+    signal = Multisine.log_spaced(spec.period, spec.band, spec.per_decade,
+                                  spec.amplitude * scale,
                                   scenario.stop_time, h, spec.rise_above)
     excitation = Excitation(spec.inputs, spec.into, signal)
     stop = scenario.stop_time + (loops.transient_periods + loops.periods) * spec.period
@@ -262,7 +264,7 @@ def measured(spec: LoopSpec, loops: LoopFile, excitation: Excitation, rows: np.n
     trusted = loop_coherence >= MIN_COHERENCE
     if trusted.sum() < 2:
         raise LoopRunError(f"loop {spec.name}: fewer than two lines with a coherence of "
-                           f"{MIN_COHERENCE} (noise hides the excitation: raise its rms)")
+                           f"{MIN_COHERENCE} (noise hides the excitation: raise its amplitude)")
     f = excitation.multisine.frequencies
     return LoopMeasurement(spec, f, L, loop_coherence, plant, plant_coherence,
                            margins(f[trusted], L[trusted]), peak_command, peak_output, checks)

@@ -48,9 +48,23 @@ class Margins:
             return math.nan
         return min(self.gain_margins_db, key=abs)
 
+    @property
+    def lower_gain_margin_db(self) -> float:
+        """The gain reduction (dB, negative) nearest to 0 that destabilizes an open-loop
+        unstable loop (nan if there is none)."""
+        return max((g for g in self.gain_margins_db if g < 0), default=math.nan)
+
+    @property
+    def upper_gain_margin_db(self) -> float:
+        """The gain increase (dB, positive) nearest to 0 that destabilizes the loop (nan
+        if there is none)."""
+        return min((g for g in self.gain_margins_db if g > 0), default=math.nan)
+
     def as_dict(self) -> dict[str, float | list[float]]:
         return {"crossover_hz": self.crossover_hz, "phase_margin_deg": self.phase_margin_deg,
                 "delay_margin_s": self.delay_margin_s, "gain_margin_db": self.gain_margin_db,
+                "lower_gain_margin_db": self.lower_gain_margin_db,
+                "upper_gain_margin_db": self.upper_gain_margin_db,
                 "gain_margins_db": list(self.gain_margins_db),
                 "phase_crossovers_hz": list(self.phase_crossovers_hz),
                 "modulus_margin": self.modulus_margin, "modulus_hz": self.modulus_hz}

@@ -274,6 +274,17 @@ def corner_offset_peak(result: Columns, *, start: float, stop: float, lateral: f
                for dof, scale in scales)
 
 
+def loop_margin(result: Any, *, loop: str, quantity: str) -> float:
+    """A margin of ``loop`` from a loop analysis (`cosim.loop_analysis.LoopAnalysis`):
+    ``quantity`` one of its `QUANTITIES` (crossover_hz, phase_margin_deg,
+    lower_gain_margin_db, upper_gain_margin_db, delay_margin_s, modulus_margin),
+    measured, or the design's with "predicted_" before it. A study with this metric
+    excites its loops instead of running the scenario once."""
+    if not hasattr(result, "margin"):
+        raise MetricError("loop_margin reads a loop analysis, not a run's series")
+    return float(result.margin(loop, quantity))
+
+
 @dataclass(frozen=True)
 class RunMetric:
     """A run metric by name: its function, its unit, which direction is worse, and the
@@ -318,6 +329,7 @@ METRICS: dict[str, RunMetric] = {
     "joint_peak_ratio": RunMetric(joint_peak_ratio, "1", "higher", ("plant.x", "plant.v_x")),
     "corner_offset_peak": RunMetric(corner_offset_peak, "m", "higher",
                                     ("plant.z", "plant.alpha", "plant.beta", "plant.delta")),
+    "loop_margin": RunMetric(loop_margin, "", "lower"),
 }
 
 

@@ -27,6 +27,11 @@ A study is a TOML file (the shipped ones are in `cosim/studies/`; `maglev list` 
     min_gap = { metric = "min_gap", start = 0.1 }
     z_overshoot = { metric = "overshoot", variable = "plant.z", start = 0.2, target = 0.001 }
 
+A study whose metrics are all ``loop_margin`` (``{ metric = "loop_margin", loop = "z",
+quantity = "phase_margin_deg" }``) measures loops instead (`cosim.loop_analysis`): each
+run excites the loops its metrics name, from the scenario's stop time on, as declared in
+``loops = "file.toml"`` (relative to the study file; default: the product's loop file).
+
 A grid takes lists and ranges; random and lhs designs take distributions and lists (a
 list is drawn from with equal chances). Latin hypercube samples come from
 `scipy.stats.qmc.LatinHypercube`, mapped to each factor by its inverse distribution.
@@ -150,6 +155,7 @@ class Study:
     seed: int = 0
     stop_time: float | None = None
     step: float | None = None
+    loop_file: Path | None = None  # a study of loop margins: its loop file
 
     def values(self) -> list[dict[str, Any]]:
         """The factor values of every run, in run order."""
@@ -174,6 +180,10 @@ class Study:
             settings = {**self.parameters, **values}
             out.append(Run(index, run_id(system_digest, scenario, settings), values))
         return out
+
+    def excited_loops(self) -> list[str]:
+        """The loops a study of loop margins excites, in the order its metrics name them."""
+        return list(dict.fromkeys(str(m.options["loop"]) for m in self.metrics))
 
     def recorded(self) -> list[str]:
         """The outputs the metrics read (a run records only these)."""
@@ -308,7 +318,7 @@ def _distribution_factor(where: str, variable: str, spec: dict, design: str) -> 
 
 
 KNOWN_KEYS = {"description", "scenario", "stop_time", "step", "design", "samples", "seed",
-              "parameters", "factors", "metrics"}
+              "parameters", "factors", "metrics", "loops"}
 RESERVED_COLUMNS = {"run_id", "index", "status", "message", "wall_seconds"}
 
 
@@ -344,7 +354,37 @@ def load_study(name_or_path: str | Path, folder: Path = STUDIES,
         scenario=scenario, design=design, factors=parsed, metrics=tuple(specs),
         parameters=dict(data.get("parameters", {})), samples=samples if design != "grid" else 0,
         seed=seed, stop_time=None if stop is None else float(stop),
-        step=None if step is None else float(step))
+        step=None if step is None else float(step),
+        loop_file=_loop_file(where, path, data, specs))
+
+
+def _loop_file(where: str, path: Path, data: dict, specs: list[MetricSpec]) -> Path | None:
+    """A study of loop margins: its loop file, each metric's loop and quantity checked."""
+    loops = [m for m in specs if m.metric == "loop_margin"]
+    if not loops:
+        if "loops" in data:
+            raise StudyError(f"{where}: loops is given but no metric is a loop_margin")
+        return None
+    if len(loops) != len(specs):
+        raise StudyError(f"{where}: a study of loop margins takes only loop_margin metrics "
+                         f"(it excites its loops instead of running the scenario once)")
+    from .loop_analysis import QUANTITIES
+    from .loops import PRODUCT_LOOPS, LoopFileError, load_loops
+
+    loop_file = path.parent / str(data["loops"]) if "loops" in data else PRODUCT_LOOPS
+    try:
+        declared = load_loops(loop_file).loops
+    except LoopFileError as error:
+        raise StudyError(f"{where}: {error}") from None
+    quantities = QUANTITIES + tuple(f"predicted_{q}" for q in QUANTITIES)
+    for m in loops:
+        if m.options["loop"] not in declared:
+            raise StudyError(f"{where}: metric {m.column}: no loop {m.options['loop']!r} in "
+                             f"{loop_file} (its loops: {', '.join(declared)})")
+        if m.options["quantity"] not in quantities:
+            raise StudyError(f"{where}: metric {m.column}: quantity must be one of "
+                             f"{', '.join(quantities)}, got {m.options['quantity']!r}")
+    return loop_file
 
 
 def _study_scenario(where: str, path: Path, data: dict, scenarios: Path) -> Scenario:

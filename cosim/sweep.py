@@ -43,6 +43,7 @@ that cannot be written stops it with `SweepWriteError`, saying what the table ke
 from __future__ import annotations
 
 import csv
+import dataclasses
 import errno
 import fcntl
 import hashlib
@@ -349,14 +350,15 @@ def execute(system: SystemSpec, study: Study, run: Run,
     output with ``keep_series``)."""
     started = clock.perf_counter()
     try:
-        result = simulate(system, study.scenario, overrides=study.overrides(run),
-                          stop_time=study.stop_time, step=study.step, plot=[],
-                          record=None if keep_series else study.recorded(),
-                          instances=instances)
+        result: Any = (_loop_analysis(system, study, run) if study.loop_file is not None else
+                       simulate(system, study.scenario, overrides=study.overrides(run),
+                                stop_time=study.stop_time, step=study.step, plot=[],
+                                record=None if keep_series else study.recorded(),
+                                instances=instances))
     except ConfigurationError as error:
         return Outcome("failed", str(error), wall_seconds=clock.perf_counter() - started)
     outcome = Outcome(result.status if not result.completed else "completed", result.message,
-                      series=result if keep_series else None)
+                      series=result if keep_series and study.loop_file is None else None)
     if result.completed:
         try:
             outcome.metrics = {m.column: METRICS[m.metric](result, **m.options)
@@ -369,6 +371,18 @@ def execute(system: SystemSpec, study: Study, run: Run,
             outcome.metrics = {}
     outcome.wall_seconds = clock.perf_counter() - started
     return outcome
+
+
+def _loop_analysis(system: SystemSpec, study: Study, run: Run) -> Any:
+    """A study of loop margins: the run's loops excited (`cosim.loop_analysis.analyse`)."""
+    from .loop_analysis import analyse
+
+    scenario = study.scenario
+    for key in ("stop_time", "step"):
+        if getattr(study, key) is not None:
+            scenario = dataclasses.replace(scenario, **{key: getattr(study, key)})
+    return analyse(scenario, loops=study.excited_loops(), loop_file=study.loop_file,
+                   parameters=study.overrides(run), system=system)
 
 
 def _execute_on_worker(plugin: str, study: Study, run: Run, keep_series: bool) -> Outcome:

@@ -114,7 +114,7 @@ def test_only_a_connected_input_can_be_excited(known_loop: Path) -> None:
 @pytest.mark.parametrize("change, message", [
     ({"into": [2.0]}, r"out_of . into = 2, it must be 1"),
     ({"into": [1.0, 1.0]}, r"into has 2 numbers, one per input \(1\)"),
-    ({"rms": -1.0}, r"rms must be a positive number"),
+    ({"amplitude": -1.0}, r"amplitude must be a positive number"),
     ({"colour": "red"}, r"unknown keys \['colour'\]"),
     ({"inputs": ["u"]}, r"inputs must be a list of 'component.variable' names"),
     ({"band": [0.5, float("nan")]}, r"band must be a list of finite numbers"),
@@ -148,17 +148,18 @@ def test_an_excitation_the_time_base_cannot_carry_is_refused(period: float, band
         Multisine.log_spaced(period, band, 40, 1.0, 0.0, 0.001)
 
 
-def test_the_multisine_has_its_rms_and_only_its_lines() -> None:
+def test_the_multisine_has_its_amplitudes_and_only_its_lines() -> None:
     from cosim.excitation import Multisine
 
-    signal = Multisine.log_spaced(2.0, (0.5, 400.0), 40, 0.3, 0.0, 0.001, rise_above=20.0)
+    signal = Multisine.log_spaced(2.0, (0.5, 400.0), 40, 0.01, 0.0, 0.001, rise_above=20.0)
     period = signal.values(np.arange(2000) * 0.001)
-    assert np.sqrt(np.mean(period ** 2)) == pytest.approx(0.3, rel=1e-9)
-    spectrum = np.abs(np.fft.rfft(period))
+    assert np.sqrt(np.mean(period ** 2)) == pytest.approx(signal.rms, rel=1e-9)
+    spectrum = np.abs(np.fft.rfft(period)) * 2 / 2000
     lines = np.array(signal.lines)
     assert spectrum[np.setdiff1d(np.arange(len(spectrum)), lines)].max() < 1e-9 * spectrum.max()
     amplitude = spectrum[lines]
-    assert amplitude[-1] / amplitude[0] == pytest.approx(400.0 / 20.0, rel=1e-6)  # it rises
+    assert amplitude[:10] == pytest.approx(0.01, rel=1e-9)  # below 20 Hz: as declared
+    assert amplitude[-1] == pytest.approx(0.01 * 400.0 / 20.0, rel=1e-9)  # then it rises
     assert 80 < len(lines) < 125  # 40 a decade over 2.9 decades, fewer where harmonics are sparse
 
 
@@ -177,6 +178,7 @@ def test_maglev_margins_writes_its_table_and_figures_and_names_an_unknown_loop(
     with open(out / "margins.csv") as f:
         row, = csv.DictReader(f)
     assert float(row["measured_phase_margin_deg"]) == pytest.approx(66.0, abs=2.0)
+    assert float(row["measured_upper_gain_margin_db"]) == pytest.approx(36.4, abs=0.5)
     assert row["predicted_phase_margin_deg"] == "nan" and row["linear"] == "yes"
     document = json.loads((out / "margins.json").read_text())  # strict JSON: no NaN
     assert document["status"] == "completed"
