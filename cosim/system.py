@@ -68,8 +68,9 @@ class SystemSpec:
                               f"{', '.join(names)}){did_you_mean(name, names)}")
 
 
-def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
-    """Read a system folder, `.ssd` file or `.ssp` archive."""
+def load_system(path: str | Path = PRODUCT_SYSTEM, fmus_needed: bool = True) -> SystemSpec:
+    """Read a system folder, `.ssd` file or `.ssp` archive; the product's needs its FMUs
+    built unless ``fmus_needed`` is false (its bindings and connections alone)."""
     path = Path(path)
     ssd, root, scratch = _locate(path)
     if not ssd.is_file():
@@ -85,7 +86,7 @@ def load_system(path: str | Path = PRODUCT_SYSTEM) -> SystemSpec:
         connections.append(Connection(c.startElement, c.startConnector, c.endElement,
                                       c.endConnector))
     missing = [c.source.name for c in components if not c.source.is_file()]
-    if missing and path.resolve() == PRODUCT_SYSTEM.resolve():
+    if fmus_needed and missing and path.resolve() == PRODUCT_SYSTEM.resolve():
         raise SystemFileError(f"the product's FMUs are not built here ({', '.join(missing)} "
                               f"missing in {PRODUCT_SYSTEM / 'resources'}): `maglev "
                               f"build-fmus` builds them (`make fmus` in a checkout)")
