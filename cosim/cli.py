@@ -470,6 +470,31 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_design(args: argparse.Namespace) -> int:
+    """`maglev design`: the loop analysis of the levitation design (`cosim.design`)."""
+    from .design import checked_parameters, design_loops, export, export_path, scenario_values
+    from .design import table_lines
+
+    out = export_path(args.out) if args.out else None  # a bad suffix: before any design
+    values: dict[str, Any] = {}
+    algorithm = args.algorithm
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+        values, algorithm = scenario_values(scenario), algorithm or scenario.algorithm
+    values.update(checked_parameters(_parse_params(args.param), "--param "))
+    algorithm = algorithm or "gauss-seidel"
+    loops = design_loops(values, master_delay=1 if algorithm == "jacobi" else 0,
+                         mode=args.mode)
+    print("\n".join(table_lines(loops, algorithm)))
+    if out is not None:
+        try:
+            export(loops, out)
+        except OSError as error:
+            raise CannotWrite(f"cannot write the loop file {out}: {error}") from None
+        print(f"loops   {out}")
+    return EXIT_OK
+
+
 def add_run(sub: Any) -> None:
     """The ``run`` command's arguments."""
     run = sub.add_parser("run", help="run a scenario", epilog=EXITS,
@@ -548,6 +573,24 @@ def add_live(sub: Any) -> None:
     lv.set_defaults(func=cmd_live)
 
 
+def add_design(sub: Any) -> None:
+    """The ``design`` command's arguments."""
+    de = sub.add_parser("design", help="loop analysis of the levitation design: per DOF the "
+                        "closed-loop poles and the margins the design model predicts",
+                        epilog=EXITS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    de.add_argument("scenario", nargs="?", help="scenario name or .toml path: its controller "
+                    "parameters and its algorithm (default: the controller's defaults)")
+    de.add_argument("--param", action="append", default=[], metavar="controller.NAME=VALUE",
+                    help="a controller parameter (repeatable; wins over the scenario's)")
+    de.add_argument("--algorithm", choices=ALGORITHMS, help="the master (default: the "
+                    "scenario's, else gauss-seidel); jacobi adds one sample of delay to the loop")
+    de.add_argument("--mode", choices=("gap", "zero_power"), default="gap",
+                    help="the levitation mode whose law is analysed (default: gap)")
+    de.add_argument("--out", metavar="FILE", help="write the systems, gains and margins to "
+                    "FILE.npz (numpy) or FILE.mat (MATLAB)")
+    de.set_defaults(func=cmd_design)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="maglev", description="Co-simulation of the maglev "
                                 "conveyor vehicle (plant and controller FMUs on an SSP system)",
@@ -575,6 +618,7 @@ def parser() -> argparse.ArgumentParser:
     report.set_defaults(func=cmd_report)
     add_sweep(sub)
     add_live(sub)
+    add_design(sub)
     fmus = sub.add_parser("build-fmus", help="build the FMUs, the system archive (.ssp) and "
                           "the master's compiled step loop for this Python; the FMUs also "
                           "become those of the product's system (`maglev run`'s default)")
