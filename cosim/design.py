@@ -393,12 +393,13 @@ def export(loops: dict[str, LoopDesign], path: str | Path) -> Path:
                                        dir=path.parent)
     os.close(handle)
     try:
-        if path.suffix.lower() == ".npz":
-            np.savez(scratch, **arrays)
-        else:
-            from scipy.io import savemat
+        with open(scratch, "wb") as file:  # a file, not a name: neither appends a suffix
+            if path.suffix.lower() == ".npz":
+                np.savez(file, **arrays)
+            else:
+                from scipy.io import savemat
 
-            savemat(scratch, arrays, oned_as="column")
+                savemat(file, arrays, oned_as="column")
         os.replace(scratch, path)
     finally:
         if os.path.exists(scratch):
