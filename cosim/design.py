@@ -53,7 +53,8 @@ from .margins import Margins, margins
 if TYPE_CHECKING:
     from .scenario import Scenario
 
-PREFIX = "controller."  # the controller's component name in the product system
+COMPONENT = "controller"  # the controller's component name in the product system
+PREFIX = COMPONENT + "."
 MODES = ("gap", "zero_power")
 GRID_POINTS = 2000
 GRID_LOW_HZ = 0.1  # Hz
@@ -279,7 +280,7 @@ def scenario_values(scenario: Scenario) -> dict[str, Any]:
     system = load_system(scenario.system or PRODUCT_SYSTEM, fmus_needed=False)
     given: list[tuple[str, str, Any]] = [
         ("system parameter ", PREFIX + name, value)
-        for spec in system.components if spec.name + "." == PREFIX
+        for spec in system.components if spec.name == COMPONENT
         for name, value in spec.parameters.items()]
     given += [(f"scenario {scenario.name}: ", name, value)
               for name, value in scenario.parameters.items()]
@@ -293,6 +294,8 @@ def scenario_values(scenario: Scenario) -> dict[str, Any]:
 
 # ----- the loops -----
 def _checked_options(master_delay: Any, mode: str) -> int:
+    """``master_delay`` (samples) as an int if it is a whole number >= 0 and ``mode`` one
+    of `MODES`; else `LoopDesignError`."""
     if isinstance(master_delay, bool) or not isinstance(master_delay, (int, np.integer)) \
             or master_delay < 0:
         raise LoopDesignError(f"master_delay must be a whole number of samples >= 0 (0 "

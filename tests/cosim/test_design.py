@@ -271,6 +271,8 @@ def test_api_errors_are_usage_errors_naming_the_value(default_loops, tmp_path) -
     with pytest.raises(LoopDesignError, match="txt"):
         export(default_loops, tmp_path / "loops.txt")
     assert list(tmp_path.iterdir()) == []
+    import cosim  # the lazy API
+    assert cosim.design_loops is design_loops
     # a record, a mapping of the same values and the defaults agree
     same = design_loops(ControllerParameters(Ts=1e-3))["z"].predicted
     assert design_loops({"controller.Ts": "0.001"})["z"].predicted == same
