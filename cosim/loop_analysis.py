@@ -8,7 +8,8 @@ ours, and written as a table (CSV), a JSON document and plots.
 - Deviations of the measured plant from the design model, dB and deg, over the lines
   where the plant's coherence is at least `MIN_COHERENCE`.
 - Linearity, when asked for: the loop measured again at half the amplitude; the largest
-  change of L over the lines trusted in both runs.
+  change of L over the lines clear of noise in both runs (`LINEARITY_COHERENCE`) and the
+  change of the margins.
 """
 from __future__ import annotations
 
@@ -24,13 +25,18 @@ import numpy as np
 
 from .errors import UsageError
 from .loops import (MIN_COHERENCE, LoopFile, LoopMeasurement, LoopRunError, excited_run,
+                    linear_run,
                     load_loops)
 from .margins import Margins
 
 #: our controller, whose design model `cosim.design` knows
 OUR_CONTROLLER = "MaglevController"
-#: the largest change of L between two amplitudes that counts as linear (dB, deg)
+#: the largest change of L between two amplitudes that counts as linear (dB, deg), over
+#: the lines where both runs' coherence is at least `LINEARITY_COHERENCE` (where noise
+#: changes L by less than that: at a coherence of 0.99 the noise is a tenth of a line's
+#: response in each period)
 LINEAR_CHANGE = (0.5, 3.0)
+LINEARITY_COHERENCE = 0.99
 #: the margins in a table row, a study's `loop_margin` metric (and with "predicted_")
 QUANTITIES = ("crossover_hz", "phase_margin_deg", "lower_gain_margin_db",
               "upper_gain_margin_db", "delay_margin_s", "modulus_margin")
@@ -86,7 +92,7 @@ class LoopAnalysis:
         margins = result.predicted if predicted else result.measured.margins
         if margins is None:
             raise MetricError(f"loop {loop} has no design model to predict its margins")
-        return float(margins.as_dict()[quantity.removeprefix("predicted_")])
+        return float(getattr(margins, quantity.removeprefix("predicted_")))
 
 
 def _row(result: LoopResult) -> dict[str, Any]:
@@ -100,16 +106,19 @@ def _row(result: LoopResult) -> dict[str, Any]:
                trusted_to_hz=float(m.frequency_hz[trusted].max()),
                plant_deviation_db=result.deviation.get("max_db", math.nan),
                plant_deviation_deg=result.deviation.get("max_deg", math.nan),
-               linear="yes" if not m.checks else "no", checks="; ".join(m.checks))
+               plant_deviation_sigmas=result.deviation.get("sigmas", math.nan),
+               amplitude_scale=m.amplitude_scale, linear="yes" if not m.checks else "no",
+               checks="; ".join(m.checks))
     return row
 
 
-def _controller_parameters(component: str, scenario: Any, overrides: Mapping[str, Any]
-                           ) -> dict[str, Any]:
-    given = {**scenario.parameters, **overrides}
-    prefix = f"{component}."
-    return {name[len(prefix):]: value for name, value in given.items()
-            if name.startswith(prefix)}
+def _zero_power(component: str, scenario: Any) -> bool:
+    """Whether the controller holds zero-power mode when the excitation starts: its
+    ``zero_power`` input as the scenario sets it (a table's value at the stop time)."""
+    name = f"{component}.zero_power"
+    table = next((t for t in scenario.inputs if t.variable == name), None)
+    value = table.at(scenario.stop_time) if table is not None else scenario.parameters.get(name)
+    return str(value).lower() in ("true", "1", "1.0")
 
 
 def _predict(result: LoopResult, scenario: Any, overrides: Mapping[str, Any],
@@ -119,33 +128,57 @@ def _predict(result: LoopResult, scenario: Any, overrides: Mapping[str, Any],
     component = m.spec.design
     if component is None or m.metadata["fmus"].get(component, {}).get("model") != OUR_CONTROLLER:
         return
-    from .design import design_loops
+    from .design import design_loops, scenario_values
 
-    designs = design_loops(_controller_parameters(component, scenario, overrides),
-                           master_delay=1 if algorithm == "jacobi" else 0)
+    run = dataclasses.replace(scenario, parameters={**scenario.parameters, **overrides})
+    designs = design_loops(scenario_values(run), master_delay=1 if algorithm == "jacobi" else 0,
+                           mode="zero_power" if _zero_power(component, run) else "gap")
     design = designs.get(m.spec.name)
     if design is None:
         return
     result.predicted = design.predicted
     result.predicted_loop = design.response(m.frequency_hz)
-    if m.plant is not None and m.plant_coherence is not None:
+    if m.plant is not None and m.plant_coherence is not None and m.plant_error is not None:
         result.design_plant = design.plant_response(m.frequency_hz)
-        good = m.plant_coherence >= MIN_COHERENCE
-        if good.any():
-            ratio = m.plant[good] / result.design_plant[good]
-            result.deviation = {
-                "max_db": float(np.abs(20 * np.log10(np.abs(ratio))).max()),
-                "max_deg": float(np.abs(np.degrees(np.angle(ratio))).max()),
-                "from_hz": float(m.frequency_hz[good].min()),
-                "to_hz": float(m.frequency_hz[good].max())}
+        result.deviation = deviation(m.frequency_hz, m.plant, result.design_plant,
+                                     m.plant_coherence, m.plant_error)
+
+
+def deviation(frequency_hz: np.ndarray, measured: np.ndarray, model: np.ndarray,
+              coherence: np.ndarray, error: np.ndarray) -> dict[str, float]:
+    """How far the measured plant lies from the model: the largest deviation (dB, deg)
+    over the lines with a coherence of at least `MIN_COHERENCE` (``from_hz`` to
+    ``to_hz``), over those clear of noise (`LINEARITY_COHERENCE`: ``clear_*``), and in
+    standard errors of the measurement (``sigmas``: noise alone keeps it near 3)."""
+    out: dict[str, float] = {}
+    for prefix, level in (("", MIN_COHERENCE), ("clear_", LINEARITY_COHERENCE)):
+        good = coherence >= level
+        if not good.any():
+            continue
+        ratio = measured[good] / model[good]
+        out.update({f"{prefix}max_db": float(np.abs(20 * np.log10(np.abs(ratio))).max()),
+                    f"{prefix}max_deg": float(np.abs(np.degrees(np.angle(ratio))).max()),
+                    f"{prefix}from_hz": float(frequency_hz[good].min()),
+                    f"{prefix}to_hz": float(frequency_hz[good].max())})
+        if not prefix:
+            out["sigmas"] = float((np.abs(ratio - 1) / error[good]).max())
+    return out
 
 
 def _linearity(result: LoopResult, half: LoopMeasurement) -> None:
     m = result.measured
-    both = m.trusted & half.trusted
+    both = np.minimum(m.loop_coherence, half.loop_coherence) >= LINEARITY_COHERENCE
     ratio = m.loop[both] / half.loop[both]
+    if not len(ratio):
+        m.checks.append(f"no line reaches a coherence of {LINEARITY_COHERENCE} at half the "
+                        f"amplitude: linearity not shown")
+        return
     change = {"max_db": float(np.abs(20 * np.log10(np.abs(ratio))).max()),
-              "max_deg": float(np.abs(np.degrees(np.angle(ratio))).max())}
+              "max_deg": float(np.abs(np.degrees(np.angle(ratio))).max()),
+              "from_hz": float(m.frequency_hz[both].min()),
+              "to_hz": float(m.frequency_hz[both].max()),
+              **{f"{key}_change": float(getattr(m.margins, key) - getattr(half.margins, key))
+                 for key in QUANTITIES}}
     result.linearity = change
     if change["max_db"] > LINEAR_CHANGE[0] or change["max_deg"] > LINEAR_CHANGE[1]:
         m.checks.append(f"L changed by {change['max_db']:.2g} dB, {change['max_deg']:.2g} deg "
@@ -177,11 +210,12 @@ def analyse(scenario: Any, *, loops: Iterable[str] | None = None,
     try:
         for name in names:
             spec = spec_file.loops[name]
-            result = LoopResult(excited_run(system, scenario, spec, spec_file, overrides))
+            result = LoopResult(linear_run(system, scenario, spec, spec_file, overrides))
             _predict(result, scenario, overrides, scenario.algorithm)
             if linearity:
+                half = 0.5 * result.measured.amplitude_scale
                 _linearity(result, excited_run(system, scenario, spec, spec_file, overrides,
-                                               0.5))
+                                               half))
             analysis.loops.append(result)
             analysis.metadata["fmus"] = result.measured.metadata.get("fmus")
     except LoopRunError as error:

@@ -18,9 +18,9 @@ def _db(values: np.ndarray) -> np.ndarray:
 
 
 def _phase(values: np.ndarray) -> np.ndarray:
-    """Phase in deg, unwrapped, shifted so that its mean lies within -360..0."""
+    """Phase in deg, unwrapped, shifted so that it starts within -360..0 deg."""
     phase = np.degrees(np.unwrap(np.angle(values)))
-    return phase - 360.0 * np.ceil(np.mean(phase) / 360.0)
+    return phase - 360.0 * np.ceil(phase[0] / 360.0)
 
 
 def _pair(axes: np.ndarray, f: np.ndarray, measured: np.ndarray, trusted: np.ndarray,

@@ -35,7 +35,10 @@ from .system import SystemSpec
 PRODUCT_LOOPS = Path(__file__).with_name("system") / "loops.toml"
 LOOP_KEYS = {"name", "description", "inputs", "into", "out_of", "measured",
              "measured_weights", "amplitude", "period", "band", "per_decade", "limit",
-             "output_range", "design", "rise_above"}
+             "output_range", "design", "rise_above", "sampled_by"}
+#: the share of a sampled controller's Nyquist frequency the excitation may reach (a line
+#: above it would alias in the controller's samples onto the lines below)
+NYQUIST_SHARE = 0.95
 
 
 #: the coherence a line needs to count in the measured margins and deviations
@@ -74,6 +77,7 @@ class LoopSpec:
     limit: float | None  # largest |command| that counts as linear
     output_range: float | None  # largest excursion of the measured output that does
     design: str | None  # component whose design model is set beside
+    sampled_by: str | None = None  # "component.parameter": the controller's sample time
 
 
 @dataclass(frozen=True)
@@ -139,7 +143,14 @@ def _loop(entry: dict[str, Any], defaults: dict[str, Any], where: str) -> LoopSp
         _positive(values.get("rise_above"), f"{where}: rise_above", optional=True),
         _positive(values.get("limit"), f"{where}: limit", optional=True),
         _positive(values.get("output_range"), f"{where}: output_range", optional=True),
-        values.get("design"))
+        values.get("design"), _sampled_by(values.get("sampled_by"), where))
+
+
+def _sampled_by(value: Any, where: str) -> str | None:
+    if value is not None and not (isinstance(value, str) and "." in value):
+        raise LoopFileError(f"{where}: sampled_by must name the controller's sample time "
+                            f"parameter as 'component.parameter', got {value!r}")
+    return value
 
 
 def load_loops(path: str | Path | None = None) -> LoopFile:
@@ -176,12 +187,14 @@ class LoopMeasurement:
     loop_coherence: np.ndarray  # the smaller of c's and u's coherence with d
     plant: np.ndarray | None  # Y / U, complex (the plant's response), or None
     plant_coherence: np.ndarray | None
+    plant_error: np.ndarray | None  # relative standard error of ``plant`` (1 sigma)
     margins: Margins
     peak_command: float  # largest |command| at the excited inputs
     peak_output: float  # largest excursion of the measured output from its mean
     checks: list[str] = field(default_factory=list)  # why it may not be linear (empty: ok)
     metadata: dict[str, Any] = field(default_factory=dict)  # the excited run's
     min_coherence: float = MIN_COHERENCE
+    amplitude_scale: float = 1.0  # of the declared amplitude (`linear_run`)
 
     @property
     def trusted(self) -> np.ndarray:
@@ -194,6 +207,15 @@ def _spectra(signal: np.ndarray, first: int, samples: int, periods: int,
     """Per period (rows), the FFT of ``signal`` at ``lines`` (periods x lines)."""
     blocks = signal[first:first + samples * periods].reshape(periods, samples)
     return np.fft.rfft(blocks, axis=1)[:, list(lines)]
+
+
+def relative_error(*spectra: np.ndarray) -> np.ndarray:
+    """The relative standard error (1 sigma) per line of a ratio of the period means of
+    ``spectra`` (periods x lines each), from their spread over the periods."""
+    periods = spectra[0].shape[0]
+    terms = [np.var(x, axis=0) / np.maximum(np.abs(x.mean(axis=0)) ** 2, 1e-300)
+             for x in spectra]
+    return np.sqrt(np.sum(terms, axis=0) / max(periods - 1, 1))
 
 
 def coherence(spectra: np.ndarray) -> np.ndarray:
@@ -210,7 +232,11 @@ def excited_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: L
     from .master import simulate
 
     h = scenario.step
-    signal = Multisine.log_spaced(spec.period, spec.band, spec.per_decade,
+    band = spec.band
+    if spec.sampled_by is not None:
+        nyquist = 0.5 / _sample_time(system, scenario, overrides or {}, spec.sampled_by)
+        band = (band[0], min(band[1], NYQUIST_SHARE * nyquist))
+    signal = Multisine.log_spaced(spec.period, band, spec.per_decade,
                                   spec.amplitude * scale,
                                   scenario.stop_time, h, spec.rise_above)
     excitation = Excitation(spec.inputs, spec.into, signal)
@@ -226,6 +252,61 @@ def excited_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: L
         (scenario.stop_time - scenario.start_time) / h), round(spec.period / h))
     measurement.metadata = result.metadata
     return measurement
+
+
+#: smaller excitations tried when a loop leaves its linear range, and the share of the
+#: range the next one aims at
+RETRIES, AIM = 3, 0.7
+
+
+def linear_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: LoopFile,
+               overrides: Mapping[str, Any] | None = None, scale: float = 1.0
+               ) -> LoopMeasurement:
+    """`excited_run`, and again with the amplitude scaled to `AIM` of the output range
+    over the excursion while the measured output leaves its range (at most `RETRIES`
+    times): the loop's amplitude chosen so that it stays linear. A loop near instability
+    moves much for a small excitation; one that stays beyond its range is flagged."""
+    for attempt in range(RETRIES + 1):
+        try:
+            measurement = excited_run(system, scenario, spec, loops, overrides, scale)
+        except LoopRunError as error:
+            if error.interrupted or scale == 1.0:
+                raise
+            raise LoopRunError(f"{error}; at {scale:.2g} of its amplitude, as small as its "
+                               f"linear range allowed here: the loop is near instability"
+                               ) from None
+        measurement.amplitude_scale = scale
+        excess = (measurement.peak_output / spec.output_range
+                  if spec.output_range is not None else 0.0)
+        if not excess > 1.0 or attempt == RETRIES:
+            return measurement
+        scale *= AIM / excess
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _sample_time(system: SystemSpec, scenario: Scenario, overrides: Mapping[str, Any],
+                 name: str) -> float:
+    """The value (s) a run gives the parameter ``name``: an override, the scenario's, the
+    system file's binding, or the model description's start value."""
+    component, _, variable = name.partition(".")
+    value = overrides.get(name, scenario.parameters.get(name))
+    spec = next((c for c in system.components if c.name == component), None)
+    if value is None and spec is not None:
+        value = spec.parameters.get(variable)
+        if value is None:
+            from fmpy import read_model_description
+
+            described = {v.name: v for v in read_model_description(str(spec.source))
+                         .modelVariables}
+            value = getattr(described.get(variable), "start", None)
+    try:
+        ts = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise LoopFileError(f"sampled_by {name}: no such parameter with a number in the run "
+                            f"(got {value!r})") from None
+    if not (math.isfinite(ts) and ts > 0):
+        raise LoopFileError(f"sampled_by {name}: {ts!r} s is not a sample time")
+    return ts
 
 
 def _first_output(system: SystemSpec) -> list[str]:
@@ -249,13 +330,14 @@ def measured(spec: LoopSpec, loops: LoopFile, excitation: Excitation, rows: np.n
     if spec.limit is not None and peak_command > spec.limit:
         checks.append(f"the command reached {peak_command:.3g}, beyond the linear limit "
                       f"{spec.limit:g}")
-    plant = plant_coherence = None
+    plant = plant_coherence = plant_error = None
     peak_output = math.nan
     if spec.measured:
         y = rows[:, 1:1 + len(spec.measured)] @ np.array(spec.measured_weights)
         Y = _spectra(y, first, samples, periods, lines)
         plant, plant_coherence = Y.mean(axis=0) / U.mean(axis=0), np.minimum(coherence(Y),
                                                                              coherence(U))
+        plant_error = relative_error(Y, U)
         peak_output = float(np.abs(y[window] - y[window].mean()).max())
         if spec.output_range is not None and peak_output > spec.output_range:
             checks.append(f"the measured output moved {peak_output:.3g}, beyond the linear "
@@ -266,5 +348,5 @@ def measured(spec: LoopSpec, loops: LoopFile, excitation: Excitation, rows: np.n
         raise LoopRunError(f"loop {spec.name}: fewer than two lines with a coherence of "
                            f"{MIN_COHERENCE} (noise hides the excitation: raise its amplitude)")
     f = excitation.multisine.frequencies
-    return LoopMeasurement(spec, f, L, loop_coherence, plant, plant_coherence,
+    return LoopMeasurement(spec, f, L, loop_coherence, plant, plant_coherence, plant_error,
                            margins(f[trusted], L[trusted]), peak_command, peak_output, checks)

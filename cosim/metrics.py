@@ -298,6 +298,14 @@ class RunMetric:
     def __call__(self, result: Columns, **options: Any) -> float:
         return self.function(result, **options)
 
+    def worse_with(self, options: dict[str, Any]) -> str:
+        """Which direction is worse with these options (a negative lower gain margin is
+        worse the nearer it comes to 0 dB)."""
+        if self.function is loop_margin and str(options.get("quantity", "")).endswith(
+                "lower_gain_margin_db"):
+            return "higher"
+        return self.worse
+
     def variables(self, options: dict[str, Any]) -> tuple[str, ...]:
         """The recorded outputs this metric needs with these options."""
         return self.reads + ((str(options["variable"]),) if "variable" in options else ())

@@ -1167,7 +1167,7 @@ def summary_lines(study: Study, summary: SweepSummary) -> list[str]:
             continue
         x = np.array([v for v, _ in values], dtype=float)
         finite = x[np.isfinite(x)]
-        worse_high = METRICS[m.metric].worse == "higher"
+        worse_high = METRICS[m.metric].worse_with(m.options) == "higher"
         value, row = (max if worse_high else min)(values, key=lambda p: p[0])
         spread = (f"min {np.min(finite):.4g}, median {np.median(finite):.4g}, "
                   f"p99 {np.percentile(finite, 99):.4g}, max {np.max(finite):.4g}"

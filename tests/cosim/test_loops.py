@@ -194,3 +194,107 @@ def test_maglev_margins_writes_its_table_and_figures_and_names_an_unknown_loop(
                  "--out", str(tmp_path / "x")]) == 2
     assert "no loop 'speed' in" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.fixture(scope="module")
+def product_loops(product_system: Path):  # -> LoopAnalysis
+    """The four levitation loops of the product at its operating point (hover), linear
+    magnets, each measured at two amplitudes."""
+    return analyse(load_scenario("hover"), system=load_system(product_system), linearity=True)
+
+
+def test_the_loop_file_excites_one_dof_each_as_the_controllers_transforms_do() -> None:
+    from controller.design import J_lev_AB, J_lev_BA
+    from controller.parameters import ControllerParameters
+
+    p = ControllerParameters()
+    loops = load_loops().loops
+    for j, name in enumerate(("z", "alpha", "beta", "delta")):
+        np.testing.assert_allclose(loops[name].out_of, J_lev_AB(p)[j], rtol=1e-12)
+        np.testing.assert_allclose(loops[name].measured_weights, J_lev_AB(p)[j], rtol=1e-12)
+        np.testing.assert_allclose(loops[name].into, J_lev_BA(p)[:, j], rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_levitation_loops_have_the_design_models_margins(product_loops) -> None:
+    """Measured through the co-simulation (the 7-DOF plant with torsion, eddy damping,
+    sensor noise) against the DOF-wise design model (cosim.design): the plant's
+    linearization at the operating point is the design model's, so the margins agree to
+    what the noise leaves (README, "Loop analysis")."""
+    assert product_loops.completed and [r.name for r in product_loops.loops] == [
+        "z", "alpha", "beta", "delta"]
+    for result in product_loops.loops:
+        measured, predicted = result.measured.margins, result.predicted
+        assert predicted is not None and not result.measured.checks, result.measured.checks
+        assert measured.crossover_hz == pytest.approx(predicted.crossover_hz, rel=0.03)
+        assert measured.phase_margin_deg == pytest.approx(predicted.phase_margin_deg, abs=1.5)
+        assert measured.upper_gain_margin_db == pytest.approx(predicted.upper_gain_margin_db,
+                                                              abs=0.5)
+        if result.name != "delta":  # the open-loop unstable DOFs have a lower margin too
+            assert measured.lower_gain_margin_db == pytest.approx(
+                predicted.lower_gain_margin_db, abs=0.25)
+            assert measured.lower_gain_margin_db < -2.0
+        assert measured.modulus_margin == pytest.approx(predicted.modulus_margin, abs=0.02)
+        # linear at this amplitude: half of it changes L by less than the noise
+        assert result.linearity["max_db"] < 0.5 and result.linearity["max_deg"] < 3.0
+
+
+@pytest.mark.slow
+def test_the_plants_response_is_the_design_models_within_its_noise(product_loops) -> None:
+    for result in product_loops.loops:
+        deviation = result.deviation
+        assert deviation["from_hz"] <= 0.5 and deviation["to_hz"] >= 140.0  # coherent band
+        assert deviation["sigmas"] < 4.0  # every coherent line: what noise explains
+        assert deviation["clear_to_hz"] >= 50.0  # where the noise is a tenth or less:
+        assert deviation["clear_max_db"] < 0.75 and deviation["clear_max_deg"] < 4.5
+
+
+KNOWN_LOOP_STUDY = """
+description = "the known loop's margins over the proportional gain"
+scenario = "scenario.toml"
+loops = "loops.toml"
+[factors]
+"pd.kp" = [200.0, 800.0]
+[metrics]
+phase_margin = { metric = "loop_margin", loop = "position", quantity = "phase_margin_deg" }
+upper_gain_margin = { metric = "loop_margin", loop = "position", quantity = "upper_gain_margin_db" }
+"""
+
+
+def test_a_study_of_loop_margins_excites_its_loop_in_every_run(known_loop: Path,
+                                                             tmp_path: Path) -> None:
+    """A study whose metrics are loop margins: one excited run per point, its table the
+    exact loop's margins at each gain."""
+    import control
+
+    from cosim.api import run_study
+
+    (known_loop / "kp.toml").write_text(KNOWN_LOOP_STUDY)
+    table = run_study(known_loop / "kp.toml", tmp_path / "out", serial=True,
+                      system=known_loop)
+    assert [r["status"] for r in table.rows] == ["completed", "completed"]
+    for row in table.rows:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            gm, pm, _, _ = control.margin(exact_loop(row["pd.kp"], 30.0, 1.0, 0.001, 0))
+        assert row["phase_margin"] == pytest.approx(pm, abs=2.0)
+        assert row["upper_gain_margin"] == pytest.approx(20 * np.log10(gm), abs=0.5)
+    assert table.rows[0]["phase_margin"] > table.rows[1]["phase_margin"] + 10  # more gain
+
+
+@pytest.mark.parametrize("text, message", [
+    (KNOWN_LOOP_STUDY + 'gap = { metric = "min_gap" }\n',
+     r"a study of loop margins takes only loop_margin metrics"),
+    (KNOWN_LOOP_STUDY.replace('loop = "position", quantity = "phase_margin_deg"',
+                              'loop = "speed", quantity = "phase_margin_deg"'),
+     r"metric phase_margin: no loop 'speed' in .*loops.toml \(its loops: position\)"),
+    (KNOWN_LOOP_STUDY.replace('"phase_margin_deg"', '"phase"'),
+     r"metric phase_margin: quantity must be one of crossover_hz, phase_margin_deg"),
+])
+def test_a_wrong_study_of_loop_margins_is_refused_before_any_run(
+        known_loop: Path, tmp_path: Path, text: str, message: str) -> None:
+    from cosim.study import StudyError, load_study
+
+    (known_loop / "bad.toml").write_text(text)
+    with pytest.raises(StudyError, match=message):
+        load_study(known_loop / "bad.toml")
