@@ -7,7 +7,8 @@
 
 `run`, `run_study`, `load_result`, `load_sweep`, `load_scenario`, `load_study`, `load_system`,
 a paced run that takes changes while it goes on (`LiveSession`, with its `Pacer` and
-`Manipulator`), the loop analysis of the levitation design (`design_loops`), the result
+`Manipulator`), the loop analysis of the levitation design (`design_loops`) and of any
+loop through the co-simulation (`measure_loops`), the result
 classes and the errors (`CosimError` and beneath it) are imported on first use:
 ``import cosim`` itself loads neither numpy nor fmpy (the command line starts from it).
 """
@@ -19,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import CosimError, MissingDependency, RunFailed, UsageError
 
 if TYPE_CHECKING:
-    from .api import SweepResult, load_study, load_sweep, run, run_study
+    from .api import SweepResult, load_study, load_sweep, measure_loops, run, run_study
     from .design import design_loops
     from .fmu import FmuError
     from .results import Result, ResultFileError, load_result
@@ -38,7 +39,7 @@ _LAZY = {
     "SystemSpec": "system", "load_system": "system", "SystemFileError": "system",
     "ConfigurationError": "wiring", "FmuError": "fmu", "LiveSession": "realtime",
     "Pacer": "realtime", "Manipulator": "realtime", "ManipulationError": "realtime",
-    "design_loops": "design",
+    "design_loops": "design", "measure_loops": "api",
 }
 
 # (the studies' runner is `run_study`, not `sweep`: `cosim.sweep` is the module of the
@@ -46,7 +47,7 @@ _LAZY = {
 __all__ = [
     "run", "run_study", "load_result", "load_sweep", "load_scenario", "load_study", "load_system",
     "Result", "SweepResult", "Scenario", "Study", "SystemSpec", "LiveSession", "Pacer",
-    "Manipulator", "ManipulationError", "design_loops",
+    "Manipulator", "ManipulationError", "design_loops", "measure_loops",
     "CosimError", "UsageError", "RunFailed", "MissingDependency", "ConfigurationError",
     "ScenarioError", "StudyError", "SystemFileError", "ResultFileError", "FmuError",
 ]

@@ -18,6 +18,7 @@ from .errors import RunFailed, UsageError, require
 from .results import Result, ResultFileError, load_result
 
 if TYPE_CHECKING:
+    from .loop_analysis import LoopAnalysis
     from .master import RunResult
     from .scenario import Scenario
     from .study import Study
@@ -87,6 +88,43 @@ def run(scenario: str | Path | Scenario, *, parameters: Mapping[str, Any] | None
                        record=None if record is None else list(record),
                        output_interval=output_interval)
     return _checked(outcome, scenario.name, check)
+
+
+def measure_loops(scenario: str | Path | Scenario = "hover", *,
+                  loops: Iterable[str] | None = None,
+                  parameters: Mapping[str, Any] | None = None,
+                  system: str | Path | SystemSpec | None = None,
+                  loop_file: str | Path | None = None, linearity: bool = False
+                  ) -> LoopAnalysis:
+    """Measure loop gains, plant responses and stability margins through the
+    co-simulation, as `maglev margins` does (README, "Loop analysis").
+
+    Parameters
+    ----------
+    scenario
+        The operating point: the scenario runs as written, then each loop is excited from
+        its stop time on (default "hover": levitating, drives off).
+    loops
+        Names of the loop file's loops (default: all of them).
+    parameters, system
+        As for `run`.
+    loop_file
+        A loop file (default: ``loops.toml`` beside the system file, else the product's).
+    linearity
+        Measure each loop again at half the amplitude and compare.
+
+    Returns
+    -------
+    LoopAnalysis
+        ``loops`` (each with ``measured``: frequencies (Hz), loop gain L = -C/U, plant
+        response, coherences, margins; ``predicted``: the design model's margins where the
+        controller is ours), ``table()`` and ``status``.
+    """
+    from .loop_analysis import analyse
+
+    scenario, spec = scenario_and_system(scenario, system)
+    return analyse(scenario, loops=loops, loop_file=loop_file, parameters=parameters,
+                   system=spec, linearity=linearity)
 
 
 def scenario_and_system(scenario: str | Path | Scenario,

@@ -472,18 +472,11 @@ def cmd_build_fmus(args: argparse.Namespace) -> int:
 
 
 def cmd_margins(args: argparse.Namespace) -> int:
-    from .api import check_built
+    from .api import scenario_and_system
     from .loop_analysis import analyse, write
-    from .loops import PRODUCT_LOOPS
     from .results import ResultFolderError, check_folder
-    from .system import PRODUCT_SYSTEM, load_system
 
-    scenario = load_scenario(args.scenario)
-    where = Path(args.system or scenario.system or PRODUCT_SYSTEM)
-    system = load_system(where)
-    check_built(system)
-    beside = (where if where.is_dir() else where.parent) / "loops.toml"
-    loop_file = args.loops or (beside if beside.is_file() else PRODUCT_LOOPS)
+    scenario, system = scenario_and_system(args.scenario, args.system)
     out = Path(args.out) if args.out else RESULTS / "margins" / scenario.name
     try:
         check_folder(out)
@@ -491,7 +484,7 @@ def cmd_margins(args: argparse.Namespace) -> int:
         raise BadInput(f"--out {error}") from None
     if not args.no_plot:
         require("matplotlib", "maglev margins' plots (--no-plot: none)", "plot")
-    analysis = analyse(scenario, loops=args.loop or None, loop_file=loop_file,
+    analysis = analyse(scenario, loops=args.loop or None, loop_file=args.loops,
                        parameters=_parse_params(args.param), system=system,
                        linearity=args.linearity)
     paths = write(analysis, out)

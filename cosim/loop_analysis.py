@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import UsageError
 from .loops import (MIN_COHERENCE, LoopFile, LoopMeasurement, LoopRunError, excited_run,
-                    linear_run,
+                    linear_run, loop_file_of,
                     load_loops)
 from .margins import Margins
 
@@ -92,7 +92,13 @@ class LoopAnalysis:
         margins = result.predicted if predicted else result.measured.margins
         if margins is None:
             raise MetricError(f"loop {loop} has no design model to predict its margins")
-        return float(getattr(margins, quantity.removeprefix("predicted_")))
+        value = float(getattr(margins, quantity.removeprefix("predicted_")))
+        if math.isnan(value):
+            f = result.measured.frequency_hz[result.measured.trusted]
+            raise MetricError(f"loop {loop}: no {quantity} (no such crossing on the "
+                              f"{'design' if predicted else 'coherent'} lines, "
+                              f"{f.min():.3g}-{f.max():.3g} Hz measured)")
+        return value
 
 
 def _row(result: LoopResult) -> dict[str, Any]:
@@ -190,16 +196,18 @@ def analyse(scenario: Any, *, loops: Iterable[str] | None = None,
             parameters: Mapping[str, Any] | None = None, system: Any = None,
             linearity: bool = False) -> LoopAnalysis:
     """Measure the loops (all of the loop file's, or those named) of ``scenario`` (a
-    `cosim.scenario.Scenario`) on ``system`` (a `SystemSpec`, default the scenario's)."""
-    from .system import load_system
+    `cosim.scenario.Scenario`) on ``system`` (a `SystemSpec`, default the scenario's);
+    the loop file by default the system's (`cosim.loops.loop_file_of`)."""
+    from .system import PRODUCT_SYSTEM, load_system
 
-    spec_file = loop_file if isinstance(loop_file, LoopFile) else load_loops(loop_file)
+    system = system if system is not None else load_system(scenario.system or PRODUCT_SYSTEM)
+    spec_file = (loop_file if isinstance(loop_file, LoopFile)
+                 else load_loops(loop_file or loop_file_of(system)))
     names = list(loops) if loops is not None else list(spec_file.loops)
     unknown = [n for n in names if n not in spec_file.loops]
     if unknown or not names:
         raise UsageError(f"no loop {', '.join(map(repr, unknown)) or 'named'} in "
                          f"{spec_file.path}; its loops: {', '.join(spec_file.loops)}")
-    system = system if system is not None else load_system(scenario.system)
     overrides = dict(parameters or {})
     analysis = LoopAnalysis(scenario.name, [], {
         "scenario": scenario.name, "scenario_file": str(scenario.path),

@@ -53,9 +53,10 @@ class LoopRunError(CosimError):
     """The excited run did not complete (an FMU failed, Ctrl-C), or noise hid the
     excitation: no margins."""
 
-    def __init__(self, message: str, interrupted: bool = False) -> None:
+    def __init__(self, message: str, interrupted: bool = False, excess: float = 0.0) -> None:
         super().__init__(message)
         self.interrupted = interrupted
+        self.excess = excess  # the measured output's excursion over its linear range
 
 
 @dataclass(frozen=True)
@@ -151,6 +152,14 @@ def _sampled_by(value: Any, where: str) -> str | None:
         raise LoopFileError(f"{where}: sampled_by must name the controller's sample time "
                             f"parameter as 'component.parameter', got {value!r}")
     return value
+
+
+def loop_file_of(system: SystemSpec) -> Path:
+    """The loop file of a system: ``loops.toml`` beside its system file, else the
+    product system's."""
+    where = Path(system.path)
+    beside = (where if where.is_dir() else where.parent) / "loops.toml"
+    return beside if beside.is_file() else PRODUCT_LOOPS
 
 
 def load_loops(path: str | Path | None = None) -> LoopFile:
@@ -270,18 +279,26 @@ def linear_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: Lo
         try:
             measurement = excited_run(system, scenario, spec, loops, overrides, scale)
         except LoopRunError as error:
-            if error.interrupted or scale == 1.0:
-                raise
-            raise LoopRunError(f"{error}; at {scale:.2g} of its amplitude, as small as its "
-                               f"linear range allowed here: the loop is near instability"
-                               ) from None
-        measurement.amplitude_scale = scale
-        excess = (measurement.peak_output / spec.output_range
-                  if spec.output_range is not None else 0.0)
-        if not excess > 1.0 or attempt == RETRIES:
-            return measurement
+            if error.interrupted or not (error.excess > 1.0 and attempt < RETRIES):
+                if scale == 1.0:
+                    raise
+                raise LoopRunError(f"{error}; at {scale:.2g} of its amplitude, as small as "
+                                   f"its linear range allowed") from None
+            excess = error.excess
+        else:
+            measurement.amplitude_scale = scale
+            excess = _excess(spec, measurement.peak_output)
+            if not excess > 1.0 or attempt == RETRIES:
+                return measurement
         scale *= AIM / excess
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _excess(spec: LoopSpec, peak_output: float) -> float:
+    """The measured output's excursion over its linear range (0 without a range)."""
+    if spec.output_range is None or not math.isfinite(peak_output):
+        return 0.0
+    return peak_output / spec.output_range
 
 
 def _sample_time(system: SystemSpec, scenario: Scenario, overrides: Mapping[str, Any],
@@ -345,8 +362,10 @@ def measured(spec: LoopSpec, loops: LoopFile, excitation: Excitation, rows: np.n
     loop_coherence = np.minimum(coherence(C), coherence(U))
     trusted = loop_coherence >= MIN_COHERENCE
     if trusted.sum() < 2:
+        why = (f", and {'; '.join(checks)}: the loop is unstable here, or too close to it"
+               if checks else " (noise hides the excitation: raise its amplitude)")
         raise LoopRunError(f"loop {spec.name}: fewer than two lines with a coherence of "
-                           f"{MIN_COHERENCE} (noise hides the excitation: raise its amplitude)")
+                           f"{MIN_COHERENCE}{why}", excess=_excess(spec, peak_output))
     f = excitation.multisine.frequencies
     return LoopMeasurement(spec, f, L, loop_coherence, plant, plant_coherence, plant_error,
                            margins(f[trusted], L[trusted]), peak_command, peak_output, checks)

@@ -200,7 +200,9 @@ def test_maglev_margins_writes_its_table_and_figures_and_names_an_unknown_loop(
 def product_loops(product_system: Path):  # -> LoopAnalysis
     """The four levitation loops of the product at its operating point (hover), linear
     magnets, each measured at two amplitudes."""
-    return analyse(load_scenario("hover"), system=load_system(product_system), linearity=True)
+    import cosim
+
+    return cosim.measure_loops("hover", system=product_system, linearity=True)
 
 
 def test_the_loop_file_excites_one_dof_each_as_the_controllers_transforms_do() -> None:
