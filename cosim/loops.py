@@ -251,7 +251,7 @@ def excited_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: L
     excitation = Excitation(spec.inputs, spec.into, signal)
     stop = scenario.stop_time + (loops.transient_periods + loops.periods) * spec.period
     result = simulate(system, scenario, overrides=dict(overrides or {}), stop_time=stop,
-                      record=list(spec.measured) or list(_first_output(system)),
+                      record=list(spec.measured),
                       observers=[excitation])
     if not result.completed:
         raise LoopRunError(f"loop {spec.name}: the excited run stopped at "
@@ -324,11 +324,6 @@ def _sample_time(system: SystemSpec, scenario: Scenario, overrides: Mapping[str,
     if not (math.isfinite(ts) and ts > 0):
         raise LoopFileError(f"sampled_by {name}: {ts!r} s is not a sample time")
     return ts
-
-
-def _first_output(system: SystemSpec) -> list[str]:
-    connection = system.connections[0]
-    return [f"{connection.start_component}.{connection.start_variable}"]
 
 
 def measured(spec: LoopSpec, loops: LoopFile, excitation: Excitation, rows: np.ndarray,

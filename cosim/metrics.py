@@ -274,6 +274,10 @@ def corner_offset_peak(result: Columns, *, start: float, stop: float, lateral: f
                for dof, scale in scales)
 
 
+#: the units of loop margins, by the end of their quantity's name
+MARGIN_UNITS = (("_hz", "Hz"), ("_deg", "deg"), ("_db", "dB"), ("_s", "s"))
+
+
 def loop_margin(result: Any, *, loop: str, quantity: str) -> float:
     """A margin of ``loop`` from a loop analysis (`cosim.loop_analysis.LoopAnalysis`):
     ``quantity`` one of its `QUANTITIES` (crossover_hz, phase_margin_deg,
@@ -305,6 +309,14 @@ class RunMetric:
                 "lower_gain_margin_db"):
             return "higher"
         return self.worse
+
+    def unit_with(self, options: dict[str, Any]) -> str:
+        """The unit of the values with these options (a loop margin's by its quantity)."""
+        if self.function is loop_margin:
+            quantity = str(options.get("quantity", ""))
+            return next((unit for suffix, unit in MARGIN_UNITS if quantity.endswith(suffix)),
+                        "1")
+        return self.unit
 
     def variables(self, options: dict[str, Any]) -> tuple[str, ...]:
         """The recorded outputs this metric needs with these options."""

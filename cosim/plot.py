@@ -155,7 +155,7 @@ def plot_study(study: Any, rows: list[dict[str, Any]], path: Path,
     tmp = path.with_name(path.stem + ".part.png")
     try:
         for ax, m in zip(axes.flat, study.metrics):
-            unit = METRICS[m.metric].unit
+            unit = METRICS[m.metric].unit_with(m.options)
             label = f"{m.column} [{unit}]" if unit else m.column
             values = [(r, r[m.column]) for r in ok if isinstance(r.get(m.column), (int, float))]
             if kind == "line":

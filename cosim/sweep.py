@@ -760,7 +760,7 @@ def _metadata(study: Study, system: SystemBundle, system_path: Path, where: str,
         "step": study.step or study.scenario.step,
         "factors": [f.variable for f in study.factors],
         "metrics": {m.column: {"metric": m.metric, **m.options,
-                               "unit": METRICS[m.metric].unit} for m in study.metrics},
+                               "unit": METRICS[m.metric].unit_with(m.options)} for m in study.metrics},
         "system": str(system_path), "system_digest": system.digest, "fmus": system.guids,
         "versions": versions(), "where": where, "state": state,
         "runs": summary.total, "skipped_as_finished": summary.skipped, "ran": summary.ran,
@@ -1172,7 +1172,7 @@ def summary_lines(study: Study, summary: SweepSummary) -> list[str]:
         spread = (f"min {np.min(finite):.4g}, median {np.median(finite):.4g}, "
                   f"p99 {np.percentile(finite, 99):.4g}, max {np.max(finite):.4g}"
                   if len(finite) else "no finite value")
-        unit = METRICS[m.metric].unit
+        unit = METRICS[m.metric].unit_with(m.options)
         lines.append(f"  {m.column} [{unit or 'as its variable'}]: {spread}; worst "
                      f"{value:.4g} at {_factors(study, row)}")
     return lines

@@ -300,3 +300,17 @@ def test_a_wrong_study_of_loop_margins_is_refused_before_any_run(
     (known_loop / "bad.toml").write_text(text)
     with pytest.raises(StudyError, match=message):
         load_study(known_loop / "bad.toml")
+
+
+@pytest.mark.parametrize("quantity, unit, worse", [
+    ("phase_margin_deg", "deg", "lower"), ("predicted_crossover_hz", "Hz", "lower"),
+    ("lower_gain_margin_db", "dB", "higher"), ("upper_gain_margin_db", "dB", "lower"),
+    ("delay_margin_s", "s", "lower"), ("modulus_margin", "1", "lower")])
+def test_a_loop_margins_unit_and_worse_side_follow_its_quantity(quantity: str, unit: str,
+                                                               worse: str) -> None:
+    """(a lower gain margin is negative: it is worse the nearer it comes to 0 dB)"""
+    from cosim.metrics import METRICS
+
+    metric = METRICS["loop_margin"]
+    assert metric.unit_with({"quantity": quantity}) == unit
+    assert metric.worse_with({"quantity": quantity}) == worse
