@@ -175,6 +175,9 @@ class Study:
     def runs(self, system_digest: str) -> list[Run]:
         """Every run with its id (see the module docstring)."""
         scenario = scenario_digest(self.scenario, self.stop_time, self.step)
+        if self.loop_file is not None:  # what its loops' excitation does is part of a run
+            scenario = hashlib.sha256((scenario + hashlib.sha256(
+                self.loop_file.read_bytes()).hexdigest()).encode()).hexdigest()
         out = []
         for index, values in enumerate(self.values()):
             settings = {**self.parameters, **values}

@@ -1111,8 +1111,11 @@ def _distributed(client: Any, study: Study, packed: SystemBundle, pending: list[
             finish(run, outcome)
             if bar is not None:
                 bar.update()
-    finally:
-        client.cancel(list(futures))
+    finally:  # (cancelling finished runs too made the scheduler log a line for each)
+        unfinished = [future for future in futures if not future.done()]
+        if unfinished:
+            with quieted_logs():
+                client.cancel(unfinished)
 
 
 @contextmanager

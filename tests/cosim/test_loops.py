@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -16,18 +18,20 @@ from cosim.scenario import load_scenario
 from cosim.system import load_system
 
 LOOP_FMUS = Path(__file__).with_name("loop_fmus")
+BUILD = ("import sys; from pythonfmu.builder import FmuBuilder; "
+         "FmuBuilder.build_FMU(sys.argv[1], dest=sys.argv[2])")
 
 
 @pytest.fixture(scope="module")
 def known_loop(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The double-integrator plant and the PD controller built with pythonfmu, with their
     system file and loop file, in one folder."""
-    from pythonfmu.builder import FmuBuilder
-
     folder = tmp_path_factory.mktemp("known-loop") / "loop_fmus"
     (folder / "resources").mkdir(parents=True)
-    for name in ("LoopPlant", "LoopPD"):
-        FmuBuilder.build_FMU(LOOP_FMUS / f"{name}.py", dest=folder / "resources")
+    for name in ("LoopPlant", "LoopPD"):  # in a fresh process: pythonfmu's own binaries,
+        # whatever an earlier test imported
+        subprocess.run([sys.executable, "-c", BUILD, str(LOOP_FMUS / f"{name}.py"),
+                        str(folder / "resources")], check=True, capture_output=True)
     for name in ("SystemStructure.ssd", "loops.toml", "scenario.toml"):
         shutil.copy(LOOP_FMUS / name, folder / name)
     return folder
@@ -314,3 +318,18 @@ def test_a_loop_margins_unit_and_worse_side_follow_its_quantity(quantity: str, u
     metric = METRICS["loop_margin"]
     assert metric.unit_with({"quantity": quantity}) == unit
     assert metric.worse_with({"quantity": quantity}) == worse
+
+
+def test_a_changed_loop_file_changes_the_run_ids_of_a_study(known_loop: Path) -> None:
+    """(so that --resume never mixes rows of two excitations)"""
+    from cosim.study import load_study
+
+    (known_loop / "kp.toml").write_text(KNOWN_LOOP_STUDY)
+    before = [r.run_id for r in load_study(known_loop / "kp.toml").runs("system")]
+    original = (known_loop / "loops.toml").read_text()
+    try:
+        (known_loop / "loops.toml").write_text(original.replace("periods = 2", "periods = 3"))
+        after = [r.run_id for r in load_study(known_loop / "kp.toml").runs("system")]
+    finally:
+        (known_loop / "loops.toml").write_text(original)
+    assert len(set(before)) == 2 and not set(before) & set(after)
