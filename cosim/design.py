@@ -1,4 +1,4 @@
-"""Loop analysis of the levitation design (#34, item 3): per DOF (z, alpha, beta, delta)
+"""Loop analysis of the levitation design: per DOF (z, alpha, beta, delta)
 the design model P, the controller's sampled law K and the loop gain L = -K P, as discrete
 `control.StateSpace` systems at the controller's sample time Ts, with the margins L
 predicts (`cosim.margins`, the rule the co-simulation's measured margins use too).

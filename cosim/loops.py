@@ -280,7 +280,7 @@ def linear_run(system: SystemSpec, scenario: Scenario, spec: LoopSpec, loops: Lo
             measurement = excited_run(system, scenario, spec, loops, overrides, scale)
         except LoopRunError as error:
             if error.interrupted or not (error.excess > 1.0 and attempt < RETRIES):
-                if scale == 1.0:
+                if error.interrupted or scale == 1.0:
                     raise
                 raise LoopRunError(f"{error}; at {scale:.2g} of its amplitude, as small as "
                                    f"its linear range allowed") from None
