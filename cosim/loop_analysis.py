@@ -1,10 +1,11 @@
-"""`maglev margins` and `cosim.margins_of`: every declared loop of a scenario measured
+"""`maglev margins` and `cosim.measure_loops`: every declared loop of a scenario measured
 (`cosim.loops`), set beside its design model (`cosim.design`) where the controller is
 ours, and written as a table (CSV), a JSON document and plots.
 
 - Predicted: the loop gain and plant of the design model at the controller parameters of
   the run (the scenario's and the overrides'; one sample more of the master's delay on a
-  Jacobi master).
+  Jacobi master). Parameters that give no design leave the prediction out, with why
+  (``design_note``); the measurement is kept.
 - Deviations of the measured plant from the design model, dB and deg, over the lines
   where the plant's coherence is at least `MIN_COHERENCE`.
 - Linearity, when asked for: the loop measured again at half the amplitude; the largest
@@ -25,8 +26,7 @@ import numpy as np
 
 from .errors import UsageError
 from .loops import (MIN_COHERENCE, LoopFile, LoopMeasurement, LoopRunError, excited_run,
-                    linear_run, loop_file_of,
-                    load_loops)
+                    linear_run, load_loops, loop_file_of)
 from .margins import Margins
 
 #: our controller, whose design model `cosim.design` knows
@@ -52,6 +52,7 @@ class LoopResult:
     design_plant: np.ndarray | None = None  # the design model's plant at those lines
     deviation: dict[str, float] = field(default_factory=dict)  # plant vs design
     linearity: dict[str, float] = field(default_factory=dict)  # change at half amplitude
+    design_note: str = ""  # why there is no prediction, if the design failed
 
     @property
     def name(self) -> str:
@@ -114,7 +115,7 @@ def _row(result: LoopResult) -> dict[str, Any]:
                plant_deviation_deg=result.deviation.get("max_deg", math.nan),
                plant_deviation_sigmas=result.deviation.get("sigmas", math.nan),
                amplitude_scale=m.amplitude_scale, linear="yes" if not m.checks else "no",
-               checks="; ".join(m.checks))
+               checks="; ".join(m.checks), design_note=result.design_note)
     return row
 
 
@@ -134,11 +135,16 @@ def _predict(result: LoopResult, scenario: Any, overrides: Mapping[str, Any],
     component = m.spec.design
     if component is None or m.metadata["fmus"].get(component, {}).get("model") != OUR_CONTROLLER:
         return
-    from .design import design_loops, scenario_values
+    from .design import LoopDesignError, design_loops, scenario_values
 
     run = dataclasses.replace(scenario, parameters={**scenario.parameters, **overrides})
-    designs = design_loops(scenario_values(run), master_delay=1 if algorithm == "jacobi" else 0,
-                           mode="zero_power" if _zero_power(component, run) else "gap")
+    try:
+        designs = design_loops(scenario_values(run),
+                               master_delay=1 if algorithm == "jacobi" else 0,
+                               mode="zero_power" if _zero_power(component, run) else "gap")
+    except LoopDesignError as error:
+        result.design_note = str(error)
+        return
     design = designs.get(m.spec.name)
     if design is None:
         return

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 import subprocess
 import sys
@@ -333,3 +334,19 @@ def test_a_changed_loop_file_changes_the_run_ids_of_a_study(known_loop: Path) ->
     finally:
         (known_loop / "loops.toml").write_text(original)
     assert len(set(before)) == 2 and not set(before) & set(after)
+
+
+@pytest.mark.slow
+def test_a_design_that_fails_leaves_the_measurement_and_says_why(product_system: Path,
+                                                                  monkeypatch) -> None:
+    import cosim.design
+    from cosim.design import LoopDesignError
+
+    def no_design(*args, **kwargs):
+        raise LoopDesignError("the controller parameters give no design: test")
+    monkeypatch.setattr(cosim.design, "design_loops", no_design)
+    analysis = analyse(load_scenario("hover"), loops=["z"], system=load_system(product_system))
+    row, = analysis.table()
+    assert analysis.completed and row["measured_phase_margin_deg"] > 30
+    assert math.isnan(row["predicted_phase_margin_deg"])
+    assert row["design_note"] == "the controller parameters give no design: test"
