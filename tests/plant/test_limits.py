@@ -56,3 +56,39 @@ def test_contacts_only_push() -> None:
     assert force[1] == 0.0
     assert force[2] == pytest.approx(-P.contact_stiffness * 1e-5)
     assert force[3] == 0.0
+
+
+def test_a_saturated_pull_presses_the_pads_0_55_mm() -> None:
+    """The README's figure: all four converters saturated toward the rail (+1e6 V clipped
+    to 10 V), nonlinear magnets: the vehicle hits the rail with the energy the pull
+    gave it over the 3 mm gap and the pads yield 0.55 mm at the deepest, more than twice
+    the static 0.16 mm of the saturated pull at zero gap (7.9 kN on 5e7 N/m). Fine steps:
+    the deepest point lasts well under a millisecond."""
+    plant = Plant(P.replace(magnet_model="nonlinear"))
+    plant.reset()
+    deepest = 0.0
+    for _ in range(3000):
+        plant.step(PlantInputs(u_lev=np.full(4, 1e6)), 1e-4)
+        deepest = max(deepest, -(P.nominal_gap + plant.kin.gap @ plant.state[:7]).min())
+    assert deepest == pytest.approx(0.55e-3, abs=0.02e-3)
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.0])
+def test_a_level_impact_rebounds_at_0_59(speed: float) -> None:
+    """The README's figures: the pads' damping ratio 0.3 holds for the lightest corner mode
+    (restitution exp(-pi 0.3 / sqrt(1 - 0.09)) = 0.37 there); the whole vehicle meeting
+    the rail level is a heavier mode, so the same dampers give it less damping: it rebounds
+    at 0.59 of its speed."""
+    plant = Plant(P)
+    plant.reset()
+    plant.state[9] = -speed  # the heave rate z' toward the rail (z opens the gaps)
+    rates, gaps = [], []
+    for _ in range(600):
+        plant.step(PlantInputs(), 2e-5)
+        rates.append(plant.state[9])
+        gaps.append((P.nominal_gap + plant.kin.gap @ plant.state[:7]).mean())
+    touching = np.flatnonzero(np.array(gaps) < 0)
+    before, after = rates[touching[0] - 1], rates[touching[-1] + 1]
+    assert -after / before == pytest.approx(0.59, abs=0.02)
+    zeta = P.contact_damping_ratio
+    assert np.exp(-np.pi * zeta / np.sqrt(1 - zeta ** 2)) == pytest.approx(0.37, abs=0.005)
