@@ -3,8 +3,11 @@ d added to what connections pass to a plant's inputs (u = c + into d), the passe
 values c recorded at every communication step (`Excitation`).
 
 A multisine over whole periods with Schroeder phases (a flat spectrum at a low crest
-factor) leaks nothing into the lines between its own, so one period's FFT gives the
-response at each excited line; averaging several periods takes out noise.
+factor: phi_k = -pi k (k - 1) / K, M. R. Schroeder, "Synthesis of low-peak-factor signals
+and binary sequences with low autocorrelation", IEEE Trans. Inf. Theory 16 (1970)) leaks
+nothing into the lines between its own, so one period's FFT gives the response at each
+excited line; averaging several periods takes out noise (R. Pintelon, J. Schoukens,
+"System Identification: A Frequency Domain Approach", 2nd ed., Wiley 2012, ch. 2-3).
 """
 from __future__ import annotations
 

@@ -202,13 +202,12 @@ class LoopMeasurement:
     peak_output: float  # largest excursion of the measured output from its mean
     checks: list[str] = field(default_factory=list)  # why it may not be linear (empty: ok)
     metadata: dict[str, Any] = field(default_factory=dict)  # the excited run's
-    min_coherence: float = MIN_COHERENCE
     amplitude_scale: float = 1.0  # of the declared amplitude (`linear_run`)
 
     @property
     def trusted(self) -> np.ndarray:
-        """The lines where the loop's coherence is at least ``min_coherence``."""
-        return self.loop_coherence >= self.min_coherence
+        """The lines where the loop's coherence is at least `MIN_COHERENCE`."""
+        return self.loop_coherence >= MIN_COHERENCE
 
 
 def _spectra(signal: np.ndarray, first: int, samples: int, periods: int,

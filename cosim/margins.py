@@ -12,6 +12,9 @@ method), so the closed loop is 1 / (1 + L):
 - modulus margin = min |1 + L| over the grid (the distance of the Nyquist curve to -1).
 
 Between grid points log |L| and the unwrapped phase are interpolated linearly in log f.
+Definitions as in K. J. Astrom, R. M. Murray, "Feedback Systems", 2nd ed., Princeton 2021,
+sec. 10.3 (gain, phase and delay margins; the modulus margin as the inverse of the peak
+sensitivity).
 """
 from __future__ import annotations
 

@@ -278,6 +278,17 @@ def corner_offset_peak(result: Columns, *, start: float, stop: float, lateral: f
 MARGIN_UNITS = (("_hz", "Hz"), ("_deg", "deg"), ("_db", "dB"), ("_s", "s"))
 
 
+def _margin_unit(options: dict[str, Any]) -> str:
+    quantity = str(options.get("quantity", ""))
+    return next((unit for suffix, unit in MARGIN_UNITS if quantity.endswith(suffix)), "1")
+
+
+def _margin_worse(options: dict[str, Any]) -> str:
+    """A negative lower gain margin is worse the nearer it comes to 0 dB."""
+    return "higher" if str(options.get("quantity", "")).endswith("lower_gain_margin_db") \
+        else "lower"
+
+
 def loop_margin(result: Any, *, loop: str, quantity: str) -> float:
     """A margin of ``loop`` from a loop analysis (`cosim.loop_analysis.LoopAnalysis`):
     ``quantity`` one of its `QUANTITIES` (crossover_hz, phase_margin_deg,
@@ -298,25 +309,20 @@ class RunMetric:
     unit: str
     worse: str  # "higher" or "lower"
     reads: tuple[str, ...] = ()
+    #: where they depend on the options: the unit and the worse direction as functions
+    unit_of: Callable[[dict[str, Any]], str] | None = None
+    worse_of: Callable[[dict[str, Any]], str] | None = None
 
     def __call__(self, result: Columns, **options: Any) -> float:
         return self.function(result, **options)
 
     def worse_with(self, options: dict[str, Any]) -> str:
-        """Which direction is worse with these options (a negative lower gain margin is
-        worse the nearer it comes to 0 dB)."""
-        if self.function is loop_margin and str(options.get("quantity", "")).endswith(
-                "lower_gain_margin_db"):
-            return "higher"
-        return self.worse
+        """Which direction is worse with these options."""
+        return self.worse if self.worse_of is None else self.worse_of(options)
 
     def unit_with(self, options: dict[str, Any]) -> str:
-        """The unit of the values with these options (a loop margin's by its quantity)."""
-        if self.function is loop_margin:
-            quantity = str(options.get("quantity", ""))
-            return next((unit for suffix, unit in MARGIN_UNITS if quantity.endswith(suffix)),
-                        "1")
-        return self.unit
+        """The unit of the values with these options."""
+        return self.unit if self.unit_of is None else self.unit_of(options)
 
     def variables(self, options: dict[str, Any]) -> tuple[str, ...]:
         """The recorded outputs this metric needs with these options."""
@@ -349,7 +355,8 @@ METRICS: dict[str, RunMetric] = {
     "joint_peak_ratio": RunMetric(joint_peak_ratio, "1", "higher", ("plant.x", "plant.v_x")),
     "corner_offset_peak": RunMetric(corner_offset_peak, "m", "higher",
                                     ("plant.z", "plant.alpha", "plant.beta", "plant.delta")),
-    "loop_margin": RunMetric(loop_margin, "", "lower"),
+    "loop_margin": RunMetric(loop_margin, "", "lower", unit_of=_margin_unit,
+                             worse_of=_margin_worse),
 }
 
 
