@@ -32,10 +32,10 @@ EMPTY_SNAPSHOT = {
     "levitation.u_prev": np.zeros(4), "levitation.u_applied": np.zeros(4),
     "levitation.reference": np.zeros(4), "levitation.ramping": False, "levitation.mode": "gap",
     "levitation.active": False, "levitation.started": False,
-    "propulsion.x_hat": np.zeros(3), "propulsion.cov": np.zeros((3, 3)),
+    "propulsion.x_hat": np.zeros(5), "propulsion.cov": np.zeros((5, 5)),
     "propulsion.count": 0.0, "propulsion.thrust": 0.0, "propulsion.started": False,
     "propulsion.integral": 0.0, "propulsion.target": 0.0, "propulsion.holding": False,
-    "propulsion.mass": 0.0}
+    "propulsion.ramp": 0.0, "propulsion.mass": 0.0}
 
 
 def _no_outputs() -> ControllerOutputs:

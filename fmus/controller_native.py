@@ -28,7 +28,7 @@ from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA
 from controller.levitation import LAW_DTYPE as LEVITATION_LAW_DTYPE
 from controller.levitation import levitation_sample
 from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
-from controller.propulsion import propulsion_sample
+from controller.propulsion import N_FEED, propulsion_sample
 
 #: numba's types of the law records (`_compiled_names`)
 LEVITATION_RECORD: Any = None
@@ -42,8 +42,8 @@ PROPULSION_RECORD: Any = None
 N_SLOTS = 30
 #: ... SCALARS, by position
 (TIME, SHORTEST_STEP, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET,
- FEED_MASS) = range(9)
-N_SCALARS = 9
+ FEED_RAMP, FEED_MASS) = range(10)
+N_SCALARS = 10
 #: ... COUNTS (int64), by position
 (STEPS, STEPS_PER_SAMPLE, SAMPLES, RUNNING, GAP_MODE, RAMPING, FEED_HOLDING, N_REAL,
  N_BOOLEAN) = range(9)
@@ -113,13 +113,15 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
                                 u_prev, u_applied, reference, counts[RAMPING] != 0, gaps,
                                 currents, references, gap_mode, new_x_hat, new_xi, new_u_prev,
                                 new_u_applied, new_reference, u_lev)
-    feed_x_hat, new_feed_x_hat = view(c[FEED_X_HAT], 3, F8), view(c[NEW_FEED_X_HAT], 3, F8)
-    feed_cov, new_feed_cov = view(c[FEED_COV], (3, 3), F8), view(c[NEW_FEED_COV], (3, 3), F8)
-    mass, thrust, integral, target, holding = propulsion_sample(
+    feed_x_hat = view(c[FEED_X_HAT], N_FEED, F8)
+    new_feed_x_hat = view(c[NEW_FEED_X_HAT], N_FEED, F8)
+    feed_cov = view(c[FEED_COV], (N_FEED, N_FEED), F8)
+    new_feed_cov = view(c[NEW_FEED_COV], (N_FEED, N_FEED), F8)
+    mass, thrust, integral, target, holding, ramp = propulsion_sample(
         view(c[PROPULSION_LAWS], 1, PROPULSION_RECORD), feed_x_hat, feed_cov,
         scalars[FEED_THRUST], scalars[FEED_COUNT], scalars[FEED_INTEGRAL], scalars[FEED_TARGET],
         counts[FEED_HOLDING] != 0, x_meas, edge_age, new_x_hat[0, 3], x_ref, prop_on,
-        new_feed_x_hat, new_feed_cov, u_prop)
+        new_feed_x_hat, new_feed_cov, u_prop, scalars[FEED_RAMP])
     new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)  # MaglevController._take's order
     new_outputs[0:4], new_outputs[4:8], new_outputs[8:12] = u_lev, u_prop, new_x_hat[:, 0]
     new_outputs[12], new_outputs[13], new_outputs[14] = (new_feed_x_hat[0], new_feed_x_hat[1],
@@ -133,6 +135,7 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
     counts[RAMPING], counts[FEED_HOLDING] = ramping, holding
     scalars[X_REF], scalars[FEED_COUNT], scalars[FEED_THRUST] = x_ref, x_meas, thrust
     scalars[FEED_INTEGRAL], scalars[FEED_TARGET], scalars[FEED_MASS] = integral, target, mass
+    scalars[FEED_RAMP] = ramp
     counts[SAMPLES] += 1
     view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = new_outputs
     for k in range(N_REAL_OUTPUTS):
@@ -163,7 +166,8 @@ ARRAY_ITEMS = {"levitation.x_hat": X_HAT, "levitation.xi": XI, "levitation.u_pre
                "references": REFERENCES}
 SCALAR_ITEMS = {"x_ref": X_REF, "propulsion.count": FEED_COUNT,
                 "propulsion.thrust": FEED_THRUST, "propulsion.integral": FEED_INTEGRAL,
-                "propulsion.target": FEED_TARGET, "propulsion.mass": FEED_MASS}
+                "propulsion.target": FEED_TARGET, "propulsion.ramp": FEED_RAMP,
+                "propulsion.mass": FEED_MASS}
 
 
 class ControllerNative:
@@ -199,10 +203,11 @@ class ControllerNative:
                                     np.int64))
         self.arrays = {slot: c.put(slot, np.zeros(shape)) for slot, shape in (
             (X_HAT, (4, 4)), (XI, 4), (U_PREV, 4), (U_APPLIED, 4), (REFERENCE, 4),
-            (FEED_X_HAT, 3), (FEED_COV, (3, 3)), (REFERENCES, 4), (OUTPUTS, N_REAL_OUTPUTS))}
+            (FEED_X_HAT, N_FEED), (FEED_COV, (N_FEED, N_FEED)), (REFERENCES, 4),
+            (OUTPUTS, N_REAL_OUTPUTS))}
         for slot, shape in ((GAPS, 4), (CURRENTS, 4), (NEW_X_HAT, (4, 4)), (NEW_XI, 4),
                             (NEW_U_PREV, 4), (NEW_U_APPLIED, 4), (NEW_REFERENCE, 4), (U_LEV, 4),
-                            (NEW_FEED_X_HAT, 3), (NEW_FEED_COV, (3, 3)), (U_PROP, 4),
+                            (NEW_FEED_X_HAT, N_FEED), (NEW_FEED_COV, (N_FEED, N_FEED)), (U_PROP, 4),
                             (NEW_OUTPUTS, N_REAL_OUTPUTS), (NEW_REFERENCES, 4)):
             c.put(slot, np.zeros(shape))
         self.items: dict[str, Any] = {}

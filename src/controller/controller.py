@@ -114,7 +114,7 @@ STATE = {"": ("references", "x_ref", "bad_samples", "landed"),
          "levitation.": ("x_hat", "xi", "u_prev", "u_applied", "reference", "ramping", "mode",
                          "active", "started"),
          "propulsion.": ("x_hat", "cov", "count", "thrust", "started", "integral", "target",
-                         "holding", "mass")}
+                         "holding", "ramp", "mass")}
 MODES = ("gap", "zero_power")
 
 

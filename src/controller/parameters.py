@@ -125,22 +125,28 @@ class ControllerParameters:
     speed_limit: float = param(1.0, "m/s", "design: feed speed of the positioning move", maximum=20.0)
     braking: float = param(0.5, "m/s^2", "design: deceleration the position loop plans for "
                            "(half the thrust limit's on the mass)")
+    final_braking: float = param(
+        0.1, "m/s^2", "design: deceleration of the last ~2 cm (the last count, 5 mm without "
+        "an edge, crossed in about 0.3 s instead of the position loop's creep of over a second)")
+    speed_ramp_share: float = param(
+        0.8, "1", "design: the speed reference rises at this share of the thrust limit's "
+        "acceleration of the feed's mass (the speed loop stays out of saturation)", maximum=1.0)
     speed_gain: float = param(600.0, "N s/m", "design: speed loop P (6 rad/s on 100 kg; "
                               "scaled with the feed's estimated mass)")
     speed_integral_time: float = param(0.3, "s", "design: speed loop I", maximum=100.0)
     thrust_limit: float = param(100.0, "N", "design: 4 drives x 25 N")
     rest_tolerance: float = param(
-        0.5e-3, "m", "design: the drives are switched off, and the cogging holds the vehicle, "
+        0.15e-3, "m", "design: the drives are switched off, and the cogging holds the vehicle, "
         "when the swing it would be left with in the rest position's well is below this",
         maximum=0.03)
     feed_acceleration_noise: float = param(
-        0.5, "m/s^2", "design: process noise of the speed estimator (Kalman filter on the 1 cm "
+        0.05, "m/s^2", "design: process noise of the speed estimator (Kalman filter on the 1 cm "
         "counts); lower is smoother, higher follows faster")
     edge_position_noise: float = param(
         0.1e-3, "m", "design: standard deviation of an edge of the incremental position "
         "(edge positions of the flux guides, capture timing)")
     feed_disturbance_noise: float = param(
-        1.0, "m/s^3", "design: random walk of the speed estimator's disturbance acceleration "
+        0.1, "m/s^3", "design: random walk of the speed estimator's disturbance acceleration "
         "(load, model error); lower is smoother, higher follows faster")
     drag_coefficient: float = param(5.0, "N s/m", "design model: iron-loss drag per speed "
                                     "(500 W at 10 m/s, VI.B)", exclusive=False)

@@ -5,9 +5,15 @@ import numpy as np
 import pytest
 
 from controller import ControllerParameters
-from controller.propulsion import PropulsionControl
+from controller.propulsion import PropulsionControl, known_acceleration
 from verification.twin import run
 from plant import Plant, PlantInputs
+
+
+def feed(x: float, v: float = 0.0) -> np.ndarray:
+    """A feed estimate at x (m) moving at v (m/s), no disturbance, the nominal thrust
+    gain and cogging scale."""
+    return np.array([x, v, 0.0, 1.0, 1.0])
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +54,7 @@ def test_commutation_is_left_to_the_drive_electronics(speed: float, pushes: floa
     """The drives switch their phase pairs at the light-barrier edges: the controller
     sends no advance, at standstill (accelerating) or at 10 m/s (braking to 1 m/s)."""
     prop = PropulsionControl(ControllerParameters())
-    prop.x_hat = np.array([0.0, speed, 0.0])
+    prop.x_hat = feed(0.0, speed)
     u, comm = prop.step(5.0, True)
     np.testing.assert_array_equal(comm, [0, 0, 0, 0])
     assert (np.sign(u) == pushes).all()
@@ -58,16 +64,16 @@ def test_drives_stay_off_while_the_cogging_holds_the_vehicle() -> None:
     """Once off at the target, a swing across a count edge does not switch them on; a
     count beyond 1.5 from the target, or a new target, does."""
     prop = PropulsionControl(ControllerParameters())
-    prop.x_hat = np.array([0.0, 0.0, 0.0])
+    prop.x_hat = feed(0.0)
     u, _ = prop.step(0.0, True)
     assert prop.holding and not u.any()
-    prop.x_hat = np.array([-0.01, 0.02, 0.0])  # one count off, moving: the swing in the well
+    prop.x_hat = feed(-0.01, 0.02)  # one count off, moving: the swing in the well
     u, _ = prop.step(0.0, True)
     assert prop.holding and not u.any()
-    prop.x_hat = np.array([-0.02, 0.0, 0.0])  # two counts off: pushed out of the well
+    prop.x_hat = feed(-0.02)  # two counts off: pushed out of the well
     u, _ = prop.step(0.0, True)
     assert not prop.holding and (u > 0).all()
-    prop.x_hat = np.array([0.0, 0.0, 0.0])
+    prop.x_hat = feed(0.0)
     prop.step(0.0, True)
     u, _ = prop.step(0.06, True)  # the next rest position
     assert not prop.holding and (u > 0).all()
@@ -105,13 +111,67 @@ def test_count_edges_pin_the_feed_estimate() -> None:
     assert prop.x_hat[1] == pytest.approx(speed, abs=1e-4)
 
 
-@pytest.mark.parametrize("error, speed, off", [(0.4e-3, 0.0, True), (0.0, 0.5e-3, True),
-                                               (0.6e-3, 0.0, False), (0.0, 2e-3, False)])
+@pytest.mark.parametrize("error, speed, off", [(0.1e-3, 0.0, True), (0.0, 0.3e-3, True),
+                                               (0.2e-3, 0.0, False), (0.0, 0.5e-3, False)])
 def test_drives_go_off_where_the_well_would_be_left_swinging_less_than_the_tolerance(
         error: float, speed: float, off: bool) -> None:
-    """Off when sqrt(e^2 + (v/omega)^2) < 0.5 mm, omega = 2.24 rad/s of the cogging well."""
+    """Off when sqrt(e^2 + (v/omega)^2) < 0.15 mm, omega = 2.24 rad/s of the cogging well."""
     prop = PropulsionControl(ControllerParameters())
     assert prop.well_omega == pytest.approx(2.24, abs=0.01)
-    prop.x_hat = np.array([-error, speed, 0.0])
+    prop.x_hat = feed(-error, speed)
     u, _ = prop.step(0.0, True)
     assert prop.holding == off and (not u.any()) == off
+
+
+@pytest.mark.parametrize("gain", [0.95, 1.05])
+def test_the_feed_filter_finds_a_thrust_constant_it_was_not_told(gain: float) -> None:
+    """The vehicle pushed by 30 N forth, then back, on drives whose thrust constant is
+    ``gain`` times the design model's: from the counts and their edge times the filter's
+    thrust-gain state comes within 0.5 % of it (an additive disturbance could not, as
+    the thrust changes sign), and the position stays within 1 mm."""
+    p = ControllerParameters()
+    prop = PropulsionControl(p)
+    x = v = 0.0
+    count, last_edge, dt = 0.0, -math.inf, 1e-4
+    prop.estimate(0.0)
+    for k in range(1, 2000):
+        prop.thrust = 30.0 if k < 1000 else -30.0
+        for j in range(round(p.Ts / dt)):
+            v += dt * known_acceleration(x, v, prop.thrust, p.mass, prop.drives, gain, 1.0)
+            x += dt * v
+            if 0.01 * math.floor(x / 0.01 + 0.5) != count:
+                count, last_edge = 0.01 * math.floor(x / 0.01 + 0.5), (k - 1) * p.Ts + (j + 1) * dt
+        prop.estimate(count, k * p.Ts - last_edge)
+    assert prop.x_hat[3] == pytest.approx(gain, abs=0.005)
+    assert prop.x_hat[0] == pytest.approx(x, abs=1e-3)
+
+
+def test_a_vehicle_the_well_holds_is_estimated_at_its_target() -> None:
+    """Switched off in the target's count, the estimate is the target at rest, within
+    the tolerance's swing; what the filter learnt of the plant (disturbance, thrust gain,
+    cogging scale) stays as it was."""
+    p = ControllerParameters()
+    prop = PropulsionControl(p)
+    prop.estimate(0.0)
+    prop.x_hat = np.array([0.1e-3, 0.05e-3, 0.002, 1.04, 0.9])
+    u, _ = prop.step(0.0, True)
+    assert prop.holding and not u.any()
+    np.testing.assert_array_equal(prop.x_hat, [0.0, 0.0, 0.002, 1.04, 0.9])
+    assert prop.cov[0, 0] == pytest.approx(p.rest_tolerance ** 2)
+    assert prop.cov[1, 1] == pytest.approx((p.rest_tolerance * prop.well_omega) ** 2)
+    assert not prop.cov[:2, 2:].any()
+
+
+def test_the_speed_reference_rises_within_the_thrust_limit() -> None:
+    """From rest toward a far target the speed reference rises by at most
+    speed_ramp_share x thrust_limit / mass per sample, so the speed loop does not
+    saturate."""
+    p = ControllerParameters()
+    prop = PropulsionControl(p)
+    prop.estimate(0.0)
+    references = []
+    for _ in range(5):
+        prop.step(2.0, True)
+        references.append(prop.ramp)
+    rise = p.speed_ramp_share * p.thrust_limit / p.mass * p.Ts
+    np.testing.assert_allclose(np.diff([0.0, *references]), rise)
