@@ -55,6 +55,7 @@ class Metric:
     band: tuple[float, float]
     value: float
     model: str
+    set_by: str = ""  # why the value follows from a chosen parameter ("": it tests physics)
 
     @property
     def passed(self) -> bool:
@@ -78,7 +79,8 @@ def run_experiment(name: str, model: str) -> RunResult:
 class Band:
     """One quantity of the paper's experiments: the run it is measured on, its name and
     unit, the paper's statement, the band it must lie in (an edge given as text is the
-    value of that other quantity) and how it is computed from the run."""
+    value of that other quantity), how it is computed from the run and, for a value that
+    holds because a parameter was chosen to give it, why (``set_by``)."""
 
     experiment: str
     name: str
@@ -86,6 +88,7 @@ class Band:
     paper: str
     band: tuple[float | str, float | str]
     value: Callable[[RunResult], float]
+    set_by: str = ""
 
 
 P = PlantParameters()  # the experiments run the plant's defaults
@@ -112,7 +115,10 @@ BANDS: tuple[Band, ...] = (
          "position", "cm", "x follows as desired", (-1.0, 1.0),
          lambda r: 100 * metric.final_position_error(r)),
     Band("feed-2m", "2 m move: target (nearest rest position to 2 m)", "m", "6 cm quantization",
-         (1.98 - 1e-9, 1.98 + 1e-9), lambda r: r.column("controller.x_target")[-1]),
+         (1.98 - 1e-9, 1.98 + 1e-9), lambda r: r.column("controller.x_target")[-1],
+         set_by="the 6 cm electrical period is the paper's; that the cogging keeps one stable "
+         "rest position per period, not two, follows from the chosen rear-drive ratio s = 0.5 "
+         "(any s below 0.67 gives it, src/plant/README.md)"),
     Band("feed-2m", "2 m move: peak deviation of z from z_ref", "mm",
          "deviations well inside the 3 mm gap", (0.0, 0.5),
          lambda r: 1e3 * metric.peak_deviation(r, variable="plant.z")),
@@ -123,7 +129,9 @@ BANDS: tuple[Band, ...] = (
     Band("feed-2m", "2 m move: samples in rail or skid contact", "1", "operation not affected",
          (0, 0), metric.contact_samples),
     Band("feed-2m", "levitation power at standstill", "W", "~30 W", (27.0, 33.0),
-         lambda r: metric.levitation_power_mean(r, stop=0.2)),
+         lambda r: metric.levitation_power_mean(r, stop=0.2),
+         set_by="the static electronics are a parameter of 30 W (the paper's); the coils add "
+         "their R i^2 of a fraction of a watt at the zero-power point"),
     Band("feed-2m", "levitation power: average during the move", "W", "43 W", (35.0, 55.0),
          lambda r: metric.moving_mean(r, variable="plant.P_lev")),
     Band("feed-2m", "levitation power: peak during the move", "W", "> 100 W, above the average",
@@ -132,12 +140,20 @@ BANDS: tuple[Band, ...] = (
     Band("cruise-10", "10 m/s cruise: mean speed in the hold window", "m/s", "10 m/s",
          (9.8, 10.2), lambda r: metric.mean(r, variable="plant.v_x", **HOLD_WINDOW)),
     Band("cruise-10", "10 m/s cruise: thrust to hold the speed", "N", "50 N (eq. 24)",
-         (45.0, 55.0), lambda r: metric.holding_thrust(r, mass=P.vehicle_mass, **HOLD_WINDOW)),
+         (45.0, 55.0), lambda r: metric.holding_thrust(r, mass=P.vehicle_mass, **HOLD_WINDOW),
+         set_by="the drag at 10 m/s is the paper's 200 + 300 W of iron losses over the speed "
+         "(parameters); the row checks the momentum balance of the run, not the drag's size"),
     Band("cruise-10", "10 m/s cruise: iron losses", "W", "200 + 300 W", (475.0, 525.0),
          lambda r: (metric.mean(r, variable="plant.P_fe_lev", **HOLD_WINDOW)
-                    + metric.mean(r, variable="plant.P_fe_prop", **HOLD_WINDOW))),
+                    + metric.mean(r, variable="plant.P_fe_prop", **HOLD_WINDOW)),
+         set_by="the iron losses at 10 m/s are parameters taken from the paper (200 W and "
+         "300 W)"),
     Band("cruise-10", "10 m/s cruise: drive copper losses", "W", "~20 W", (10.0, 30.0),
-         lambda r: metric.drive_copper_loss(r, **HOLD_WINDOW)),
+         lambda r: metric.drive_copper_loss(r, **HOLD_WINDOW),
+         set_by="the drives' phase resistance, 0.3 ohm, is chosen to give the paper's 20 W at "
+         "50 N with equal currents in the four drives; a copper-optimal split (currents in "
+         "proportion to the thrust constants, 1 : s) would lose (1 + s)^2 / (2 (1 + s^2)) = 0.9 "
+         "of it, 18.3 W. The row checks that the commutation is ideal six-step at any Ts"),
     Band("cruise-10", "10 m/s cruise: total power", "W", "approx. 800 W", (700.0, 900.0),
          lambda r: metric.mean(r, variable="plant.P_total", **HOLD_WINDOW)),
     Band("suitcase", "suitcase: samples in rail or skid contact", "1", "stable under load",
@@ -163,8 +179,17 @@ def metrics_of(results: dict[str, RunResult], model: str) -> list[Metric]:
     for b in BANDS:
         values[b.name] = float(b.value(results[b.experiment]))
         band = tuple(values[e] if isinstance(e, str) else e for e in b.band)
-        out.append(Metric(b.name, b.unit, b.paper, (band[0], band[1]), values[b.name], model))
+        out.append(Metric(b.name, b.unit, b.paper, (band[0], band[1]), values[b.name], model,
+                          b.set_by))
     return out
+
+
+def set_by_notes() -> str:
+    """The notes' bullet on the rows that hold by a parameter choice, from `BANDS`."""
+    rows = [f"  - *{b.name}*: {b.set_by}." for b in BANDS if b.set_by]
+    return ("- **Rows that hold by a parameter choice.** A parameter was chosen (from the "
+            "paper's figure, or to give it), so these rows check the co-simulation's "
+            "bookkeeping, not the physics:\n" + "\n".join(rows))
 
 
 NOTES = """
@@ -189,9 +214,13 @@ NOTES = """
   I = 50 N / (3/pi k_peak N (2 + 2 x 0.5)) = 2.9 A in every drive, 4 x 2 R I^2 = 20.3 W, the
   same at Ts = 0.5, 1 and 2 ms (the drive electronics commutate on the light barriers).
 - **The 2 m move at rest.** The drives hand over to the cogging well of the rest position when
-  the swing it would be left with is below 0.5 mm (the controller knows where it is within the
-  last 1 cm count from the count edges' times); the well is about 1 % damped, so that swing is
-  what remains. The final position is the mean over the last second.
+  the swing it would be left with is below 0.15 mm (`rest_tolerance`). The last 1 cm count
+  before the rest position has no edge, so there the controller knows where it is only from
+  its model and the last edge's time; its feed filter therefore estimates the thrust constant
+  and the cogging amplitude as well (a plant within +-5 % and +-20 % of the design model comes
+  to rest within 1 mm: the `feed-robustness` study), and the last 2 cm are a constant
+  deceleration, crossed in a fraction of a second. The well is about 1 % damped, so the swing
+  left at the hand-over is what remains. The final position is the mean over the last second.
 - **Reaching a set point.** The z loop overshoots by design (dominant pair, zeta = 0.5:
   16.3 % for a pure pair), so it reaches 1 mm when it first crosses it. The paper puts its
   15 % overshoot down to the unbalanced mass distribution; in the model the overshoot is
@@ -202,12 +231,14 @@ NOTES = """
   grows with the force a magnet carries; the design model is linear (eq. 20-22). The bands hold
   for both models; the values differ by a few per cent.
 """
+NOTES += set_by_notes() + "\n"
 
 
 def table(metrics: list[Metric]) -> str:
-    """Markdown table: quantity, paper, band, linear and nonlinear values."""
-    rows = ["| quantity | paper | band | linear magnets | nonlinear magnets |",
-            "|---|---|---|---|---|"]
+    """Markdown table: quantity, paper, band, linear and nonlinear values, and whether the
+    value tests physics or follows from a parameter chosen to give it (`set_by_notes`)."""
+    rows = ["| quantity | paper | band | linear magnets | nonlinear magnets | holds by |",
+            "|---|---|---|---|---|---|"]
     by_name: dict[str, dict[str, Metric]] = {}
     for m in metrics:
         by_name.setdefault(m.name, {})[m.model] = m
@@ -220,8 +251,11 @@ def table(metrics: list[Metric]) -> str:
         band = f"{shown(first.band[0])} .. {shown(first.band[1])} {first.unit}"
         cells = [f"{shown(models[mo].value)} {'pass' if models[mo].passed else '**missed**'}"
                  if mo in models else "-" for mo in MODELS]
-        rows.append(f"| {name} | {first.paper} | {band} | " + " | ".join(cells) + " |")
+        holds_by = "a parameter choice" if first.set_by else "physics"
+        rows.append(f"| {name} | {first.paper} | {band} | " + " | ".join(cells)
+                    + f" | {holds_by} |")
     return "\n".join(rows)
+
 
 
 def run_all(quiet: bool = True, runner: Callable[[str, str], RunResult] = run_experiment

@@ -168,7 +168,8 @@ class PlantParameters:
         5e7, "N/m", "estimate: stiff glide pad per corner; 40 um deflection under the 2 kN "
         "a magnet pulls at zero gap", minimum=0.0)
     contact_damping_ratio: float = param(
-        0.3, "1", "estimate: restitution ~0.4 on impact", minimum=0.0, exclusive=False, maximum=10.0)
+        0.3, "1", "estimate: restitution 0.37 on the lightest corner mode, 0.59 when the "
+        "whole vehicle meets the rail level", minimum=0.0, exclusive=False, maximum=10.0)
 
     # --- sensors ---
     gap_noise_std: float = param(

@@ -3,7 +3,9 @@ both magnet models, and the report that `maglev report` writes from them."""
 from __future__ import annotations
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from plant import PlantParameters
@@ -96,3 +98,37 @@ def test_z_overshoot_comes_from_the_design_not_the_unbalanced_mass() -> None:
     pure_pair = 100 * math.exp(-math.pi * 0.5 / math.sqrt(1 - 0.25))  # 16.3 %
     assert abs(unbalanced - balanced) < 0.05
     assert abs(balanced - pure_pair) < 1.0
+
+
+def test_the_rows_that_hold_by_a_parameter_choice_are_marked_with_why() -> None:
+    """Drive copper, the rest grid, the standstill power, the iron losses and the drag at
+    10 m/s follow from parameters chosen to give them; the table says so and the notes say
+    why, the other rows test physics."""
+    from cosim.report import NOTES, Metric, table
+
+    chosen = {b.name for b in report_bands if b.set_by}
+    assert chosen == {"2 m move: target (nearest rest position to 2 m)",
+                      "levitation power at standstill", "10 m/s cruise: thrust to hold the speed",
+                      "10 m/s cruise: iron losses", "10 m/s cruise: drive copper losses"}
+    rows = table([Metric(b.name, "1", b.paper, (0.0, 1.0), 0.5, "linear", b.set_by)
+                  for b in report_bands]).splitlines()[2:]
+    for band, row in zip(report_bands, rows):
+        assert row.endswith("| a parameter choice |" if band.set_by else "| physics |"), row
+        assert (f"*{band.name}*: {band.set_by}" in NOTES) == bool(band.set_by)
+
+
+def test_a_copper_optimal_split_would_lose_18_3_w_where_equal_currents_lose_20_3() -> None:
+    """The drive copper row's note: currents in proportion to the thrust constants (1 for
+    the front drives, s for the rear) minimise sum R I^2 at a given thrust, which is
+    (1 + s)^2 / (2 (1 + s^2)) = 0.9 of the equal split's loss at s = 0.5 (checked against a
+    numerical minimisation)."""
+    from scipy.optimize import minimize
+
+    p = PlantParameters()
+    s, thrust = p.rear_drive_ratio, iron_drag(p, 10.0)
+    equal = ideal_drive_copper(p, thrust)
+    k = 3.0 / math.pi * p.thrust_constant * p.drive_turns * np.array([1, 1, s, s])
+    loss = minimize(lambda i: 2 * p.drive_phase_resistance * i @ i, np.full(4, 3.0),
+                    constraints={"type": "eq", "fun": lambda i: k @ i - thrust}).fun
+    assert loss / equal == pytest.approx((1 + s) ** 2 / (2 * (1 + s * s)), rel=1e-6)
+    assert (equal, loss) == (pytest.approx(20.3, abs=0.05), pytest.approx(18.3, abs=0.05))
