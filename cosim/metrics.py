@@ -181,6 +181,40 @@ def final_position_error(result: Columns, *, last: float = 1.0) -> float:
     return float(x.mean() - _column(result, "controller.x_target")[-1])
 
 
+def rest_error(result: Columns, *, last: float = 1.0) -> float:
+    """|`final_position_error`|: how far the feed comes to rest from its target, m."""
+    return abs(final_position_error(result, last=last))
+
+
+def residual_swing(result: Columns, *, last: float = 4.0) -> float:
+    """Peak-to-peak of the feed position over the last ``last`` seconds, m: the swing the
+    cogging well is left with (about 1 % damped, so it lasts)."""
+    time = _column(result, "time")
+    x = window(time, _column(result, "plant.x"), time[-1] - last)
+    return float(x.max() - x.min())
+
+
+def _driven(result: Columns) -> np.ndarray:
+    """Whether the drives carry current at each recorded point (copper loss above 1 uW)."""
+    return _column(result, "plant.P_cu_prop") > 1e-6
+
+
+def drives_off_after(result: Columns) -> float:
+    """Time from which the drives stay off to the end of the run, s: when the feed came to
+    rest in the cogging well (inf: they are on at the end, no arrival)."""
+    time, driven = _column(result, "time"), _driven(result)
+    if driven[-1]:
+        return math.inf
+    on = np.flatnonzero(driven)
+    return float(time[on[-1] + 1]) if on.size else float(time[0])
+
+
+def drive_engagements(result: Columns) -> float:
+    """How often the drives switch on (1 for one move; more is a re-engagement)."""
+    driven = _driven(result).astype(np.int8)
+    return float(np.count_nonzero(np.diff(driven) > 0) + driven[0])
+
+
 def holding_thrust(result: Columns, *, start: float, stop: float, mass: float) -> float:
     """Thrust that holds the speed in the window, N, by the momentum balance: the mean
     step-averaged thrust less the mass times the mean acceleration,
@@ -344,6 +378,10 @@ METRICS: dict[str, RunMetric] = {
     "drive_copper_loss": RunMetric(drive_copper_loss, "W", "higher", ("plant.P_cu_prop",)),
     "final_position_error": RunMetric(final_position_error, "m", "higher",
                                       ("plant.x", "controller.x_target")),
+    "rest_error": RunMetric(rest_error, "m", "higher", ("plant.x", "controller.x_target")),
+    "residual_swing": RunMetric(residual_swing, "m", "higher", ("plant.x",)),
+    "drives_off_after": RunMetric(drives_off_after, "s", "higher", ("plant.P_cu_prop",)),
+    "drive_engagements": RunMetric(drive_engagements, "1", "higher", ("plant.P_cu_prop",)),
     "holding_thrust": RunMetric(holding_thrust, "N", "higher",
                                 ("plant.F_prop_avg", "plant.v_x")),
     "peak_coil_current": RunMetric(peak_coil_current, "A", "higher", COIL_CURRENTS),

@@ -212,7 +212,7 @@ def test_bad_sweeps_stop_before_any_run_with_one_line(product_system, tmp_path) 
     write_study(tmp_path, "two", "[0.0]", 0.1)
     for args, message in (
             ((path, "--serial"), "metric x reads plant.nothing, which is not a numeric output"),
-            (("nope",), "unknown study 'nope'; known: margins, payload"),
+            (("nope",), "unknown study 'nope'; known: feed-robustness, margins, payload"),
             (("payload", "--workers", "0"), "--workers must be >= 1"),
             (("payload", "--scheduler", "tcp://127.0.0.1:1", "--serial"), "drop --workers"),
             ((path.with_name("two.toml"), "--scheduler", "tcp://127.0.0.1:9"),
