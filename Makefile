@@ -45,10 +45,13 @@ cleanroom: $(INSTALLED) fmus
 test-fast: $(INSTALLED) fmus
 	$(BIN)/python -m pytest -m "not slow"
 
-# ruff (pyflakes, pycodestyle, bugbear, complexity <= 12) everywhere; mypy on src/ and cosim/
+# ruff (pyflakes, pycodestyle, bugbear, complexity <= 12) everywhere; mypy on src/ and cosim/,
+# then on fmus/ as the FMUs import it (its modules top-level, beside maglev_kernels)
+FMU_MODULES = $(patsubst fmus/%.py,-m %,$(filter-out fmus/__init__.py,$(wildcard fmus/*.py)))
 lint: $(INSTALLED)
 	$(BIN)/ruff check src cosim fmus tests benchmarks
 	$(BIN)/mypy
+	MYPYPATH=fmus:src $(BIN)/mypy $(FMU_MODULES) -m maglev_kernels -m maglev_kernels.ahead
 
 # rewrite the READMEs' generated blocks from the code (cosim/docs.py); the metrics table
 # comes from the report's experiments, which rewrite report/ too (about half a minute)

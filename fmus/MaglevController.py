@@ -59,7 +59,8 @@ class MaglevController(TableSlave):
     def output_getter(self, name: str) -> Callable[[], Any]:
         stem, _, index = name.partition("[")
         if index:
-            return lambda s=stem, i=int(index[:-1]) - 1: getattr(self.out, s)[i]
+            element = int(index[:-1]) - 1
+            return lambda: getattr(self.out, stem)[element]
         if name in ESTIMATES:
             position = ESTIMATES.index(name)
             return lambda: self.out.estimates[position]
@@ -134,8 +135,9 @@ class MaglevController(TableSlave):
 
     def load_state(self, items: dict[str, Any]) -> None:
         self.model.restore(items)
-        self._take(ControllerOutputs(*(np.array(items[f"out.{k}"]) for k in
-                                       ("u_lev", "u_prop", "comm", "estimates")),
+        self._take(ControllerOutputs(np.array(items["out.u_lev"]), np.array(items["out.u_prop"]),
+                                     np.array(items["out.comm"]),
+                                     np.array(items["out.estimates"]),
                                      items["out.x_est"], items["out.v_x_est"],
                                      items["out.x_target"], items["out.fault"],
                                      items["out.fault_message"]))

@@ -45,7 +45,8 @@ class MaglevPlant(TableSlave):
 
     def output_getter(self, name: str) -> Callable[[], Any]:
         if name in REAL_OUTPUT_INDEX:
-            return lambda i=REAL_OUTPUT_INDEX[name]: self.out.real[i]
+            position = REAL_OUTPUT_INDEX[name]
+            return lambda: self.out.real[position]
         if name == "contact":
             return lambda: self.out.contact
         position = int(name[len("sector["):-1]) - 1

@@ -113,8 +113,7 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
                                 u_prev, u_applied, reference, counts[RAMPING] != 0, gaps,
                                 currents, references, gap_mode, new_x_hat, new_xi, new_u_prev,
                                 new_u_applied, new_reference, u_lev)
-    feed_x_hat = view(c[FEED_X_HAT], N_FEED, F8)
-    new_feed_x_hat = view(c[NEW_FEED_X_HAT], N_FEED, F8)
+    feed_x_hat, new_feed_x_hat = view(c[FEED_X_HAT], N_FEED, F8), view(c[NEW_FEED_X_HAT], N_FEED, F8)
     feed_cov = view(c[FEED_COV], (N_FEED, N_FEED), F8)
     new_feed_cov = view(c[NEW_FEED_COV], (N_FEED, N_FEED), F8)
     mass, thrust, integral, target, holding, ramp = propulsion_sample(
@@ -124,8 +123,7 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
         new_feed_x_hat, new_feed_cov, u_prop, scalars[FEED_RAMP])
     new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)  # MaglevController._take's order
     new_outputs[0:4], new_outputs[4:8], new_outputs[8:12] = u_lev, u_prop, new_x_hat[:, 0]
-    new_outputs[12], new_outputs[13], new_outputs[14] = (new_feed_x_hat[0], new_feed_x_hat[1],
-                                                         target)
+    new_outputs[12:14], new_outputs[14] = new_feed_x_hat[:2], target
     if not np.isfinite(new_outputs).all():
         return NOT_FINITE
     x_hat[:], xi[:], u_prev[:], u_applied[:], reference[:] = (
@@ -134,8 +132,8 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
     feed_x_hat[:], feed_cov[:] = new_feed_x_hat, new_feed_cov
     counts[RAMPING], counts[FEED_HOLDING] = ramping, holding
     scalars[X_REF], scalars[FEED_COUNT], scalars[FEED_THRUST] = x_ref, x_meas, thrust
-    scalars[FEED_INTEGRAL], scalars[FEED_TARGET], scalars[FEED_MASS] = integral, target, mass
-    scalars[FEED_RAMP] = ramp
+    scalars[FEED_INTEGRAL], scalars[FEED_TARGET], scalars[FEED_RAMP] = integral, target, ramp
+    scalars[FEED_MASS] = mass
     counts[SAMPLES] += 1
     view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = new_outputs
     for k in range(N_REAL_OUTPUTS):

@@ -32,7 +32,7 @@ import numpy as np
 MAGIC = b"MGLVSTAT"
 FORMAT_VERSION = 1
 HEADER = struct.Struct("<8sHHIQ36s32s")
-KINDS = {"f": np.dtype("<f8"), "i": np.dtype("<i8"), "b": np.dtype("u1")}
+KINDS: dict[str, np.dtype] = {"f": np.dtype("<f8"), "i": np.dtype("<i8"), "b": np.dtype("u1")}
 
 
 class FmiLayerError(Exception):

@@ -90,7 +90,7 @@ def check_requirements(resources: Path) -> None:
     requirements = resources / "requirements.txt"
     lines = requirements.read_text().splitlines() if requirements.is_file() else []
     for line in lines:
-        name = re.match(r"[A-Za-z0-9_.-]*", line.strip()).group(0)  # "" for a comment
+        name = re.split(r"[^A-Za-z0-9_.-]", line.strip(), maxsplit=1)[0]  # "" for a comment
         if name and importlib.util.find_spec(name) is None:
             raise ImportError(f"No module named {name!r}", name=name)
 
@@ -121,7 +121,7 @@ def load(resources: Path, digest: str) -> dict[str, types.ModuleType]:
                 del sys.modules[key]
             sys.modules.update(hosts)
         package = types.ModuleType(private, f"the bundled code of the FMU, from {resources}")
-        package.modules = modules
+        package.modules = modules  # type: ignore[attr-defined]
         sys.modules[private] = package
         for key, module in imported.items():
             _rename(module, f"{private}.{key}", key)

@@ -107,6 +107,10 @@ def _variability(causality: str, type_: str) -> Fmi2Variability:
     return Fmi2Variability.continuous if type_ == "Real" else Fmi2Variability.discrete
 
 
+def _no_report(message: str, status: int = ERROR) -> None:
+    """Where a slave's reports go before an instance gives it its log: nowhere."""
+
+
 class Spec:
     """What the FMI layer checks of one variable: causality, type and declared range."""
 
@@ -297,7 +301,7 @@ class TableSlave(Fmi2Slave):
         #: compiled ``function``, ``context``, and ``pull()`` -> (state items, end time)
         self.native: Any = None
         self.changed = True  # values changed since the model was built
-        self.report: Callable[[str, int], None] = lambda message, status=ERROR: None
+        self.report: Callable[..., None] = _no_report
         self.getters: dict[str, Callable[[], Any]] = {}
         #: the inputs by quantity, in table order: (stem, names, array dtype or None)
         groups: dict[str, list] = {}
@@ -699,7 +703,7 @@ class Instance:
     @_fmi_call(ANY)
     def get_string(self, vr_address: int, n: int, value_address: int) -> None:
         self.strings = [str(x).encode("utf-8") for x in self._read("String", vr_address, n)]
-        (ctypes.c_char_p * n).from_address(value_address)[:] = self.strings
+        (ctypes.c_char_p * n).from_address(value_address)[:] = self.strings  # type: ignore[assignment]
 
     def _write(self, type_: str, vr_address: int, n: int, values: list) -> None:
         plan = self._plan(type_, vr_address, n)
@@ -738,7 +742,7 @@ class Instance:
         if any(x is None for x in raw):
             raise FmiError("a string value is NULL")
         try:
-            texts = [x.decode("utf-8") for x in raw]
+            texts = [x.decode("utf-8") for x in raw if x is not None]
         except UnicodeDecodeError:
             raise FmiError("a string value is not valid UTF-8") from None
         self._write("String", vr_address, n, texts)

@@ -154,7 +154,10 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
     pycc = ahead_of_time.pycc()
     step.__globals__.update(_compiled_names(), **compiled_names(numba))
 
-    class StepCompiler(pycc.compiler.ModuleCompiler):
+    module_compiler: Any = pycc.compiler.ModuleCompiler  # numba's, made at its import
+    c_compiler: Any = pycc.CC
+
+    class StepCompiler(module_compiler):
         def _cull_exports(self) -> Any:
             """Also export the step's C wrapper (numba's cfunc ABI), under AHEAD_SYMBOL."""
             library = super()._cull_exports()
@@ -166,7 +169,7 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
             wrappers[0].name, wrappers[0].visibility = AHEAD_SYMBOL, "default"
             return library
 
-    class StepCC(pycc.CC):
+    class StepCC(c_compiler):
         def _compile_object_files(self, build_dir: str) -> tuple[list[str], list[str]]:
             module = StepCompiler(self._export_entries, self._basename, self._use_nrt,
                                   cpu_name=self._target_cpu)

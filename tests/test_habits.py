@@ -1,5 +1,5 @@
-"""Habits the linters do not check: no function in src/ or cosim/ longer than 60 lines
-(ruff checks complexity <= 12, mypy that every function is typed: `make lint`)."""
+"""Habits the linters do not check: no function in src/, cosim/ or fmus/ longer than 60
+lines (ruff checks complexity <= 12, mypy that every function is typed: `make lint`)."""
 from __future__ import annotations
 
 import ast
@@ -23,8 +23,9 @@ def long_functions(files: list[Path], root: Path = ROOT) -> list[str]:
     return found
 
 
-def test_no_function_in_src_or_cosim_is_longer_than_60_lines() -> None:
-    files = sorted(ROOT.glob("src/*/*.py")) + sorted(ROOT.glob("cosim/*.py"))
+def test_no_function_in_src_cosim_or_fmus_is_longer_than_60_lines() -> None:
+    files = sorted(ROOT.glob("src/*/*.py")) + sorted(ROOT.glob("cosim/*.py")) + sorted(
+        ROOT.glob("fmus/*.py"))
     assert len(files) > 30
     assert long_functions(files) == []
 
