@@ -4,7 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 INSTALLED := $(VENV)/.installed
 #: what the FMUs, the system archive and the master's compiled step loop are built from
-FMU_SOURCES := $(wildcard src/plant/*.py src/controller/*.py src/maglev_kernels/*.py fmus/*.py) \
+FMU_SOURCES := $(wildcard src/plant/*.py src/controller/*.py src/maglev_kernels/*.py \
+	src/maglev_interface/*.py fmus/*.py) \
 	fmus/native/fmi2_python.c cosim/compiled_steps.py cosim/wiring.py cosim/system/SystemStructure.ssd
 FMUS_BUILT := fmus/.built
 
@@ -41,9 +42,10 @@ test: $(INSTALLED) fmus
 cleanroom: $(INSTALLED) fmus
 	$(BIN)/python -m pytest -m cleanroom tests/cleanroom
 
-# the unit tests: physics, control law, the master's parts, the docs (no FMU steps)
+# the unit tests: physics, control law, the master's parts, the docs (no FMU steps), with
+# the kernels as plain Python (compiling them would take longer than the tests)
 test-fast: $(INSTALLED) fmus
-	$(BIN)/python -m pytest -m "not slow"
+	NUMBA_DISABLE_JIT=1 $(BIN)/python -m pytest -m "not slow"
 
 # ruff (pyflakes, pycodestyle, bugbear, complexity <= 12) everywhere; mypy on src/ and cosim/,
 # then on fmus/ as the FMUs import it (its modules top-level, beside maglev_kernels)

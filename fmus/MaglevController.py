@@ -7,7 +7,9 @@ from typing import Any, Callable
 
 import numpy as np
 from controller_native import ControllerNative
-from maglev_fmi import WARNING, Shared, TableSlave
+from fmi_calls import WARNING
+from fmi_shared import Shared
+from fmi_slave import TableSlave
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store

@@ -6,7 +6,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from maglev_fmi import Shared, TableSlave
+from fmi_shared import Shared
+from fmi_slave import TableSlave
 from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters

@@ -6,11 +6,12 @@ self-contained, checked where they run, the same bytes in every build.
     python fmus/build_fmu.py MaglevPlant ...  (only these FMUs)
 
 For each FMU, in a folder laid out as the FMU (`_assemble`):
-1. resources/: the model's package and `maglev_kernels` (the kernel registry both models
-   share), `maglev_boot.py` (which checks the files and loads the code as the FMU's own,
-   apart from whatever the host imported), `maglev_fmi.py`, `fmu_state.py`,
-   `native_memory.py`, the model's native step, and `requirements.txt`: the packages a
-   host's Python needs (numba is not one);
+1. resources/: the model's package, `maglev_kernels` and `maglev_interface` (the kernel
+   registry and the interface types both models share), `maglev_boot.py` (which checks
+   the files and loads the code as the FMU's own, apart from whatever the host
+   imported), the FMI layer (`maglev_fmi.py` and the
+   `fmi_*.py` it imports, `fmu_state.py`, `native_memory.py`), the model's native step,
+   and `requirements.txt`: the packages a host's Python needs (numba is not one);
 2. pythonfmu's builder writes the modelDescription from the slave class; its binary is
    replaced by ours, `native/fmi2_python.c` (why: fmus/README.md), linked against the
    symbol versions of glibc 2.17;
@@ -51,6 +52,7 @@ if (FMUS.parent / "src" / "plant").is_dir():  # a checkout: build its own code
     sys.path.insert(0, str(FMUS.parent / "src"))
 
 import controller.interface  # noqa: E402
+import maglev_interface  # noqa: E402,F401  (bundled: `_assemble`)
 import maglev_kernels  # noqa: E402
 import plant.interface  # noqa: E402
 from pythonfmu.builder import FmuBuilder  # noqa: E402  (before any FMU is loaded)
@@ -67,7 +69,8 @@ COMPONENTS = {
                                         "control>=0.10,<0.11", "threadpoolctl>=3,<4"],
                          controller.interface),
 }
-GLUE = ["maglev_boot.py", "maglev_fmi.py", "fmu_state.py", "native_memory.py"]
+GLUE = ["maglev_boot.py", "maglev_fmi.py", "fmi_calls.py", "fmi_shared.py", "fmi_slave.py",
+        "fmi_values.py", "fmu_state.py", "native_memory.py"]
 PLATFORM = "linux64"
 SYSTEM_ARCHIVE = "MaglevConveyor.ssp"
 #: the namespace of the GUIDs derived from an FMU's content (uuid5)
@@ -164,13 +167,13 @@ def postprocess(model_description: bytes, table: list, initial_inputs: tuple | N
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def compile_binary(target: Path) -> None:
+def compile_binary(target: Path, source_file: Path = FMUS / "native" / "fmi2_python.c") -> None:
     """Our FMI binary for linux64 with the system's C compiler, from a copy of its source
     beside ``target`` (so that no path of this machine is in it), asking for the
     symbol versions of glibc 2.17 (see the source)."""
     compiler = os.environ.get("CC", "cc")
     source = target.parent / "fmi2_python.c"
-    shutil.copy(FMUS / "native" / "fmi2_python.c", source)
+    shutil.copy(source_file, source)
     command = [compiler, "-std=gnu11", "-shared", "-fPIC", "-O2", "-Wall",
                "-Wno-format-truncation",
                "-o", target.name, source.name,
@@ -229,7 +232,7 @@ def _assemble(name: str, tree: Path) -> None:
     package, requirements, interface = COMPONENTS[name]
     with tempfile.TemporaryDirectory() as tmp:
         stage = Path(tmp)
-        for bundled in (package, "maglev_kernels"):
+        for bundled in (package, "maglev_kernels", "maglev_interface"):
             source = Path(sys.modules[bundled].__file__).parent  # type: ignore[arg-type]
             shutil.copytree(source, stage / bundled,
                             ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "README.md"))
@@ -243,7 +246,8 @@ def _assemble(name: str, tree: Path) -> None:
             glue.append("designs.json")
         built = FmuBuilder.build_FMU(
             FMUS / f"{name}.py", dest=stage / "out",
-            project_files=[stage / package, stage / "maglev_kernels", *(stage / f for f in glue),
+            project_files=[stage / package, stage / "maglev_kernels", stage / "maglev_interface",
+                           *(stage / f for f in glue),
                            stage / "requirements.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         with zipfile.ZipFile(built) as archive:

@@ -149,7 +149,7 @@ def missing_package(error: ImportError, resources: Path) -> str:
 
 
 def instantiate(resources: str, name: str, guid: str, log_address: int,
-                instance_address: int, visible: int, logging_on: int) -> Any:
+                instance_address: int, visible: int, logging_on: int, contract: str) -> Any:
     """Called by the binary's fmi2Instantiate: an `Instance`, or None (reason logged)."""
     folder = Path(resources)
     try:
@@ -160,7 +160,7 @@ def instantiate(resources: str, name: str, guid: str, log_address: int,
             modules = load(folder, digest)
             return modules["maglev_fmi"].instantiate(resources, name, guid, log_address,
                                                      instance_address, visible, logging_on,
-                                                     modules["slave"])
+                                                     contract, modules["slave"])
     except ImportError as error:
         problem = missing_package(error, folder)
     except Exception as error:

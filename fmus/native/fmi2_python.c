@@ -136,6 +136,42 @@ typedef struct {
 #define SERVE_GET 1u
 #define SERVE_SET 2u
 
+/* The contract with the Python side, which checks it at every instantiation and refuses
+ * the instance on a mismatch (fmi_shared.contract_problem): the layout of `Shared` and
+ * `SharedTable` as this compiler laid them out, the constants above, and the methods of
+ * maglev_fmi.Instance this file calls, with their numbers of arguments (every name and
+ * format below; tests/fmus/test_contract.py checks this list against them). */
+#define FIELD(type, field) {#type "." #field, offsetof(type, field), sizeof(((type*)0)->field)}
+static const struct { const char* name; size_t offset, size; } CONTRACT_FIELDS[] = {
+    {"Shared", 0, sizeof(Shared)}, FIELD(Shared, fast), FIELD(Shared, dirty),
+    FIELD(Shared, stale), FIELD(Shared, reserved), FIELD(Shared, step), FIELD(Shared, context),
+    FIELD(Shared, real), FIELD(Shared, integer), FIELD(Shared, boolean),
+    {"SharedTable", 0, sizeof(SharedTable)}, FIELD(SharedTable, n), FIELD(SharedTable, value),
+    FIELD(SharedTable, low), FIELD(SharedTable, high), FIELD(SharedTable, access),
+};
+#define PYTHON_METHODS                                                                       \
+    "alive/0 shared_address/0 free/0 set_debug_logging/1 setup_experiment/5 "             \
+    "enter_initialization_mode/0 exit_initialization_mode/0 terminate/0 reset/0 "         \
+    "get_real/3 get_integer/3 get_boolean/3 get_string/3 set_real/3 set_integer/3 "       \
+    "set_boolean/3 set_string/3 get_state/0 set_state/2 check_state/2 do_step/2 "         \
+    "last_successful_time/0"
+
+/* "name=offset:size ..." of CONTRACT_FIELDS, the constants as "name=value", then
+ * "methods=" and PYTHON_METHODS with commas */
+static void describe_contract(char* out, size_t size) {
+    size_t used = 0;
+    for (size_t i = 0; i < sizeof CONTRACT_FIELDS / sizeof CONTRACT_FIELDS[0]; i++)
+        used += (size_t)snprintf(out + used, used < size ? size - used : 0, "%s=%zu:%zu ",
+                                 CONTRACT_FIELDS[i].name, CONTRACT_FIELDS[i].offset,
+                                 CONTRACT_FIELDS[i].size);
+    used += (size_t)snprintf(out + used, used < size ? size - used : 0,
+                             "NATIVE_TAKEN=%d SERVE_GET=%u SERVE_SET=%u methods=",
+                             NATIVE_TAKEN, SERVE_GET, SERVE_SET);
+    for (const char* m = PYTHON_METHODS; *m != '\0' && used + 1 < size; m++)
+        out[used++] = *m == ' ' ? ',' : *m;
+    if (used < size) out[used] = '\0'; else out[size - 1] = '\0';
+}
+
 typedef struct {
     PyObject* object;  /* the Python instance (maglev_fmi.Instance) */
     Shared* shared;    /* or NULL: every call goes to Python */
@@ -454,11 +490,13 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     PyObject* boot = runpy ? py.CallMethod(runpy, "run_path", "(s)", boot_path) : NULL;
     PyObject* function = boot ? py.CallMethod(boot, "get", "(s)", "instantiate") : NULL;
     PyObject* module = function;  /* non-NULL: the FMU's Python code could be started */
+    char contract[2048];
+    describe_contract(contract, sizeof contract);
     if (function != NULL)
-        self->object = py.CallMethod(function, "__call__", "(sssKKii)", resources, name,
+        self->object = py.CallMethod(function, "__call__", "(sssKKiis)", resources, name,
                                      fmuGUID, (unsigned long long)(uintptr_t)&python_log,
                                      (unsigned long long)(uintptr_t)self, (int)visible,
-                                     (int)loggingOn);
+                                     (int)loggingOn, contract);
     if (self->object == NULL && function != NULL)  /* it raised: a bug, said here */
         log_message(logger, environment, name, fmi2Error, "logStatusError",
                     "fmi2Instantiate: internal error in the FMU's resources/maglev_boot.py");

@@ -1,35 +1,10 @@
 """The controller's interface: one table of variables."""
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any
+from maglev_interface import Variable, record_variables
+from maglev_interface import corners as _corners
 
 from .parameters import ControllerParameters
-
-CORNERS = ("front-left", "front-right", "rear-right", "rear-left")
-
-
-@dataclass(frozen=True)
-class Variable:
-    """One interface variable: FMI name, causality, type, unit, description, start and
-    the declared range (modelDescription min/max; values outside are refused)."""
-
-    name: str
-    causality: str  # "input", "output" or "parameter"
-    type: str  # "Real", "Integer", "Boolean" or "String"
-    unit: str
-    description: str
-    start: Any = None
-    minimum: float | None = None
-    maximum: float | None = None
-
-
-def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
-             start: Any = None) -> list[Variable]:
-    return [Variable(f"{stem}[{i}]", causality, type_, unit, f"{text}, corner {i} ({where})",
-                     start) for i, where in enumerate(CORNERS, start=1)]
-
 
 INPUTS: list[Variable] = [
     *_corners("d_meas", "input", "Real", "m", "measured air gap", 3e-3),
@@ -69,11 +44,4 @@ OUTPUTS: list[Variable] = [
 def parameter_variables(defaults: ControllerParameters = ControllerParameters()
                         ) -> list[Variable]:
     """Every field of the parameter record."""
-    out = []
-    for f in dataclasses.fields(defaults):
-        value = getattr(defaults, f.name)
-        type_ = "Integer" if isinstance(value, int) else "Real"
-        unit = "" if type_ != "Real" else f.metadata["unit"]
-        out.append(Variable(f.name, "parameter", type_, unit, f.metadata["source"], value,
-                            f.metadata["minimum"], f.metadata["maximum"]))
-    return out
+    return record_variables(defaults)

@@ -7,9 +7,11 @@ nominal values. Every field carries unit and source like the plant's record.
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
+
+from maglev_interface import check_fields
+from maglev_interface import param as field_with_bounds
 
 from .errors import ControllerError
 
@@ -20,11 +22,10 @@ class ControllerParameterError(ControllerError):
 
 def param(default: Any, unit: str, source: str, minimum: float | None = 0.0,
           exclusive: bool = True, maximum: float | None = None) -> Any:
-    """Dataclass field with unit, source and the bounds checked by ``validate`` (the
-    lower one exclusive unless said otherwise, the upper one inclusive)."""
-    return field(default=default, metadata={"unit": unit, "source": source,
-                                            "minimum": minimum, "exclusive": exclusive,
-                                            "maximum": maximum})
+    """`maglev_interface.param`, the lower bound 0 unless said otherwise (exclusive
+    unless said otherwise, the upper one inclusive)."""
+    return field_with_bounds(default, unit, source, minimum=minimum, exclusive=exclusive,
+                             maximum=maximum)
 
 
 DOFS = ("z", "alpha", "beta", "delta")
@@ -159,20 +160,7 @@ class ControllerParameters:
 
     def validate(self) -> None:
         """Raise `ControllerParameterError` naming the first bad field."""
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ControllerParameterError(f"{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ControllerParameterError(f"{f.name} must be finite, got {value!r}")
-            low, high = f.metadata["minimum"], f.metadata["maximum"]
-            if low is not None and (value < low or (f.metadata["exclusive"] and value == low)):
-                bound = ">" if f.metadata["exclusive"] else ">="
-                raise ControllerParameterError(
-                    f"{f.name} must be {bound} {low} {f.metadata['unit']}, got {value!r}")
-            if high is not None and value > high:
-                raise ControllerParameterError(
-                    f"{f.name} must be <= {high} {f.metadata['unit']}, got {value!r}")
+        check_fields(self, ControllerParameterError)
         if self.delay_steps not in (0, 1):
             raise ControllerParameterError(f"delay_steps must be 0 or 1, got {self.delay_steps}")
         if self.k_d >= 0:

@@ -1,4 +1,4 @@
-"""The plant's interface: one table of variables .
+"""The plant's interface: one table of variables.
 
 The same table names the pure-Python `Plant`'s inputs and outputs and drives the
 FMU adapter and its modelDescription. Index i = 1..4 is the corner convention of
@@ -6,36 +6,10 @@ FMU adapter and its modelDescription. Index i = 1..4 is the corner convention of
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
-from typing import Any
+from maglev_interface import Variable, choice, record_variables
+from maglev_interface import corners as _corners
 
 from .parameters import PlantParameters
-
-
-@dataclass(frozen=True)
-class Variable:
-    """One interface variable: FMI name, causality, type, unit, description, start and
-    the declared range (modelDescription min/max; values outside are refused). An Integer
-    with ``choices`` selects one of those names by its index (FMI tools and SSP masters
-    all set Integers; several cannot set Strings)."""
-
-    name: str
-    causality: str  # "input", "output" or "parameter"
-    type: str  # "Real", "Integer", "Boolean" or "String"
-    unit: str
-    description: str
-    start: Any = None
-    minimum: float | None = None
-    maximum: float | None = None
-    choices: tuple[str, ...] | None = None
-
-
-def _corners(stem: str, causality: str, type_: str, unit: str, text: str,
-             start: Any = None) -> list[Variable]:
-    names = ("front-left", "front-right", "rear-right", "rear-left")
-    return [Variable(f"{stem}[{i}]", causality, type_, unit, f"{text}, corner {i} ({where})",
-                     start) for i, where in enumerate(names, start=1)]
 
 
 DOFS = ("x", "y", "z", "alpha", "beta", "gamma", "delta")
@@ -99,25 +73,9 @@ OUTPUTS = REAL_OUTPUTS + INTEGER_OUTPUTS + BOOLEAN_OUTPUTS
 INITIAL_CONDITIONS = ("levitating", "skids")
 
 
-def choice(name: str, description: str, choices: tuple[str, ...], default: str) -> Variable:
-    """An Integer parameter selecting one of ``choices`` by index, the values documented."""
-    listed = ", ".join(f"{i} = {c}" for i, c in enumerate(choices))
-    return Variable(name, "parameter", "Integer", "", f"{description} ({listed})",
-                    choices.index(default), 0, len(choices) - 1, choices)
-
-
 def parameter_variables(defaults: PlantParameters = PlantParameters()) -> list[Variable]:
     """Every field of the parameter record, plus the initial condition."""
-    out = []
-    for f in dataclasses.fields(defaults):
-        value, source = getattr(defaults, f.name), f.metadata["source"]
-        if f.metadata["choices"] is not None:
-            out.append(choice(f.name, source, f.metadata["choices"], value))
-            continue
-        type_ = "Integer" if isinstance(value, int) else "Real"
-        unit = "" if type_ != "Real" else "1" if f.metadata["unit"] == "-" else f.metadata["unit"]
-        out.append(Variable(f.name, "parameter", type_, unit, source, value,
-                            f.metadata["minimum"], f.metadata["maximum"]))
+    out = record_variables(defaults)
     out.append(choice("initial_condition", "the state at initialization: at the operating point "
                       "or resting on the skids", INITIAL_CONDITIONS, "levitating"))
     out.append(Variable("initial_x", "parameter", "Real", "m", "initial feed position", 0.0,

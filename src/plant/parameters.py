@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
+
+from maglev_interface import check_fields, param
 
 from .errors import PlantError
 
@@ -21,17 +23,6 @@ GRAVITY = 9.81  # m/s^2, standard gravity
 
 class ParameterError(PlantError):
     """A plant parameter is missing, not finite or outside its physical range."""
-
-
-def param(default: Any, unit: str, source: str, *, minimum: float | None = None,
-          exclusive: bool = True, maximum: float | None = None,
-          choices: tuple[str, ...] | None = None) -> Any:
-    """Dataclass field with unit, source and the bounds checked by ``validate`` (the
-    lower one exclusive unless said otherwise, the upper one inclusive); a field with
-    ``choices`` takes one of those names (an Integer, their index, in the FMU)."""
-    return field(default=default, metadata={"unit": unit, "source": source,
-                                            "minimum": minimum, "exclusive": exclusive,
-                                            "maximum": maximum, "choices": choices})
 
 
 #: the magnet force laws (the FMU's Integer magnet_model is the index)
@@ -206,26 +197,7 @@ class PlantParameters:
 
     def validate(self) -> None:
         """Raise `ParameterError` naming the first field that is not finite or out of range."""
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            choices = f.metadata["choices"]
-            if choices is not None:
-                if value not in choices:
-                    raise ParameterError(f"{f.name} must be "
-                                         f"{' or '.join(map(repr, choices))}, got {value!r}")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ParameterError(f"{f.name} must be finite, got {value!r}")
-            low, high = f.metadata["minimum"], f.metadata["maximum"]
-            if low is not None and (value < low or (f.metadata["exclusive"] and value == low)):
-                bound = ">" if f.metadata["exclusive"] else ">="
-                raise ParameterError(
-                    f"{f.name} must be {bound} {low} {f.metadata['unit']}, got {value!r}")
-            if high is not None and value > high:
-                raise ParameterError(
-                    f"{f.name} must be <= {high} {f.metadata['unit']}, got {value!r}")
+        check_fields(self, ParameterError)
         if self.skid_gap <= self.nominal_gap:
             raise ParameterError(f"skid_gap ({self.skid_gap} m) must exceed nominal_gap "
                                  f"({self.nominal_gap} m)")
