@@ -1,5 +1,6 @@
-"""How the components exchange values and step: `Exchange`, `initialize`, and the
-algorithms `GaussSeidel` and `Jacobi`.
+"""How the components exchange values and step: `Exchange`, `initialize`, and
+`Scheduled`, which makes the calls of an algorithm's communication step
+(`cosim.wiring.schedule`: Gauss-Seidel or Jacobi).
 
 - `Exchange` holds the values last read from each component and, per component, the
   calls that read its outputs and set its inputs (connections, then scenario tables).
@@ -22,10 +23,10 @@ the life-cycle calls.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 from .observers import Observer
-from .wiring import CAST, NUMERIC, ConfigurationError, Plan
+from .wiring import CAST, DO_STEP, GET, NUMERIC, SET, ConfigurationError, Plan, schedule
 
 
 class Exchange:
@@ -153,44 +154,25 @@ def initialize(exchange: Exchange, start_values: dict[str, dict[str, Any]], t0: 
         exchange.feeder(comp)(t0)
 
 
-class Algorithm(Protocol):
-    """One communication step of all components from t to t + h; ``recorded``: read
-    every output (the point is recorded), not only those connections need."""
+class Scheduled:
+    """One communication step as `cosim.wiring.schedule` has it for the algorithm, each
+    call through the exchange (so observers and manipulators see every call)."""
 
-    def step(self, t: float, h: float, recorded: bool) -> None: ...
-
-
-class GaussSeidel:
-    """Each component in system order: set its inputs, step, read its outputs."""
-
-    def __init__(self, exchange: Exchange) -> None:
-        self.parts = [(exchange.feeder(c), exchange.steppers[c], exchange.reader(c),
-                       exchange.reader(c, everything=False)) for c in exchange.plan.order]
-
-    def step(self, t: float, h: float, recorded: bool) -> None:
-        for feed, do_step, read_all, read_links in self.parts:
-            feed(t)
-            do_step(t, h)
-            (read_all if recorded else read_links)()
-
-
-class Jacobi:
-    """All inputs set at t, then all components step, then all outputs are read."""
-
-    def __init__(self, exchange: Exchange) -> None:
-        order = exchange.plan.order
-        self.feeds = [exchange.feeder(c) for c in order]
-        self.steppers = [exchange.steppers[c] for c in order]
-        self.reads = [(exchange.reader(c), exchange.reader(c, everything=False)) for c in order]
+    def __init__(self, exchange: Exchange, algorithm: str) -> None:
+        #: per call: its kind and function (for a get: all outputs, then those connected)
+        self.calls: list[tuple[int, Callable[..., None], Callable[..., None]]] = []
+        for c, call in schedule(algorithm, exchange.plan.order):
+            if call == GET:
+                self.calls.append((call, exchange.reader(c), exchange.reader(c, everything=False)))
+            else:
+                make = exchange.feeder(c) if call == SET else exchange.steppers[c]
+                self.calls.append((call, make, make))
 
     def step(self, t: float, h: float, recorded: bool) -> None:
-        for feed in self.feeds:
-            feed(t)
-        for do_step in self.steppers:
-            do_step(t, h)
-        for read_all, read_links in self.reads:
-            (read_all if recorded else read_links)()
-
-
-ALGORITHMS: dict[str, Callable[[Exchange], Algorithm]] = {
-    "gauss-seidel": GaussSeidel, "jacobi": Jacobi}
+        for call, make, read_links in self.calls:
+            if call == SET:
+                make(t)
+            elif call == DO_STEP:
+                make(t, h)
+            else:
+                (make if recorded else read_links)()

@@ -8,7 +8,8 @@ compiled, a macro step costs little more than the FMUs' own work (`make bench` h
 loops side by side).
 
 `CompiledSteps` makes the same calls in the same order with the same values as
-`GaussSeidel` or `Jacobi` (so results are bitwise equal; a test compares whole runs):
+`cosim.algorithms.Scheduled` (both run `cosim.wiring.schedule`'s table of calls, so
+results are bitwise equal; a test compares whole runs):
 per step and component, a set per type of its inputs (connections, then scenario
 tables), fmi2DoStep, a get per type of its outputs (all at a recorded point, else only
 those connections need). Scenario tables are evaluated by `InputTable.at` before each
@@ -46,13 +47,12 @@ from maglev_kernels import ahead as ahead_of_time
 
 from .fmu import Component
 from .observers import Recorder
-from .wiring import CAST, NUMERIC, Plan
+from .wiring import CAST, DO_STEP, GET, NUMERIC, SET, Plan, schedule
 
 log = logging.getLogger("cosim")
 
 #: one row of the call table per FMI call of a macro step
 COMP, KIND, TYPE, VR, COUNT, LINKED, BUFFER = range(7)
-SET, DO_STEP, GET = range(3)
 #: type codes (NUMERIC's order); Integers and Booleans share the int32 buffer
 REAL, INTEGER = NUMERIC.index("Real"), NUMERIC.index("Integer")
 INTERRUPTED = -1  # the status of a chunk ended by Ctrl-C
@@ -220,15 +220,10 @@ def _module() -> Any:
     if not _MODULE:
         module, problem = _load()
         if problem:
-            log.warning("the Python step loop runs, about %d times slower per step than "
-                        "the compiled one: %s", PYTHON_LOOP_SLOWER, problem)
+            log.warning("the Python step loop runs, slower per step than the compiled "
+                        "one: %s", problem)
         _MODULE.append(module)
     return _MODULE[0]
-
-
-#: about how many times the Python loop costs the compiled one, per macro step of the
-#: product's 2 m move (`make bench`: "Python step loop / compiled step loop")
-PYTHON_LOOP_SLOWER = 3
 
 
 def _load() -> tuple[Any, str]:
@@ -315,10 +310,7 @@ def _program(plan: Plan, values: dict[str, dict], algorithm: str
                     (ci, GET, ti, len(refs), len(out), plan.linked[c][t], start[c, t]))
                 refs += out
         rows[c, DO_STEP] = [(ci, DO_STEP, 0, 0, 0, 0, 0)]
-    order = ([(c, kind) for kind in (SET, DO_STEP, GET) for c in plan.order]
-             if algorithm == "jacobi" else
-             [(c, kind) for c in plan.order for kind in (SET, DO_STEP, GET)])
-    calls = np.array([r for key in order for r in rows.get(key, [])],
+    calls = np.array([r for key in schedule(algorithm, plan.order) for r in rows.get(key, [])],
                      dtype=np.int64).reshape(-1, 7)
     record = np.array([(col, REAL if t == "Real" else INTEGER, start[c, t] + index)
                        for c, types in plan.columns.items()

@@ -2,8 +2,10 @@
 
 `simulate` is one straight sequence (as in FMPy's custom-input example): load and check
 (`cosim.wiring`), names to value references once, instantiate and initialize
-(`cosim.algorithms.initialize`), loop with the chosen algorithm (`GaussSeidel` or
-`Jacobi`; the same calls compiled by `cosim.compiled_steps` where its module is built),
+(`cosim.algorithms.initialize`), loop with the chosen algorithm (the calls
+`cosim.wiring.schedule` lists for Gauss-Seidel or Jacobi, made by
+`cosim.algorithms.Scheduled`, or compiled by `cosim.compiled_steps` where its module is
+built),
 record (`cosim.observers.Recorder`), terminate in `finally`.
 
 - Time is an integer step counter: t_k = t0 + k h with h = (stop - t0) / n, so the last
@@ -40,15 +42,15 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from .algorithms import ALGORITHMS, Exchange, initialize
+from .algorithms import Exchange, Scheduled, initialize
 from .checks import ValueCheckError, check_sampling
 from .fmu import Component, FmuError, KeptInstances
 from .interrupts import Interrupt, held_interrupts
 from .observers import Observer, Recorder, RunView, StopRun
 from .scenario import Scenario
 from .system import SystemSpec, check_connections
-from .wiring import (ConfigurationError, Plan, default_record, start_values, step_count,
-                     steps_per_output)
+from .wiring import (ConfigurationError, Plan, default_record, known_algorithm, start_values,
+                     step_count, steps_per_output)
 
 __all__ = ["ConfigurationError", "RunResult", "simulate"]
 log = logging.getLogger("cosim")
@@ -101,7 +103,7 @@ def simulate(system: SystemSpec, scenario: Scenario, *, overrides: dict[str, Any
     back there (reset) after the run instead of being loaded and freed. ``observers``:
     see the module docstring.
     """
-    algorithm = _known(algorithm or scenario.algorithm)
+    algorithm = known_algorithm(algorithm or scenario.algorithm)
     t0, h, n_steps, stop, every, n_run = _time_base(scenario, step, stop_time, output_interval)
     with held_interrupts() as interrupt:
         components = load_components(system, instances)
@@ -238,12 +240,6 @@ def _run(exchange: Exchange, recorder: Recorder, algorithm: str,
     return status, message, warnings
 
 
-def _known(algorithm: str) -> str:
-    if algorithm not in ALGORITHMS:
-        raise ConfigurationError(f"algorithm must be one of {tuple(ALGORITHMS)}, "
-                                 f"got {algorithm!r}")
-    return algorithm
-
 
 def _changes(plan: Plan) -> list[dict[str, Any]]:
     """The manipulations of the run's inputs, in time order."""
@@ -294,7 +290,7 @@ def _stepping(exchange: Exchange, recorder: Recorder, algorithm: str, interrupt:
         steps = compiled_steps.CompiledSteps(exchange.plan, exchange.components,
                                              exchange.values, recorder, algorithm)
         return lambda k0, k1: steps.advance(k0, k1, time_base, interrupt.flag)
-    step = ALGORITHMS[algorithm](exchange).step
+    step = Scheduled(exchange, algorithm).step
 
     def advance(k0: int, k1: int) -> None:
         for k in range(k0, k1):

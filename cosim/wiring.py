@@ -1,5 +1,6 @@
 """What a run is wired from, checked before anything runs: the time base, the start
-values, and which value references are read, set and recorded (`Plan`)."""
+values, which value references are read, set and recorded (`Plan`), and the calls of one
+communication step of each algorithm (`schedule`)."""
 from __future__ import annotations
 
 import math
@@ -11,15 +12,37 @@ from .catalog import did_you_mean
 from .checks import ValueCheckError, checked_value
 from .errors import UsageError
 from .inputs import SSV_TYPES, resolved
-from .scenario import ManipulatedTable, Scenario
+from .scenario import ALGORITHMS, ManipulatedTable, Scenario
 from .system import SystemSpec
 
 NUMERIC = ("Real", "Integer", "Boolean")
 CAST = {"Real": float, "Integer": int, "Boolean": bool}
+#: the calls of a communication step on one component: set its inputs, step, get its outputs
+SET, DO_STEP, GET = range(3)
 
 
 class ConfigurationError(UsageError):
     """The run cannot start: bad step, unknown variable, unparsable value, bad FMU."""
+
+
+def known_algorithm(algorithm: str) -> str:
+    """``algorithm``, if it is one of `cosim.scenario.ALGORITHMS`."""
+    if algorithm not in ALGORITHMS:
+        raise ConfigurationError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
+    return algorithm
+
+
+def schedule(algorithm: str, order: list[str]) -> list[tuple[str, int]]:
+    """The calls of one communication step of ``algorithm`` on the components in system
+    ``order``, as (component, `SET` | `DO_STEP` | `GET`) in the order they are made: the
+    table the compiled loop runs (`cosim.compiled_steps`) and the Python loop makes
+    (`cosim.algorithms.Scheduled`). Gauss-Seidel: one component after the other, each on
+    the newest outputs of those before it; Jacobi: all inputs at t, then all steps, then
+    all outputs (every connection lags one step)."""
+    calls = (SET, DO_STEP, GET)
+    if known_algorithm(algorithm) == "jacobi":
+        return [(c, call) for call in calls for c in order]
+    return [(c, call) for c in order for call in calls]
 
 
 def parse_value(variable: Any, text: Any, where: str) -> Any:

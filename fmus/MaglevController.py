@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from controller_native import ControllerNative
+from controller_native import HOLD, MISFIT, ControllerNative, real_outputs, steps_per_sample
 from fmi_calls import WARNING
 from fmi_shared import Shared
 from fmi_slave import TableSlave
@@ -24,9 +24,6 @@ BUILD = Path(__file__).resolve().parent
 if (BUILD / "slavemodule.txt").is_file():
     store.remember(BUILD / "designs.json")
 N_REAL_OUTPUTS = sum(v.type == "Real" for v in OUTPUTS)
-#: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
-#: final 1e-13 s remainder), not a step: the controller holds its outputs
-REMAINDER = 1e-6
 #: the layout of Controller.snapshot, for an instance that has no model yet
 EMPTY_SNAPSHOT = {
     "references": np.zeros(4), "x_ref": 0.0, "bad_samples": 0, "landed": False,
@@ -71,9 +68,9 @@ class MaglevController(TableSlave):
     def _take(self, out: ControllerOutputs) -> None:
         """Hold ``out`` as the outputs, with its Real outputs as one vector."""
         self.out = out
-        real = self.real_outputs = np.empty(N_REAL_OUTPUTS)
-        real[0:4], real[4:8], real[8:12] = out.u_lev, out.u_prop, out.estimates
-        real[12], real[13], real[14] = out.x_est, out.v_x_est, out.x_target
+        self.real_outputs = np.empty(N_REAL_OUTPUTS)
+        real_outputs(out.u_lev, out.u_prop, out.estimates, out.x_est, out.v_x_est, out.x_target,
+                     self.real_outputs)
         self.boolean_outputs = np.array([out.fault])
 
     def output_vector(self, type_: str) -> np.ndarray:
@@ -96,17 +93,16 @@ class MaglevController(TableSlave):
         return controller
 
     def advance(self, current_time: float, step_size: float) -> None:
-        """Sample every Ts (an integer number of steps). Sensor faults the controller
-        rides out are logged as warnings. A sample whose commands are not finite (only
-        possible with extreme tuning) is refused and undone. A step below `REMAINDER` Ts
-        (a master's accumulated round-off) takes no sample and holds the outputs."""
+        """Sample every Ts (an integer number of steps, `steps_per_sample`). Sensor faults
+        the controller rides out are logged as warnings. A sample whose commands are not
+        finite (only possible with extreme tuning) is refused and undone. A step below
+        `controller_native.REMAINDER` Ts (a master's accumulated round-off) takes no sample
+        and holds the outputs."""
         ts = self.model.params.Ts
-        if step_size < REMAINDER * ts:
+        n = steps_per_sample(ts, step_size, self.steps_per_sample)
+        if n == HOLD:
             return
-        ratio = ts / step_size
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > 1e-6 * ratio or (self.steps_per_sample
-                                                      and n != self.steps_per_sample):
+        if n == MISFIT:
             raise ValueError(f"the communication step {step_size} s does not fit the sample time "
                              f"Ts = {ts} s: Ts must equal the step or be an integer multiple of "
                              f"it (and the step must stay the same)")
@@ -157,5 +153,5 @@ class MaglevController(TableSlave):
                 return None
             self.native = ControllerNative(function, shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])
-        self.native.load(self.model, self.state_items(), time, REMAINDER * self.model.params.Ts)
+        self.native.load(self.model, self.state_items(), time)
         return self.native.function, self.native.context.address

@@ -41,9 +41,9 @@ PROPULSION_RECORD: Any = None
  NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS, NEW_REFERENCES) = range(30)
 N_SLOTS = 30
 #: ... SCALARS, by position
-(TIME, SHORTEST_STEP, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET,
- FEED_RAMP, FEED_MASS) = range(10)
-N_SCALARS = 10
+(TIME, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET, FEED_RAMP,
+ FEED_MASS) = range(9)
+N_SCALARS = 9
 #: ... COUNTS (int64), by position
 (STEPS, STEPS_PER_SAMPLE, SAMPLES, RUNNING, GAP_MODE, RAMPING, FEED_HOLDING, N_REAL,
  N_BOOLEAN) = range(9)
@@ -55,8 +55,37 @@ INPUT_NAMES = ([f"d_meas[{k}]" for k in range(1, 5)] + [f"i_meas[{k}]" for k in 
                + ["x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref",
                   "lev_on", "prop_on", "zero_power"])
 N_INPUT_REFS, N_REAL_OUTPUTS = len(INPUT_NAMES), 15
+#: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
+#: final 1e-13 s remainder), not a step: the controller holds its outputs
+REMAINDER = 1e-6
+#: what `steps_per_sample` answers for a step that takes no sample, and for one that
+#: does not fit the sample time
+HOLD, MISFIT = 0, -1
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
 NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(2, 7)
+
+
+def steps_per_sample(sample_time: float, step: float, known: int) -> int:
+    """How many communication steps of ``step`` s make one sample of ``sample_time`` s:
+    n >= 1 where the sample time is n steps (to 1e-6 relative) and, unless ``known`` is 0,
+    n is ``known`` (the steps per sample so far); `HOLD` for a step below `REMAINDER` of a
+    sample (a master's round-off: no sample, the outputs held); `MISFIT` for any other.
+    `MaglevController.advance` and the native step schedule the samples by it."""
+    if step < REMAINDER * sample_time:
+        return HOLD
+    ratio = sample_time / step
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-6 * ratio or (known != 0 and n != known):
+        return MISFIT
+    return n
+
+
+def real_outputs(u_lev: Any, u_prop: Any, estimates: Any, x_est: float, v_x_est: float,
+                 x_target: float, out: np.ndarray) -> None:
+    """Write the controller's Real outputs into ``out`` in the interface table's order
+    (`MaglevController.output_vector`, the native sample and `ControllerNative.pull`)."""
+    out[0:4], out[4:8], out[8:12] = u_lev, u_prop, estimates
+    out[12], out[13], out[14] = x_est, v_x_est, x_target
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
@@ -66,10 +95,8 @@ def _step(context_address: Any, t: float, h: float) -> int:
     if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
             and within_time_tolerance(t, scalars[TIME])):
         return NOT_CONTINUING
-    ratio, n = scalars[SAMPLE_TIME] / h, counts[STEPS_PER_SAMPLE]
-    # the n MaglevController.advance would find: round(ratio), as |ratio - n| < 0.5
-    if not (h >= scalars[SHORTEST_STEP] and n >= 1 and abs(ratio - n) <= 1e-6 * ratio
-            and abs(ratio - n) < 0.25):
+    n = steps_per_sample(scalars[SAMPLE_TIME], h, counts[STEPS_PER_SAMPLE])
+    if n < 1 or n != counts[STEPS_PER_SAMPLE]:
         return OTHER_STEP_SIZE
     if (counts[STEPS] + 1) % n == 0:
         status = _sample(c, scalars, counts)
@@ -121,9 +148,9 @@ def _sample(c: Any, scalars: Any, counts: Any) -> int:
         scalars[FEED_THRUST], scalars[FEED_COUNT], scalars[FEED_INTEGRAL], scalars[FEED_TARGET],
         counts[FEED_HOLDING] != 0, x_meas, edge_age, new_x_hat[0, 3], x_ref, prop_on,
         new_feed_x_hat, new_feed_cov, u_prop, scalars[FEED_RAMP])
-    new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)  # MaglevController._take's order
-    new_outputs[0:4], new_outputs[4:8], new_outputs[8:12] = u_lev, u_prop, new_x_hat[:, 0]
-    new_outputs[12:14], new_outputs[14] = new_feed_x_hat[:2], target
+    new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)
+    real_outputs(u_lev, u_prop, new_x_hat[:, 0], new_feed_x_hat[0], new_feed_x_hat[1], target,
+                 new_outputs)
     if not np.isfinite(new_outputs).all():
         return NOT_FINITE
     x_hat[:], xi[:], u_prev[:], u_applied[:], reference[:] = (
@@ -149,7 +176,8 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
         raise RuntimeError("numba does not compile the controller's kernels here")
     return {"LEVITATION_RECORD": numba.from_dtype(LEVITATION_LAW_DTYPE),
             "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
-            "_sample": numba.njit(_sample)}
+            "_sample": numba.njit(_sample), "steps_per_sample": numba.njit(steps_per_sample),
+            "real_outputs": numba.njit(real_outputs)}
 
 
 def build_native_ahead(root: Path) -> Path:
@@ -210,8 +238,7 @@ class ControllerNative:
             c.put(slot, np.zeros(shape))
         self.items: dict[str, Any] = {}
 
-    def load(self, controller: Controller, items: dict[str, Any], time: float,
-             shortest_step: float) -> None:
+    def load(self, controller: Controller, items: dict[str, Any], time: float) -> None:
         """Take over the state ``items`` of the slave holding ``controller`` after a step,
         with ``time`` the end of the instance's last step."""
         self.items = items
@@ -222,10 +249,10 @@ class ControllerNative:
             self.arrays[slot][:] = items[name]
         for name, slot in SCALAR_ITEMS.items():
             s[slot] = items[name]
-        s[TIME], s[SHORTEST_STEP], s[SAMPLE_TIME] = time, shortest_step, controller.params.Ts
-        self.arrays[OUTPUTS][:] = np.concatenate([items["out.u_lev"], items["out.u_prop"],
-                                                  items["out.estimates"], [items["out.x_est"],
-                                                  items["out.v_x_est"], items["out.x_target"]]])
+        s[TIME], s[SAMPLE_TIME] = time, controller.params.Ts
+        real_outputs(items["out.u_lev"], items["out.u_prop"], items["out.estimates"],
+                     items["out.x_est"], items["out.v_x_est"], items["out.x_target"],
+                     self.arrays[OUTPUTS])
         running = (items["levitation.started"] and items["levitation.active"]
                    and not items["landed"] and items["propulsion.started"])
         counts[:N_REAL] = (items["steps"], items["steps_per_sample"], 0, running,

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from cosim import scenario as scenario_module
-from cosim.algorithms import ALGORITHMS, Exchange, GaussSeidel, Jacobi, initialize
+from cosim.algorithms import Exchange, Scheduled, initialize
 from cosim.observers import CallTimer, Recorder
 from cosim.scenario import InputTable, Scenario
 from cosim.system import ComponentSpec, Connection, SystemSpec
-from cosim.wiring import ConfigurationError, Plan
+from cosim.wiring import DO_STEP, GET, SET, ConfigurationError, Plan, schedule
 
 
 def variable(name: str, ref: int, causality: str, type_: str = "Real") -> SimpleNamespace:
@@ -79,18 +79,24 @@ def wired(record: list[str], tables: tuple = ()) -> tuple[Plan, dict[str, Counte
     return Plan(["a", "b"], components, system, scenario, record), components, calls
 
 
-def test_the_algorithm_names_are_the_scenario_files_names() -> None:
-    assert tuple(ALGORITHMS) == scenario_module.ALGORITHMS
+def test_each_algorithm_is_one_table_of_calls_and_an_unknown_one_is_named() -> None:
+    assert schedule("gauss-seidel", ["a", "b"]) == [
+        ("a", SET), ("a", DO_STEP), ("a", GET), ("b", SET), ("b", DO_STEP), ("b", GET)]
+    assert schedule("jacobi", ["a", "b"]) == [
+        ("a", SET), ("b", SET), ("a", DO_STEP), ("b", DO_STEP), ("a", GET), ("b", GET)]
+    assert set(scenario_module.ALGORITHMS) == {"gauss-seidel", "jacobi"}
+    with pytest.raises(ConfigurationError, match="algorithm must be one of .* got 'newton'"):
+        schedule("newton", ["a", "b"])
 
 
-@pytest.mark.parametrize("algorithm, lag", [(GaussSeidel, 0), (Jacobi, 1)])
+@pytest.mark.parametrize("algorithm, lag", [("gauss-seidel", 0), ("jacobi", 1)])
 def test_gauss_seidel_passes_this_steps_outputs_and_jacobi_the_last_ones(
-        algorithm: type, lag: int) -> None:
+        algorithm: str, lag: int) -> None:
     plan, components, _ = wired(["a.y", "b.y"])
     exchange = Exchange(plan, components)
     initialize(exchange, {"a": {}, "b": {}}, 0.0, 1.0, lambda: None)
     assert components["b"].u == 100.0  # b starts from a's initial output
-    step = algorithm(exchange)
+    step = Scheduled(exchange, algorithm)
     for k in range(5):
         step.step(0.1 * k, 0.1, recorded=True)
     a, b = components["a"], components["b"]
@@ -108,7 +114,7 @@ def test_initialization_order_and_scenario_inputs_at_the_start_time() -> None:
     exits = [c[0] for c in calls if c[1] == "exit"]
     assert exits == ["a", "b"]
     assert components["a"].u == 2.0 and components["b"].u == 102.0
-    step = GaussSeidel(exchange)
+    step = Scheduled(exchange, "gauss-seidel")
     for k in range(6):
         step.step(0.1 * k, 0.1, recorded=False)
     assert components["a"].u == 7.0  # the table's value at t_5 = 0.5 s, set for that step
@@ -118,7 +124,7 @@ def test_only_recorded_points_read_the_outputs_no_connection_needs() -> None:
     plan, components, calls = wired(["a.spare", "b.y"])
     exchange = Exchange(plan, components)
     initialize(exchange, {"a": {}, "b": {}}, 0.0, 1.0, lambda: None)
-    step = GaussSeidel(exchange)
+    step = Scheduled(exchange, "gauss-seidel")
     calls.clear()
     step.step(0.0, 0.1, recorded=False)
     assert ("a", "get", (1,)) in calls and ("a", "get", (1, 2)) not in calls
@@ -133,7 +139,7 @@ def test_recorder_keeps_the_start_every_nth_point_and_the_last() -> None:
     recorder = Recorder(plan, exchange.values, n_steps=10, every=3)
     initialize(exchange, {"a": {}, "b": {}}, 0.0, 1.0, lambda: None)
     recorder.record(0.0)
-    step = GaussSeidel(exchange)
+    step = Scheduled(exchange, "gauss-seidel")
     for k in range(10):
         step.step(0.1 * k, 0.1, recorder.due(k))
         recorder.step_complete(k, 0.1 * (k + 1))
@@ -152,7 +158,7 @@ def test_call_timer_counts_and_times_every_wrapped_call() -> None:
     plan, components, _ = wired(["b.y"])
     exchange = Exchange(plan, components, [timer])
     initialize(exchange, {"a": {}, "b": {}}, 0.0, 1.0, lambda: None)
-    step = Jacobi(exchange)
+    step = Scheduled(exchange, "jacobi")
     for k in range(4):
         step.step(0.1 * k, 0.1, recorded=True)
     assert timer.calls[("a", "doStep")] == timer.calls[("b", "doStep")] == 4
