@@ -271,24 +271,18 @@ def controller_parameters(parameters: ControllerParameters | Mapping[str, Any] |
 
 
 def scenario_values(scenario: Scenario) -> dict[str, Any]:
-    """The controller parameter values a run of ``scenario`` sets, in a run's order (the
-    system's bindings, the scenario's [parameters], its parameter file), by field name;
-    other components' values and the controller's inputs are left out."""
+    """The controller parameter values a run of ``scenario`` sets, in a run's order
+    (`cosim.wiring.given_values`), by field name; other components' values and the
+    controller's inputs are left out."""
     from .system import PRODUCT_SYSTEM, load_system
+    from .wiring import given_values
 
     inputs = {v.name for v in INPUTS}
     system = load_system(scenario.system or PRODUCT_SYSTEM, fmus_needed=False)
-    given: list[tuple[str, str, Any]] = [
-        ("system parameter ", PREFIX + name, value)
-        for spec in system.components if spec.name == COMPONENT
-        for name, value in spec.parameters.items()]
-    given += [(f"scenario {scenario.name}: ", name, value)
-              for name, value in scenario.parameters.items()]
-    given += [(f"{p.where}: ", p.name, p.value) for p in scenario.file_parameters]
     out: dict[str, Any] = {}
-    for where, name, value in given:
-        if name.startswith(PREFIX) and name[len(PREFIX):] not in inputs:
-            out.update(checked_parameters({name: value}, where))
+    for given in given_values(system, scenario):
+        if given.name.startswith(PREFIX) and given.name[len(PREFIX):] not in inputs:
+            out.update(checked_parameters({given.name: given.value}, given.where))
     return out
 
 

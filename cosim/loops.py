@@ -302,19 +302,19 @@ def _excess(spec: LoopSpec, peak_output: float) -> float:
 
 def _sample_time(system: SystemSpec, scenario: Scenario, overrides: Mapping[str, Any],
                  name: str) -> float:
-    """The value (s) a run gives the parameter ``name``: an override, the scenario's, the
-    system file's binding, or the model description's start value."""
+    """The value (s) a run gives the parameter ``name`` (`cosim.wiring.given_values`),
+    else the model description's start value."""
+    from .wiring import given_values
+
     component, _, variable = name.partition(".")
-    value = overrides.get(name, scenario.parameters.get(name))
+    value = {g.name: g.value for g in given_values(system, scenario, overrides)}.get(name)
     spec = next((c for c in system.components if c.name == component), None)
     if value is None and spec is not None:
-        value = spec.parameters.get(variable)
-        if value is None:
-            from fmpy import read_model_description
+        from fmpy import read_model_description
 
-            described = {v.name: v for v in read_model_description(str(spec.source))
-                         .modelVariables}
-            value = getattr(described.get(variable), "start", None)
+        described = {v.name: v for v in read_model_description(str(spec.source))
+                     .modelVariables}
+        value = getattr(described.get(variable), "start", None)
     try:
         ts = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):

@@ -80,7 +80,7 @@ from .master import ConfigurationError, RunResult, simulate
 from .metrics import METRICS, MetricError
 from .study import Run, Study, StudyError, scenario_digest
 from .system import PRODUCT_SYSTEM, SystemFileError, SystemSpec, load_system
-from .wiring import step_count
+from .wiring import given_values, step_count
 
 TABLE, METADATA, FIGURE = "runs.csv", "study.json", "summary.png"
 #: the file in ``out`` a sweep holds locked (flock) from its first write to its last
@@ -229,8 +229,7 @@ def _check_sample_times(system: SystemBundle, study: Study, runs: list[Run],
                         step: float) -> None:
     """The sample time each run gives each sampled component (its factor or fixed
     parameter, else the scenario's, else the system's) is a whole multiple of ``step``."""
-    scenario = study.scenario
-    given = {**scenario.parameters, **{p.name: p.value for p in scenario.file_parameters}}
+    given = {g.name: g.value for g in given_values(None, study.scenario)}
     for component, (parameter, value) in system.sampled.items():
         name = f"{component}.{parameter}"
         base = given.get(name, value)

@@ -4,7 +4,7 @@ communication step of each algorithm (`schedule`)."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -95,30 +95,46 @@ def steps_per_output(interval: float | None, h: float) -> int:
     return n
 
 
+class GivenValue(NamedTuple):
+    """A value a run sets in initialization mode, and where it was given."""
+
+    where: str  # what error messages put before the name: "system parameter ", "override "
+    name: str  # "component.variable"
+    value: Any  # text or a TOML value
+    entry: Any  # the parameter file's entry (its type and unit), else None
+
+
+def given_values(system: SystemSpec | None, scenario: Scenario,
+                 overrides: Mapping[str, Any] | None = None) -> list[GivenValue]:
+    """Every value a run of ``scenario`` sets in initialization mode, unchecked, in the
+    order it sets them (a later one of a name wins): the system file's bindings (of
+    ``system``, if given), the scenario's parameters, its parameter file's, then
+    ``overrides``."""
+    given = [GivenValue("system parameter ", f"{spec.name}.{name}", text, None)
+             for spec in (system.components if system else []) for name, text in
+             spec.parameters.items()]
+    given += [GivenValue("scenario parameter ", name, value, None)
+              for name, value in scenario.parameters.items()]
+    given += [GivenValue(f"{p.where}: ", p.name, p.value, p) for p in scenario.file_parameters]
+    given += [GivenValue("override ", name, value, None)
+              for name, value in (overrides or {}).items()]
+    return given
+
+
 def start_values(system: SystemSpec, scenario: Scenario, overrides: dict[str, Any],
                  components: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Per component, the values set in initialization mode, each checked against the
-    model description: system bindings, then the scenario's parameters, then its
-    parameter file's, then ``overrides`` (each later one wins)."""
+    """Per component, the values set in initialization mode (`given_values`), each
+    checked against the model description."""
     values: dict[str, dict[str, Any]] = {spec.name: {} for spec in system.components}
-    for spec in system.components:
-        for var_name, text in spec.parameters.items():
-            comp, var = split_name(f"{spec.name}.{var_name}", components, "system parameter")
-            values[comp][var.name] = parse_value(var, text, f"system parameter "
-                                                            f"{spec.name}.{var_name}")
-    given: list[tuple[str, str, Any, Any]] = [
-        (f"scenario parameter {name}", name, value, None)
-        for name, value in scenario.parameters.items()]
-    given += [(f"{p.where}: {p.name}", p.name, p.value, p) for p in scenario.file_parameters]
-    given += [(f"override {name}", name, value, None) for name, value in overrides.items()]
-    for where, name, value, in_file in given:
-        comp, var = split_name(name, components, where)
+    for given in given_values(system, scenario, overrides):
+        where = f"{given.where}{given.name}"
+        comp, var = split_name(given.name, components, where)
         if var.causality not in ("parameter", "input"):
             raise ConfigurationError(f"{where} is a {var.causality}; only parameters and "
                                      f"inputs take values")
-        if in_file is not None:
-            _check_file_type(in_file, var, where)
-        values[comp][var.name] = parse_value(var, value, where)
+        if given.entry is not None:
+            _check_file_type(given.entry, var, where)
+        values[comp][var.name] = parse_value(var, given.value, where)
     return values
 
 

@@ -350,3 +350,21 @@ def test_a_design_that_fails_leaves_the_measurement_and_says_why(product_system:
     assert analysis.completed and row["measured_phase_margin_deg"] > 30
     assert math.isnan(row["predicted_phase_margin_deg"])
     assert row["design_note"] == "the controller parameters give no design: test"
+
+
+def test_a_sampled_loop_is_measured_at_the_sample_time_its_run_sets() -> None:
+    """The band limit of a sampled loop comes from the controller's Ts as the run sets it
+    (`cosim.wiring.given_values`): its start value, then the scenario's, the parameter
+    file's and an override, each later one winning."""
+    from cosim.inputs import FileParameter
+    from cosim.loops import _sample_time
+    from cosim.system import PRODUCT_SYSTEM
+
+    system, base = load_system(PRODUCT_SYSTEM), load_scenario("z-step")
+    in_scenario = dataclasses.replace(base, parameters={"controller.Ts": 2e-3})
+    in_file = dataclasses.replace(in_scenario, file_parameters=(
+        FileParameter("controller.Ts", "Real", "5e-4", "set.ssv line 3", "s"),))
+    assert _sample_time(system, base, {}, "controller.Ts") == 1e-3  # the FMU's start value
+    assert _sample_time(system, in_scenario, {}, "controller.Ts") == 2e-3
+    assert _sample_time(system, in_file, {}, "controller.Ts") == 5e-4
+    assert _sample_time(system, in_file, {"controller.Ts": 2.5e-4}, "controller.Ts") == 2.5e-4
