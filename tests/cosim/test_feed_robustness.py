@@ -21,7 +21,7 @@ from plant import PlantParameters
 pytestmark = pytest.mark.slow  # FMUs, other processes or long co-simulations
 
 GRID_STEPS = (1, 2, 3, 5, 10, 33, 83)
-GRID = 0.06  # m: the rest positions
+GRID = PlantParameters().electrical_period  # m: the rest positions (6 cm)
 MOVE_TIME = 12.0  # s from one move's reference step to the next (5 m take about 7.5 s)
 SWING_WINDOW = 4.0  # s at the end of each move
 RECORD = ["plant.x", "plant.P_cu_prop", "plant.contact", "controller.x_target"]
