@@ -6,7 +6,7 @@ INSTALLED := $(VENV)/.installed
 #: what the FMUs, the system archive and the master's compiled step loop are built from
 FMU_SOURCES := $(wildcard src/plant/*.py src/controller/*.py src/maglev_kernels/*.py \
 	src/maglev_interface/*.py fmus/*.py) \
-	fmus/native/fmi2_python.c cosim/compiled_steps.py cosim/wiring.py cosim/system/SystemStructure.ssd
+	$(wildcard fmus/native/*.[ch]) cosim/compiled_steps.py cosim/wiring.py cosim/system/SystemStructure.ssd
 FMUS_BUILT := fmus/.built
 
 SCENARIO ?= feed-2m

@@ -13,7 +13,7 @@ For each FMU, in a folder laid out as the FMU (`_assemble`):
    `fmi_*.py` it imports, `fmu_state.py`, `native_memory.py`), the model's native step,
    and `requirements.txt`: the packages a host's Python needs (numba is not one);
 2. pythonfmu's builder writes the modelDescription from the slave class; its binary is
-   replaced by ours, `native/fmi2_python.c` (why: fmus/README.md), linked against the
+   replaced by ours, `native/*.c` (why: fmus/README.md), linked against the
    symbol versions of glibc 2.17;
 3. in a process of its own (`COMPILE`), the model's native step is compiled ahead of time
    with numba's pycc into binaries/linux64/ (named by this Python's ABI tag), the
@@ -167,24 +167,26 @@ def postprocess(model_description: bytes, table: list, initial_inputs: tuple | N
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
-def compile_binary(target: Path, source_file: Path = FMUS / "native" / "fmi2_python.c") -> None:
-    """Our FMI binary for linux64 with the system's C compiler, from a copy of its source
-    beside ``target`` (so that no path of this machine is in it), asking for the
-    symbol versions of glibc 2.17 (see the source)."""
+def compile_binary(target: Path, sources: Path = FMUS / "native") -> None:
+    """Our FMI binary for linux64 with the system's C compiler, from copies of the C
+    files in ``sources`` beside ``target`` (so that no path of this machine is in it),
+    exporting only the fmi2 functions and asking for the symbol versions of glibc 2.17
+    (see python_host.c)."""
     compiler = os.environ.get("CC", "cc")
-    source = target.parent / "fmi2_python.c"
-    shutil.copy(source_file, source)
+    copies = [Path(shutil.copy(file, target.parent))
+              for file in sorted(sources.glob("*.[ch]"))]
     command = [compiler, "-std=gnu11", "-shared", "-fPIC", "-O2", "-Wall",
-               "-Wno-format-truncation",
-               "-o", target.name, source.name,
+               "-Wno-format-truncation", "-fvisibility=hidden",
+               "-o", target.name, *(copy.name for copy in copies if copy.suffix == ".c"),
                "-Wl,--no-as-needed", "-l:libdl.so.2", "-l:libpthread.so.0"]
     try:
         subprocess.run(command, check=True, cwd=target.parent)
     except (OSError, subprocess.CalledProcessError) as error:
-        raise BuildError(f"compiling fmi2_python.c failed ({error}); a C compiler (`cc`, "
-                         f"or $CC) is needed to build the FMUs") from None
+        raise BuildError(f"compiling the FMU binary (fmus/native) failed ({error}); a C "
+                         f"compiler (`cc`, or $CC) is needed to build the FMUs") from None
     finally:
-        source.unlink()
+        for copy in copies:
+            copy.unlink()
 
 
 #: the build's compiling process (step 3 of the module docstring), in the FMU's folder

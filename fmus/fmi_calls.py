@@ -1,6 +1,6 @@
 """The FMI 2.0 calls as the FMU's Python side answers them: statuses, the phases of the
 co-simulation state machine, and `fmi_call`, which wraps every method of
-`maglev_fmi.Instance` that the binary (fmus/native/fmi2_python.c) calls.
+`maglev_fmi.Instance` that the binary (fmus/native) calls.
 
 ============================  ==============================================
 call                          answer

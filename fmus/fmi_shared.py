@@ -1,4 +1,4 @@
-"""The memory the FMU's binary and its Python side share (fmi2_python.c `Shared`), and
+"""The memory the FMU's binary and its Python side share (fmi2_python.h `Shared`), and
 the contract between the two.
 
 `Shared` holds the inputs and outputs the binary answers gets and sets of without
@@ -23,7 +23,7 @@ from native_memory import TAKEN
 if TYPE_CHECKING:
     from fmi_slave import TableSlave
 
-SERVE_GET, SERVE_SET = 1, 2  # fmi2_python.c: what the binary may answer without Python
+SERVE_GET, SERVE_SET = 1, 2  # fmi2_python.h: what the binary may answer without Python
 INT32_RANGE = (-2**31, 2**31 - 1)
 
 
@@ -41,7 +41,7 @@ class _SharedTable(ctypes.Structure):
                 ("high", ctypes.c_void_p), ("access", ctypes.c_void_p)]
 
 
-class _SharedLayout(ctypes.Structure):  # fmi2_python.c `Shared`, field by field
+class _SharedLayout(ctypes.Structure):  # fmi2_python.h `Shared`, field by field
     _fields_ = [("fast", ctypes.c_int32), ("dirty", ctypes.c_int32), ("stale", ctypes.c_int32),
                 ("reserved", ctypes.c_int32), ("step", ctypes.c_void_p),
                 ("context", ctypes.c_void_p), ("real", _SharedTable),
@@ -81,7 +81,7 @@ class _Column:
 
 class Shared:
     """The inputs and outputs the FMU's binary answers gets and sets of without calling
-    Python (fmi2_python.c), in memory this object owns. `Instance` keeps them current:
+    Python (fmi2_python.h), in memory this object owns. `Instance` keeps them current:
     after every call that ends in stepping mode it writes the outputs (and the inputs)
     here and allows the binary to serve them (``fast``); before every call but doStep it
     takes the inputs the binary was given (``dirty``), while a doStep reads the model's

@@ -136,7 +136,7 @@ class TableSlave(Fmi2Slave):
         raise NotImplementedError
 
     def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
-        """Offer the binary a doStep without Python (fmi2_python.c `NativeStep`) that
+        """Offer the binary a doStep without Python (fmi2_python.h `NativeStep`) that
         continues from the model as it is now, ``time`` being the end of the last step:
         the addresses of the compiled step and of its context, or None (doSteps run
         here). Override where the model has one."""

@@ -1,4 +1,4 @@
-"""The FMU instance the binary (fmus/native/fmi2_python.c) calls: one method per FMI
+"""The FMU instance the binary (fmus/native) calls: one method per FMI
 function, each answering an fmi2Status (what each answers, and the state machine:
 `fmi_calls`). Bundled into both FMUs, with
 

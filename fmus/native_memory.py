@@ -1,4 +1,4 @@
-"""Memory for a doStep the FMU's binary takes without Python (fmi2_python.c `NativeStep`).
+"""Memory for a doStep the FMU's binary takes without Python (fmi2_python.h `NativeStep`).
 
 A model's step compiled as a C function of ``(int64* context, double t, double h) ->
 int32``: ``context`` holds the addresses of the arrays it works on, which the Python
@@ -35,7 +35,7 @@ from maglev_kernels import ahead as ahead_of_time
 ALLOWED = os.environ.get("MAGLEV_NATIVE_STEPS", "1") != "0"
 #: the C symbol of a native step in its module (`build_ahead`)
 AHEAD_SYMBOL = "maglev_native_step"
-TAKEN = 1  # what a native step returns when it took the step (fmi2_python.c)
+TAKEN = 1  # what a native step returns when it took the step (fmi2_python.h)
 TIME_TOLERANCE = 1e-9  # relative (to max(1 s, t)) tolerance on communication points
 #: this Python's extension modules end so (the ABI tag: cpython-311-x86_64-linux-gnu)
 EXTENSION = importlib.machinery.EXTENSION_SUFFIXES[0]

@@ -1,4 +1,4 @@
-"""The contract between the FMUs' binary (fmus/native/fmi2_python.c) and their Python
+"""The contract between the FMUs' binary (fmus/native) and their Python
 side: the binary describes the layout of the memory both share, its constants and the
 methods it calls, and an instance whose binary does not fit its Python code is refused
 at instantiation, with what differs."""
@@ -15,7 +15,12 @@ from fmus.build_fmu import compile_binary
 from tests.fmus.conftest import ROOT, rewritten
 from tests.fmus.test_portable import INSTANTIATE
 
-SOURCE = ROOT / "fmus" / "native" / "fmi2_python.c"
+NATIVE = ROOT / "fmus" / "native"
+
+
+def _sources() -> dict[str, str]:
+    """The binary's C files by name."""
+    return {file.name: file.read_text() for file in sorted(NATIVE.glob("*.[ch]"))}
 
 
 def _arguments(format_: str) -> int:
@@ -24,7 +29,7 @@ def _arguments(format_: str) -> int:
 
 
 def test_the_binary_declares_every_method_it_calls_with_its_arguments() -> None:
-    source = SOURCE.read_text()
+    source = "\n".join(_sources().values())
     declared = " ".join(re.findall(r'"([^"]*)"',
                                    source.split("#define PYTHON_METHODS")[1].split("\n\n")[0]))
     calls = {(m, _arguments(f)) for m, f in re.findall(
@@ -53,10 +58,12 @@ MISMATCHES = {
 def test_a_binary_of_another_layout_is_refused_with_what_differs(
         controller_fmu: Path, mismatch: str, tmp_path: Path) -> None:
     old, new, message = MISMATCHES[mismatch]
-    source = SOURCE.read_text()
-    assert old in source
-    changed = tmp_path / "changed.c"
-    changed.write_text(source.replace(old, new))
+    sources = _sources()
+    assert any(old in text for text in sources.values())
+    changed = tmp_path / "changed"
+    changed.mkdir()
+    for name, text in sources.items():
+        (changed / name).write_text(text.replace(old, new))
     binary = tmp_path / "MaglevController.so"
     compile_binary(binary, changed)
 
