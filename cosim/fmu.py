@@ -224,10 +224,9 @@ class Component:
     # ----- fast access for the stepping loop -----
     # These call the FMU's functions through fmpy's FMU2Slave.dll and .component (set by
     # its instantiate), not through FMU2Slave.getReal & co.: those build their ctypes
-    # arrays on every call (10 Reals: 11.3 us against 3.3 us with reused buffers, measured
-    # on the plant FMU). fmpy is pinned below 0.4 (pyproject.toml), and
-    # tests/cosim/test_library_internals.py checks that both attributes are there and that
-    # these calls return what fmpy's own getters do.
+    # arrays on every call, a cost these calls' reused buffers avoid. fmpy is pinned below
+    # 0.4 (pyproject.toml), and tests/cosim/test_library_internals.py checks that both
+    # attributes are there and that these calls return what fmpy's own getters do.
     _C_TYPES: dict[str, Any] = {"Real": c_double, "Integer": c_int, "Boolean": c_int}
 
     def reader(self, type_: str, refs: list[int]) -> Any:

@@ -35,8 +35,8 @@ import numpy as np
 from .errors import UsageError, require
 from .interrupts import held_interrupts
 
-if TYPE_CHECKING:  # (only for annotations: the plot worker imports this module, and the
-    from .master import RunResult  # master's imports cost it 60 ms)
+if TYPE_CHECKING:  # (only for annotations: the plot worker imports this module, and does
+    from .master import RunResult  # not need the master's imports)
 
 #: the formats of the time series
 FORMATS = ("csv", "mat")
