@@ -45,7 +45,9 @@ Classification
 --------------
 * ``hangs``: the case did not finish within --timeout seconds (a case normally takes
   1-7 s; on a loaded machine a timeout well below the default 30 s turns slow
-  controller cases into false hangs).
+  controller cases into false hangs). The leak probe, 4,200 rounds of six calls (each
+  round 5-9 ms: the state's decoding and the model's rebuild in setFMUstate, then a
+  doStep in Python, as after every state set), gets `PROBE_TIMEOUTS` times as long.
 * ``crashes``: the subprocess died by a signal or returned an unexpected exit code,
   or its result line is missing or not valid JSON.
 * ``nonfinite_ok``: a non-finite Real output was read with getReal returning
@@ -100,6 +102,7 @@ EXTRA_STEPS = 200
 #: about 110 bytes with its header, injected for the check) grows it by 252 kB; measured
 #: without one: 0-12 kB.
 LEAK_WARMUP_ROUNDS, LEAK_ROUNDS, LEAK_LIMIT_KB = 200, 2000, 128
+PROBE_TIMEOUTS = 4  # the leak probe's timeout, in case timeouts (see "hangs" above)
 STEP = 1e-3
 JUMP_TIME = 5.0
 
@@ -505,7 +508,7 @@ def _run_process(cases: list[dict[str, Any]], timeout: float, env: dict[str, str
         outcomes: list[Outcome] = []
         buffer = b""
         started = time.monotonic()
-        deadline = started + timeout
+        deadline = started + case_timeout(cases[0], timeout)
         with proc.stdout, selectors.DefaultSelector() as sel:
             sel.register(proc.stdout, selectors.EVENT_READ)
             eof = False
@@ -524,7 +527,10 @@ def _run_process(cases: list[dict[str, Any]], timeout: float, env: dict[str, str
                     if line.startswith(MARKER.encode()) and len(outcomes) < len(cases):
                         now = time.monotonic()
                         outcomes.append(_parse(cases[len(outcomes)], line, now - started))
-                        started, deadline = now, now + timeout
+                        following = cases[len(outcomes):]  # the next case, or the exit
+                        started = now
+                        deadline = now + (case_timeout(following[0], timeout) if following
+                                          else timeout)
         try:
             rc = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:  # results complete, exit hangs
@@ -543,6 +549,12 @@ def _run_process(cases: list[dict[str, Any]], timeout: float, env: dict[str, str
         outcomes.append(Outcome(cases[len(outcomes)], crash="no result line: "
                                 + _describe_exit(0, err)))
     return outcomes
+
+
+def case_timeout(case: dict[str, Any], timeout: float) -> float:
+    """The seconds ``case`` may take: ``timeout``, and `PROBE_TIMEOUTS` times that for
+    the leak probe."""
+    return timeout * (PROBE_TIMEOUTS if case.get("sequence") == "refusals_repeated" else 1)
 
 
 def _parse(case: dict[str, Any], line: bytes, seconds: float) -> Outcome:
