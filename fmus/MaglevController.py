@@ -10,9 +10,11 @@ from controller_native import HOLD, MISFIT, ControllerNative, real_outputs, step
 from fmi_calls import WARNING
 from fmi_shared import Shared
 from fmi_slave import TableSlave
+from fmu_state import items_of
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
+from controller.controller import STATE_DTYPE
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
@@ -24,17 +26,6 @@ BUILD = Path(__file__).resolve().parent
 if (BUILD / "slavemodule.txt").is_file():
     store.remember(BUILD / "designs.json")
 N_REAL_OUTPUTS = sum(v.type == "Real" for v in OUTPUTS)
-#: the layout of Controller.snapshot, for an instance that has no model yet
-EMPTY_SNAPSHOT = {
-    "references": np.zeros(4), "x_ref": 0.0, "bad_samples": 0, "landed": False,
-    "levitation.x_hat": np.zeros((4, 4)), "levitation.xi": np.zeros(4),
-    "levitation.u_prev": np.zeros(4), "levitation.u_applied": np.zeros(4),
-    "levitation.reference": np.zeros(4), "levitation.ramping": False, "levitation.mode": "gap",
-    "levitation.active": False, "levitation.started": False,
-    "propulsion.x_hat": np.zeros(5), "propulsion.cov": np.zeros((5, 5)),
-    "propulsion.count": 0.0, "propulsion.thrust": 0.0, "propulsion.started": False,
-    "propulsion.integral": 0.0, "propulsion.target": 0.0, "propulsion.holding": False,
-    "propulsion.ramp": 0.0, "propulsion.mass": 0.0}
 
 
 def _no_outputs() -> ControllerOutputs:
@@ -123,15 +114,15 @@ class MaglevController(TableSlave):
 
     def state_items(self) -> dict[str, Any]:
         out = self.out
-        model = self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
-        return {**model, "out.u_lev": out.u_lev, "out.u_prop": out.u_prop,
+        model = self.model.snapshot() if self.model is not None else np.zeros((), STATE_DTYPE)
+        return {**items_of(model), "out.u_lev": out.u_lev, "out.u_prop": out.u_prop,
                 "out.comm": np.asarray(out.comm, dtype=np.int64), "out.estimates": out.estimates,
                 "out.x_est": float(out.x_est), "out.v_x_est": float(out.v_x_est),
                 "out.x_target": float(out.x_target), "out.fault": bool(out.fault),
                 "out.fault_message": out.fault_message, "steps": self.steps,
                 "steps_per_sample": self.steps_per_sample}
 
-    def load_state(self, items: dict[str, Any]) -> None:
+    def load_state(self, items: Any) -> None:
         self.model.restore(items)
         self._take(ControllerOutputs(np.array(items["out.u_lev"]), np.array(items["out.u_prop"]),
                                      np.array(items["out.comm"]),
@@ -153,5 +144,14 @@ class MaglevController(TableSlave):
                 return None
             self.native = ControllerNative(function, shared.tables, shared.reference_of,
                                             [v.name for v in OUTPUTS if v.type == "Real"])
-        self.native.load(self.model, self.state_items(), time)
+        self.native.load(self.model, self.steps, self.steps_per_sample, time)
         return self.native.function, self.native.context.address
+
+    def native_pull(self) -> float:
+        record, outputs, self.steps, time = self.native.pull()
+        self.model.restore(record)
+        if outputs is not None:  # a sample was taken: its outputs, without a fault
+            self._take(ControllerOutputs(outputs[0:4], outputs[4:8], np.zeros(4, np.int64),
+                                         outputs[8:12], float(outputs[12]), float(outputs[13]),
+                                         float(outputs[14]), False, ""))
+        return time

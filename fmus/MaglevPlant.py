@@ -8,12 +8,13 @@ from typing import Any, Callable
 import numpy as np
 from fmi_shared import Shared
 from fmi_slave import TableSlave
+from fmu_state import items_of
 from plant_native import PlantNative
 
 from plant import Payload, Plant, PlantInputs, PlantParameters
 from plant import store
 from plant.interface import INPUTS, OUTPUTS, parameter_variables
-from plant.model import N_STATE, REAL_OUTPUT_INDEX, PlantOutputs
+from plant.model import REAL_OUTPUT_INDEX, STATE_DTYPE, PlantOutputs
 
 FIELDS = [f.name for f in dataclasses.fields(PlantParameters)]
 #: the plant's set-up results for its default parameters, computed when the FMU was
@@ -24,13 +25,6 @@ if (BUILD / "slavemodule.txt").is_file():
     store.remember(BUILD / "kept")
 #: the Integer parameters that select a name, and their names
 CHOICES = {v.name: v.choices for v in parameter_variables() if v.choices is not None}
-#: the layout of Plant.snapshot, for an instance that has no model yet
-EMPTY_SNAPSHOT = {"state": np.zeros(N_STATE), "time": 0.0, "comm": np.zeros(4, dtype=np.int64),
-                  "payload": np.zeros(3), "noise": np.zeros(11, dtype=np.int64),
-                  "thrust_average": 0.0, "edge_age": 0.0,
-                  "outputs": np.zeros(len(REAL_OUTPUT_INDEX)),
-                  "sectors": np.zeros(4, dtype=np.int64), "contact": False,
-                  "end_force": np.zeros(7), "end_current": False, "gap_range": np.zeros(3)}
 
 
 class MaglevPlant(TableSlave):
@@ -83,9 +77,10 @@ class MaglevPlant(TableSlave):
         return PlantNative.problem(self.fmu_root)
 
     def state_items(self) -> dict[str, Any]:
-        return self.model.snapshot() if self.model is not None else EMPTY_SNAPSHOT
+        return items_of(self.model.snapshot() if self.model is not None
+                        else np.zeros((), STATE_DTYPE))
 
-    def load_state(self, items: dict[str, Any]) -> None:
+    def load_state(self, items: Any) -> None:
         self.model.restore(items)
         self._take(self.model.outputs)
 

@@ -7,9 +7,9 @@ measurements and references in range (`levitation_sample`, `propulsion_sample`).
 other step goes to Python: a step size that is not finite, positive and the sample
 time's fraction of the last step, a communication point that does not continue, an
 implausible input (a fault to report), lift-off, a mode switch, lev_on off, landing,
-non-finite commands. The context holds the controller's state as
-`MaglevController.state_items` has it (`ControllerNative.load`) and gives it back
-through `load_state` (`ControllerNative.pull`).
+non-finite commands. It runs on the controller's state record (`Controller.snapshot`,
+`STATE_DTYPE`), which `ControllerNative.load` copies in and `ControllerNative.pull` gives
+back with the outputs and the steps taken.
 """
 from __future__ import annotations
 
@@ -23,31 +23,30 @@ from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, ste
 
 from controller.compiled import compile_kernels
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
-                                   MODES, POSITION_LIMIT, Z_LIMIT, Controller,
+                                   POSITION_LIMIT, STATE_DTYPE, Z_LIMIT, Controller,
                                    measurements_plausible)
 from controller.levitation import LAW_DTYPE as LEVITATION_LAW_DTYPE
 from controller.levitation import levitation_sample
 from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
 from controller.propulsion import N_FEED, propulsion_sample
 
-#: numba's types of the law records (`_compiled_names`)
+#: numba's types of the law records and of the state record (`_compiled_names`)
 LEVITATION_RECORD: Any = None
 PROPULSION_RECORD: Any = None
+STATE_RECORD: Any = None
 
-#: context slots: arrays (F8 unless noted) ...
-(SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
- PROPULSION_LAWS, X_HAT, XI, U_PREV, U_APPLIED, REFERENCE, FEED_X_HAT, FEED_COV, REFERENCES,
- OUTPUTS, GAPS, CURRENTS, NEW_X_HAT, NEW_XI, NEW_U_PREV, NEW_U_APPLIED, NEW_REFERENCE, U_LEV,
- NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS, NEW_REFERENCES) = range(30)
-N_SLOTS = 30
+#: context slots: the controller's state record, then arrays (F8 unless noted) ...
+(RECORD, SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
+ PROPULSION_LAWS, OUTPUTS, GAPS, CURRENTS, NEW_X_HAT, NEW_XI, NEW_U_PREV, NEW_U_APPLIED,
+ NEW_REFERENCE, U_LEV, NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS,
+ NEW_REFERENCES) = range(23)
+N_SLOTS = 23
 #: ... SCALARS, by position
-(TIME, SAMPLE_TIME, X_REF, FEED_COUNT, FEED_THRUST, FEED_INTEGRAL, FEED_TARGET, FEED_RAMP,
- FEED_MASS) = range(9)
-N_SCALARS = 9
+TIME, SAMPLE_TIME = range(2)
+N_SCALARS = 2
 #: ... COUNTS (int64), by position
-(STEPS, STEPS_PER_SAMPLE, SAMPLES, RUNNING, GAP_MODE, RAMPING, FEED_HOLDING, N_REAL,
- N_BOOLEAN) = range(9)
-N_COUNTS = 9
+STEPS, STEPS_PER_SAMPLE, SAMPLES, N_REAL, N_BOOLEAN = range(5)
+N_COUNTS = 5
 #: ... INPUT_REFS (int64): d_meas (4), i_meas (4), x_meas, x_edge_age, the four references,
 #: x_ref in the Real table; lev_on, prop_on, zero_power in the Boolean table. OUTPUT_REFS:
 #: the Real outputs' value references in `output_vector` order, then the fault's
@@ -99,7 +98,7 @@ def _step(context_address: Any, t: float, h: float) -> int:
     if n < 1 or n != counts[STEPS_PER_SAMPLE]:
         return OTHER_STEP_SIZE
     if (counts[STEPS] + 1) % n == 0:
-        status = _sample(c, scalars, counts)
+        status = _sample(c, counts)
         if status != TAKEN:
             return status
     counts[STEPS] += 1
@@ -107,60 +106,67 @@ def _step(context_address: Any, t: float, h: float) -> int:
     return TAKEN
 
 
-def _sample(c: Any, scalars: Any, counts: Any) -> int:
-    """`Controller.step`'s fast path, committed only when its commands are finite."""
+def _running(r: Any, lev_on: bool, gap_mode: bool) -> bool:
+    """`Controller.step`'s running_sample conditions (not landed) on the state record."""
+    return bool(lev_on and r["levitation.started"] and r["levitation.active"]
+                and not r["landed"] and r["propulsion.started"]
+                and gap_mode == (r["levitation.mode"] == 0))
+
+
+def _sample(c: Any, counts: Any) -> int:
+    """`Controller.step`'s fast path on the state record, committed only when its commands
+    are finite."""
     real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
     boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
     refs = view(c[INPUT_REFS], N_INPUT_REFS, I8)
     out_refs = view(c[OUTPUT_REFS], N_REAL_OUTPUTS + 1, I8)
+    r = view(c[RECORD], 1, STATE_RECORD)[0]
     gaps, currents = view(c[GAPS], 4, F8), view(c[CURRENTS], 4, F8)
+    references = view(c[NEW_REFERENCES], 4, F8)  # Controller.references once committed
     for k in range(4):
         gaps[k], currents[k] = real_table[refs[k]], real_table[refs[4 + k]]
+        references[k] = real_table[refs[10 + k]]  # z, alpha, beta, delta
     x_meas, edge_age, x_ref = real_table[refs[8]], real_table[refs[9]], real_table[refs[14]]
-    references = view(c[NEW_REFERENCES], 4, F8)  # Controller.references once committed
-    z, alpha, beta, delta = (real_table[refs[10]], real_table[refs[11]], real_table[refs[12]],
-                             real_table[refs[13]])
     lev_on, prop_on = boolean_table[refs[15]] != 0, boolean_table[refs[16]] != 0
     gap_mode = boolean_table[refs[17]] == 0
-    if not (lev_on and counts[RUNNING] != 0 and gap_mode == (counts[GAP_MODE] != 0)):
-        return NOT_RUNNING  # Controller.step's running_sample conditions (not landed)
+    if not _running(r, lev_on, gap_mode):
+        return NOT_RUNNING
     if not (measurements_plausible(gaps, currents, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
                                    x_meas, POSITION_LIMIT, edge_age)
-            and abs(z) <= Z_LIMIT and abs(alpha) <= ALPHA_LIMIT and abs(beta) <= BETA_LIMIT
-            and abs(delta) <= DELTA_LIMIT and math.isfinite(x_ref)):
+            and abs(references[0]) <= Z_LIMIT and abs(references[1]) <= ALPHA_LIMIT
+            and abs(references[2]) <= BETA_LIMIT and abs(references[3]) <= DELTA_LIMIT
+            and math.isfinite(x_ref)):
         return IMPLAUSIBLE
-    references[0], references[1], references[2], references[3] = z, alpha, beta, delta
-    x_hat, new_x_hat = view(c[X_HAT], (4, 4), F8), view(c[NEW_X_HAT], (4, 4), F8)
-    xi, new_xi = view(c[XI], 4, F8), view(c[NEW_XI], 4, F8)
-    u_prev, new_u_prev = view(c[U_PREV], 4, F8), view(c[NEW_U_PREV], 4, F8)
-    u_applied, new_u_applied = view(c[U_APPLIED], 4, F8), view(c[NEW_U_APPLIED], 4, F8)
-    reference, new_reference = view(c[REFERENCE], 4, F8), view(c[NEW_REFERENCE], 4, F8)
+    new_x_hat, new_xi = view(c[NEW_X_HAT], (4, 4), F8), view(c[NEW_XI], 4, F8)
+    new_u_prev, new_u_applied = view(c[NEW_U_PREV], 4, F8), view(c[NEW_U_APPLIED], 4, F8)
+    new_reference = view(c[NEW_REFERENCE], 4, F8)
     u_lev, u_prop = view(c[U_LEV], 4, F8), view(c[U_PROP], 4, F8)
-    ramping = levitation_sample(view(c[LEVITATION_LAWS], 1, LEVITATION_RECORD), x_hat, xi,
-                                u_prev, u_applied, reference, counts[RAMPING] != 0, gaps,
-                                currents, references, gap_mode, new_x_hat, new_xi, new_u_prev,
-                                new_u_applied, new_reference, u_lev)
-    feed_x_hat, new_feed_x_hat = view(c[FEED_X_HAT], N_FEED, F8), view(c[NEW_FEED_X_HAT], N_FEED, F8)
-    feed_cov = view(c[FEED_COV], (N_FEED, N_FEED), F8)
+    ramping = levitation_sample(  # (the record's arrays as plain arrays, [:], for the kernels)
+        view(c[LEVITATION_LAWS], 1, LEVITATION_RECORD), r["levitation.x_hat"][:],
+        r["levitation.xi"][:], r["levitation.u_prev"][:], r["levitation.u_applied"][:],
+        r["levitation.reference"][:], r["levitation.ramping"], gaps, currents, references,
+        gap_mode, new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference, u_lev)
+    new_feed_x_hat = view(c[NEW_FEED_X_HAT], N_FEED, F8)
     new_feed_cov = view(c[NEW_FEED_COV], (N_FEED, N_FEED), F8)
     mass, thrust, integral, target, holding, ramp = propulsion_sample(
-        view(c[PROPULSION_LAWS], 1, PROPULSION_RECORD), feed_x_hat, feed_cov,
-        scalars[FEED_THRUST], scalars[FEED_COUNT], scalars[FEED_INTEGRAL], scalars[FEED_TARGET],
-        counts[FEED_HOLDING] != 0, x_meas, edge_age, new_x_hat[0, 3], x_ref, prop_on,
-        new_feed_x_hat, new_feed_cov, u_prop, scalars[FEED_RAMP])
+        view(c[PROPULSION_LAWS], 1, PROPULSION_RECORD), r["propulsion.x_hat"][:],
+        r["propulsion.cov"][:], r["propulsion.thrust"], r["propulsion.count"],
+        r["propulsion.integral"], r["propulsion.target"], r["propulsion.holding"], x_meas,
+        edge_age, new_x_hat[0, 3], x_ref, prop_on, new_feed_x_hat, new_feed_cov, u_prop,
+        r["propulsion.ramp"])
     new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)
     real_outputs(u_lev, u_prop, new_x_hat[:, 0], new_feed_x_hat[0], new_feed_x_hat[1], target,
                  new_outputs)
     if not np.isfinite(new_outputs).all():
         return NOT_FINITE
-    x_hat[:], xi[:], u_prev[:], u_applied[:], reference[:] = (
-        new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference)
-    view(c[REFERENCES], 4, F8)[:] = references
-    feed_x_hat[:], feed_cov[:] = new_feed_x_hat, new_feed_cov
-    counts[RAMPING], counts[FEED_HOLDING] = ramping, holding
-    scalars[X_REF], scalars[FEED_COUNT], scalars[FEED_THRUST] = x_ref, x_meas, thrust
-    scalars[FEED_INTEGRAL], scalars[FEED_TARGET], scalars[FEED_RAMP] = integral, target, ramp
-    scalars[FEED_MASS] = mass
+    r["levitation.x_hat"][:], r["levitation.xi"][:] = new_x_hat, new_xi
+    r["levitation.u_prev"][:], r["levitation.u_applied"][:] = new_u_prev, new_u_applied
+    r["levitation.reference"][:], r["references"][:] = new_reference, references
+    r["propulsion.x_hat"][:], r["propulsion.cov"][:] = new_feed_x_hat, new_feed_cov
+    r["levitation.ramping"], r["propulsion.holding"] = ramping, holding
+    r["x_ref"], r["propulsion.count"], r["propulsion.thrust"] = x_ref, x_meas, thrust
+    r["propulsion.integral"], r["propulsion.target"], r["propulsion.ramp"] = integral, target, ramp
+    r["propulsion.mass"], r["bad_samples"] = mass, 0
     counts[SAMPLES] += 1
     view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = new_outputs
     for k in range(N_REAL_OUTPUTS):
@@ -176,24 +182,15 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
         raise RuntimeError("numba does not compile the controller's kernels here")
     return {"LEVITATION_RECORD": numba.from_dtype(LEVITATION_LAW_DTYPE),
             "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
-            "_sample": numba.njit(_sample), "steps_per_sample": numba.njit(steps_per_sample),
+            "STATE_RECORD": numba.from_dtype(STATE_DTYPE),
+            "_sample": numba.njit(_sample), "_running": numba.njit(_running),
+            "steps_per_sample": numba.njit(steps_per_sample),
             "real_outputs": numba.njit(real_outputs)}
 
 
 def build_native_ahead(root: Path) -> Path:
     """Compile the native step into the FMU at ``root`` (`native_memory.build_ahead`)."""
     return build_ahead(_step, _compiled_names, root)
-
-
-#: the state items the native sample changes, and the context arrays that hold them
-ARRAY_ITEMS = {"levitation.x_hat": X_HAT, "levitation.xi": XI, "levitation.u_prev": U_PREV,
-               "levitation.u_applied": U_APPLIED, "levitation.reference": REFERENCE,
-               "propulsion.x_hat": FEED_X_HAT, "propulsion.cov": FEED_COV,
-               "references": REFERENCES}
-SCALAR_ITEMS = {"x_ref": X_REF, "propulsion.count": FEED_COUNT,
-                "propulsion.thrust": FEED_THRUST, "propulsion.integral": FEED_INTEGRAL,
-                "propulsion.target": FEED_TARGET, "propulsion.ramp": FEED_RAMP,
-                "propulsion.mass": FEED_MASS}
 
 
 class ControllerNative:
@@ -215,6 +212,7 @@ class ControllerNative:
                  reference_of: dict[str, int], real_outputs: list[str]) -> None:
         self.function = function  # (`address`)
         c = self.context = Context(N_SLOTS)
+        self.record = c.put(RECORD, np.zeros(1, STATE_DTYPE))
         self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
         self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
         for slot, name, count in ((REAL_TABLE, "Real", N_REAL),
@@ -227,51 +225,27 @@ class ControllerNative:
         c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
         c.put(OUTPUT_REFS, np.array([reference_of[n] for n in real_outputs + ["fault"]],
                                     np.int64))
-        self.arrays = {slot: c.put(slot, np.zeros(shape)) for slot, shape in (
-            (X_HAT, (4, 4)), (XI, 4), (U_PREV, 4), (U_APPLIED, 4), (REFERENCE, 4),
-            (FEED_X_HAT, N_FEED), (FEED_COV, (N_FEED, N_FEED)), (REFERENCES, 4),
-            (OUTPUTS, N_REAL_OUTPUTS))}
+        self.outputs = c.put(OUTPUTS, np.zeros(N_REAL_OUTPUTS))
         for slot, shape in ((GAPS, 4), (CURRENTS, 4), (NEW_X_HAT, (4, 4)), (NEW_XI, 4),
                             (NEW_U_PREV, 4), (NEW_U_APPLIED, 4), (NEW_REFERENCE, 4), (U_LEV, 4),
                             (NEW_FEED_X_HAT, N_FEED), (NEW_FEED_COV, (N_FEED, N_FEED)), (U_PROP, 4),
                             (NEW_OUTPUTS, N_REAL_OUTPUTS), (NEW_REFERENCES, 4)):
             c.put(slot, np.zeros(shape))
-        self.items: dict[str, Any] = {}
 
-    def load(self, controller: Controller, items: dict[str, Any], time: float) -> None:
-        """Take over the state ``items`` of the slave holding ``controller`` after a step,
-        with ``time`` the end of the instance's last step."""
-        self.items = items
-        c, s, counts = self.context, self.scalars, self.counts
-        c.put(LEVITATION_LAWS, controller.levitation.laws)
-        c.put(PROPULSION_LAWS, controller.propulsion.laws)
-        for name, slot in ARRAY_ITEMS.items():
-            self.arrays[slot][:] = items[name]
-        for name, slot in SCALAR_ITEMS.items():
-            s[slot] = items[name]
-        s[TIME], s[SAMPLE_TIME] = time, controller.params.Ts
-        real_outputs(items["out.u_lev"], items["out.u_prop"], items["out.estimates"],
-                     items["out.x_est"], items["out.v_x_est"], items["out.x_target"],
-                     self.arrays[OUTPUTS])
-        running = (items["levitation.started"] and items["levitation.active"]
-                   and not items["landed"] and items["propulsion.started"])
-        counts[:N_REAL] = (items["steps"], items["steps_per_sample"], 0, running,
-                           items["levitation.mode"] == MODES[0], items["levitation.ramping"],
-                           items["propulsion.holding"])
+    def load(self, controller: Controller, steps: int, steps_per_sample: int,
+             time: float) -> None:
+        """Take over the state of ``controller`` after a step, the slave's ``steps`` and
+        ``steps_per_sample``, with ``time`` the end of the instance's last step."""
+        self.record[0] = controller.snapshot()
+        self.context.put(LEVITATION_LAWS, controller.levitation.laws)
+        self.context.put(PROPULSION_LAWS, controller.propulsion.laws)
+        self.scalars[:] = time, controller.params.Ts
+        self.counts[:N_REAL] = steps, steps_per_sample, 0
 
-    def pull(self) -> tuple[dict[str, Any], float]:
-        """The slave's state items after the native steps (for its `load_state`) and the
-        end time of the instance's last step."""
-        items, counts, outputs = dict(self.items), self.counts, self.arrays[OUTPUTS]
-        items["steps"] = int(counts[STEPS])
-        if counts[SAMPLES]:
-            items.update({name: self.arrays[slot].copy() for name, slot in ARRAY_ITEMS.items()})
-            items.update({name: float(self.scalars[slot]) for name, slot in SCALAR_ITEMS.items()})
-            items.update({"bad_samples": 0, "levitation.ramping": bool(counts[RAMPING]),
-                          "propulsion.holding": bool(counts[FEED_HOLDING]),
-                          "out.u_lev": outputs[0:4].copy(), "out.u_prop": outputs[4:8].copy(),
-                          "out.comm": np.zeros(4, np.int64), "out.estimates": outputs[8:12].copy(),
-                          "out.x_est": float(outputs[12]), "out.v_x_est": float(outputs[13]),
-                          "out.x_target": float(outputs[14]), "out.fault": False,
-                          "out.fault_message": ""})
-        return items, float(self.scalars[TIME])
+    def pull(self) -> tuple[np.ndarray, np.ndarray | None, int, float]:
+        """After the native steps: the controller's state record (for `Controller.restore`),
+        the Real outputs of the last sample (None if none was taken), the slave's steps and
+        the end time of the instance's last step."""
+        outputs = self.outputs.copy() if self.counts[SAMPLES] else None
+        return (self.record[0].copy(), outputs, int(self.counts[STEPS]),
+                float(self.scalars[TIME]))

@@ -63,7 +63,7 @@ class TableSlave(Fmi2Slave):
                        for v in self.inputs + self.parameters}
         self.model: Any = None
         #: the model's native step, made at the first `native_step` that offers one: its
-        #: compiled ``function``, ``context``, and ``pull()`` -> (state items, end time)
+        #: compiled ``function``, ``context``, and ``pull()`` (`native_pull`)
         self.native: Any = None
         self.changed = True  # values changed since the model was built
         self.report: Callable[..., None] = _no_report
@@ -154,9 +154,11 @@ class TableSlave(Fmi2Slave):
 
     def native_pull(self) -> float:
         """Take over the results of the native steps taken since the last call into the
-        model (and the outputs); return the end time of the last step."""
-        items, time = self.native.pull()
-        self.load_state(items)
+        model (and the outputs); return the end time of the last step. Here: the native
+        step's ``pull()`` gives (the model's state for `load_state`, that time); override
+        where it gives more."""
+        state, time = self.native.pull()
+        self.load_state(state)
         return time
 
     def output_vector(self, type_: str) -> Any:
@@ -177,7 +179,7 @@ class TableSlave(Fmi2Slave):
         """Everything that changes while stepping, as plain numbers and text."""
         raise NotImplementedError
 
-    def load_state(self, items: dict[str, Any]) -> None:
+    def load_state(self, items: Any) -> None:
         """Restore `state_items` (validated by the caller) onto ``self.model``."""
         raise NotImplementedError
 

@@ -55,6 +55,11 @@ def _entry(name: str, value: Any) -> tuple[list, bytes]:
     return [name, kind, list(array.shape)], np.ascontiguousarray(array, KINDS[kind]).tobytes()
 
 
+def items_of(record: np.ndarray) -> dict[str, Any]:
+    """The fields of a structured ``record`` (a model's state record) as state items."""
+    return {name: record[name] for name in record.dtype.names or ()}
+
+
 def layout_of(items: dict[str, Any]) -> list[list]:
     """The layout `encode` writes for these items."""
     return [_entry(name, value)[0] for name, value in items.items()]

@@ -5,9 +5,9 @@ same checks and kernels, so the same bits) and hands to Python every other: a st
 size that is not finite and positive, a communication point that does not continue,
 a new payload, a corner near rail or skids (`near_limits`), a substep count or step size
 other than the last step's, used-up noise samples, a step `advance` refuses, non-finite
-outputs. The context holds the plant's state as `Plant.snapshot` has it (`PlantNative.load`)
-and gives it back through `Plant.restore` (`PlantNative.pull`), so Python continues
-bitwise as if it had taken the steps itself.
+outputs. It runs on the plant's state record (`Plant.snapshot`, `STATE_DTYPE`), which
+`PlantNative.load` copies in and `PlantNative.pull` gives back to `Plant.restore`, so Python
+continues bitwise as if it had taken the steps itself.
 """
 from __future__ import annotations
 
@@ -22,24 +22,24 @@ from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, ste
 from plant import Plant
 from plant.compiled import compile_kernels
 from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_OUTPUT_INDEX,
-                         advance, near_limits, substeps_needed)
+                         STATE_DTYPE, advance, near_limits, substeps_needed)
 from plant.model import TAKEN as ADVANCED
 
-LAW_RECORD: Any = None  # numba's type of LAW_DTYPE (`_compiled_names`)
+LAW_RECORD: Any = None  # numba's types of LAW_DTYPE and STATE_DTYPE (`_compiled_names`)
+STATE_RECORD: Any = None
 
-#: context slots: arrays (F8 unless noted) ...
-(STATE, LAST_COMM, END_FORCE, GAP_RANGE, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS,
- REAL_TABLE, INTEGER_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, NEW_STATE, REAL, SECTORS,
- NEW_END_FORCE, EXTREMES, U_LEV, U_PROP, COMM, OUTPUTS, OUTPUT_SECTORS) = range(25)
-N_SLOTS = 25
-#: ... SCALARS, by position
-(TIME, PLANT_TIME, EDGE_AGE, THRUST_AVERAGE, CORNER_ACCELERATION, SKID_GAP, CONTACT_DAMPING,
- STEP_SIZE, PAYLOAD) = range(9)  # PAYLOAD: mass, x, y
-N_SCALARS = 11
+#: context slots: the plant's state record, then arrays (F8 unless noted) ...
+(RECORD, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS, REAL_TABLE, INTEGER_TABLE,
+ BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, NEW_STATE, REAL, SECTORS, NEW_END_FORCE, EXTREMES,
+ U_LEV, U_PROP, COMM) = range(20)
+N_SLOTS = 20
+#: ... SCALARS, by position: what the step needs besides the record
+TIME, CORNER_ACCELERATION, SKID_GAP, CONTACT_DAMPING, STEP_SIZE = range(5)
+N_SCALARS = 5
 #: ... COUNTS (int64), by position
-(END_CURRENT, NOISE_ON, NOISE_USED, NOISE_ROWS, SUBSTEPS, PREDICTOR_ROWS, PREDICTOR_COLUMNS,
- CORRECTOR_COLUMNS, CONTACT, N_REAL, N_INTEGER, N_BOOLEAN) = range(12)
-N_COUNTS = 12
+(NOISE_ON, NOISE_USED, NOISE_ROWS, SUBSTEPS, PREDICTOR_ROWS, PREDICTOR_COLUMNS,
+ CORRECTOR_COLUMNS, N_REAL, N_INTEGER, N_BOOLEAN) = range(10)
+N_COUNTS = 10
 #: ... INPUT_REFS (int64): the value references of these inputs: u_lev, u_prop, payload in
 #: the Real table, comm in the Integer table; OUTPUT_REFS: of the Real outputs in
 #: REAL_OUTPUT_NAMES order, the sectors and the contact
@@ -52,7 +52,7 @@ N_INPUT_REFS, N_OUTPUT_REFS = len(INPUT_NAMES), len(OUTPUT_NAMES)
 NOT_CONTINUING, NEW_PAYLOAD, NEAR_LIMITS, OTHER_SUBSTEPS, NO_NOISE_AHEAD, REFUSED = range(2, 8)
 
 
-def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
+def _usual(c: Any, record: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
     """`TAKEN` if the step is one the native step takes, else why not: the checks of
     `Instance.do_step` and those that choose `Plant.step`'s path."""
     if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
@@ -60,13 +60,13 @@ def _usual(c: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
         return NOT_CONTINUING
     real_table, refs = view(c[REAL_TABLE], counts[N_REAL], F8), view(c[INPUT_REFS], N_INPUT_REFS, I8)
     for k in range(3):
-        if real_table[refs[8 + k]] != scalars[PAYLOAD + k]:
+        if real_table[refs[8 + k]] != record.payload[k]:
             return NEW_PAYLOAD
-    gap_range = view(c[GAP_RANGE], 3, F8)
+    gap_range = record.gap_range
     if near_limits(gap_range[0], gap_range[1], gap_range[2], h, scalars[CORNER_ACCELERATION],
                    scalars[SKID_GAP]):
         return NEAR_LIMITS
-    needed = substeps_needed(h, abs(view(c[STATE], N_STATE, F8)[7]), 0.0)
+    needed = substeps_needed(h, abs(record.state[7]), 0.0)
     if not (needed <= MAX_SUBSTEPS and math.ceil(needed) == counts[SUBSTEPS]
             and h == scalars[STEP_SIZE]):
         return OTHER_SUBSTEPS
@@ -79,14 +79,16 @@ def _step(context_address: Any, t: float, h: float) -> int:
     """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
     c = view(context_address, N_SLOTS, I8)
     scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
-    usual = _usual(c, scalars, counts, t, h)
+    record = view(c[RECORD], 1, STATE_RECORD)[0]
+    usual = _usual(c, record, scalars, counts, t, h)
     if usual != TAKEN:
         return usual
     real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
     integer_table = view(c[INTEGER_TABLE], counts[N_INTEGER], I4)
     boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
     refs, out_refs = view(c[INPUT_REFS], N_INPUT_REFS, I8), view(c[OUTPUT_REFS], N_OUTPUT_REFS, I8)
-    state, gap_range = view(c[STATE], N_STATE, F8), view(c[GAP_RANGE], 3, F8)
+    # (views as plain arrays, [:]: the kernels take no numba nested array)
+    state, last_comm, end_force = record.state[:], record.comm[:], record.end_force[:]
     noise = np.zeros(4)
     if counts[NOISE_ON]:
         noise = view(c[NOISE], (counts[NOISE_ROWS], 4), F8)[counts[NOISE_USED]]
@@ -95,7 +97,6 @@ def _step(context_address: Any, t: float, h: float) -> int:
         u_lev[k], u_prop[k] = real_table[refs[k]], real_table[refs[4 + k]]
     for k in range(4):
         comm[k] = integer_table[refs[11 + k]]
-    last_comm, end_force = view(c[LAST_COMM], 4, I8), view(c[END_FORCE], 7, F8)
     predictor = view(c[PREDICTOR], (counts[PREDICTOR_ROWS], counts[PREDICTOR_COLUMNS]), F8)
     corrector = view(c[CORRECTOR], (N_STATE, counts[CORRECTOR_COLUMNS]), F8)
     new_state, real = view(c[NEW_STATE], N_STATE, F8), view(c[REAL], N_REAL_OUTPUTS, F8)
@@ -103,22 +104,24 @@ def _step(context_address: Any, t: float, h: float) -> int:
     extremes = view(c[EXTREMES], 3, F8)
     status, thrust_average, edge_age = advance(
         state, u_lev, u_prop, comm, last_comm, noise, end_force,
-        counts[END_CURRENT] != 0, predictor, corrector, counts[SUBSTEPS],
-        view(c[LAWS], 1, LAW_RECORD), False, scalars[CONTACT_DAMPING], h, scalars[EDGE_AGE],
+        record.end_current, predictor, corrector, counts[SUBSTEPS],
+        view(c[LAWS], 1, LAW_RECORD), False, scalars[CONTACT_DAMPING], h, record.edge_age,
         new_state, real, sectors, new_end_force, extremes)
     if status != ADVANCED or not np.isfinite(real).all():
         return REFUSED
-    state[:], last_comm[:], end_force[:], gap_range[:] = new_state, comm, new_end_force, extremes
-    counts[END_CURRENT] = 1
-    if counts[NOISE_ROWS] > 0:
+    state[:], last_comm[:], end_force[:] = new_state, comm, new_end_force
+    record.gap_range[:] = extremes
+    record.end_current = True
+    if counts[NOISE_ROWS] > 0:  # the generator before the block, and the samples used of it
         counts[NOISE_USED] += 1
-    scalars[EDGE_AGE], scalars[THRUST_AVERAGE] = edge_age, thrust_average
-    scalars[PLANT_TIME] += h
+        record.noise[10] = counts[NOISE_USED]
+    record.edge_age, record.thrust_average = edge_age, thrust_average
+    record.time += h
     scalars[TIME] = t + h
     contact = extremes[0] <= 0.0 or extremes[1] >= scalars[SKID_GAP]
-    counts[CONTACT] = contact
-    view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = real
-    view(c[OUTPUT_SECTORS], 4, I8)[:] = sectors
+    record.contact = contact
+    record.outputs[:] = real
+    record.sectors[:] = sectors
     for k in range(N_REAL_OUTPUTS):
         real_table[out_refs[k]] = real[k]
     for k in range(4):
@@ -132,7 +135,8 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
     plant's kernels."""
     if not compile_kernels(cache=False):
         raise RuntimeError("numba does not compile the plant's kernels here")
-    return {"LAW_RECORD": numba.from_dtype(LAW_DTYPE), "_usual": numba.njit(_usual),
+    return {"LAW_RECORD": numba.from_dtype(LAW_DTYPE),
+            "STATE_RECORD": numba.from_dtype(STATE_DTYPE), "_usual": numba.njit(_usual),
             "near_limits": numba.njit(inline="always")(near_limits),  # the plant's own
             "substeps_needed": numba.njit(inline="always")(substeps_needed)}
 
@@ -161,12 +165,9 @@ class PlantNative:
                  reference_of: dict[str, int]) -> None:
         self.function = function  # (`address`)
         c = self.context = Context(N_SLOTS)
-        self.state, self.end_force = c.put(STATE, np.zeros(N_STATE)), c.put(END_FORCE, np.zeros(7))
-        self.gap_range, self.scalars = c.put(GAP_RANGE, np.zeros(3)), c.put(SCALARS, np.zeros(N_SCALARS))
-        self.outputs = c.put(OUTPUTS, np.zeros(N_REAL_OUTPUTS))
-        self.last_comm = c.put(LAST_COMM, np.zeros(4, np.int64))
+        self.record = c.put(RECORD, np.zeros(1, STATE_DTYPE))
+        self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
         self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
-        self.sectors = c.put(OUTPUT_SECTORS, np.zeros(4, np.int64))
         for slot, size in ((NEW_STATE, N_STATE), (REAL, N_REAL_OUTPUTS), (NEW_END_FORCE, 7),
                            (EXTREMES, 3), (U_LEV, 4), (U_PROP, 4)):
             c.put(slot, np.zeros(size))
@@ -179,47 +180,29 @@ class PlantNative:
             self.counts[count] = len(tables[name])
         c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
         c.put(OUTPUT_REFS, np.array([reference_of[n] for n in OUTPUT_NAMES], np.int64))
-        self.noise_words = np.zeros(11, np.int64)
 
     def load(self, plant: Plant, time: float) -> None:
         """Take over the plant's state after a step (`Plant.last_stepper`), with ``time``
         the end of the instance's last step."""
         assert plant.last_stepper is not None
         step_size, substeps, stepper = plant.last_stepper
-        items = plant.snapshot()
+        self.record[0] = plant.snapshot()
         lin = plant.linear_part(plant.payload)
-        c, counts, scalars = self.context, self.counts, self.scalars
-        self.state[:], self.last_comm[:] = items["state"], items["comm"]
-        self.end_force[:], self.gap_range[:] = items["end_force"], items["gap_range"]
-        self.outputs[:], self.sectors[:] = items["outputs"], items["sectors"]
-        scalars[:PAYLOAD] = (time, items["time"], items["edge_age"], items["thrust_average"],
-                             lin.corner_acceleration, plant.params.skid_gap,
-                             lin.contact_damping, step_size)
-        scalars[PAYLOAD:] = items["payload"]
+        c, counts = self.context, self.counts
+        self.scalars[:] = (time, lin.corner_acceleration, plant.params.skid_gap,
+                           lin.contact_damping, step_size)
         predictor = c.put(PREDICTOR, stepper.predictor)
         c.put(CORRECTOR, stepper.corrector)
         c.put(LAWS, plant.laws)
-        counts[:N_REAL] = (items["end_current"], 0, 0, 0, substeps, *predictor.shape,
-                           stepper.corrector.shape[1], items["contact"])
+        counts[:N_REAL] = (0, 0, 0, substeps, *predictor.shape, stepper.corrector.shape[1])
         ahead = plant.sensors.ahead()
         counts[NOISE_ON] = ahead is not None
         if ahead is not None:  # the samples drawn ahead (none: Python draws them)
             block, counts[NOISE_USED] = ahead
             counts[NOISE_ROWS] = len(block)
             c.put(NOISE, block if len(block) else np.zeros((1, 4)))
-        self.noise_words[:] = items["noise"]
 
-    def pull(self) -> tuple[dict[str, Any], float]:
-        """The plant's state after the native steps (for `Plant.restore`) and the end time
-        of the instance's last step."""
-        noise = self.noise_words.copy()  # the generator before the block, and ...
-        if self.counts[NOISE_ON]:
-            noise[10] = self.counts[NOISE_USED]  # ... the samples used of it
-        s = self.scalars
-        items = {"state": self.state.copy(), "time": float(s[PLANT_TIME]),
-                 "comm": self.last_comm.copy(), "payload": s[PAYLOAD:].copy(), "noise": noise,
-                 "thrust_average": float(s[THRUST_AVERAGE]), "edge_age": float(s[EDGE_AGE]),
-                 "outputs": self.outputs.copy(), "sectors": self.sectors.copy(),
-                 "contact": bool(self.counts[CONTACT]), "end_force": self.end_force.copy(),
-                 "end_current": True, "gap_range": self.gap_range.copy()}
-        return items, float(s[TIME])
+    def pull(self) -> tuple[np.ndarray, float]:
+        """The plant's state record after the native steps (for `Plant.restore`) and the
+        end time of the instance's last step."""
+        return self.record[0].copy(), float(self.scalars[TIME])

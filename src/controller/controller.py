@@ -20,7 +20,7 @@ from . import store
 from .compiled import kernel
 from .levitation import LevitationControl
 from .parameters import ControllerParameters
-from .propulsion import NO_ADVANCE, PropulsionControl
+from .propulsion import N_FEED, NO_ADVANCE, PropulsionControl
 
 GAP_RANGE = (-1e-3, 20e-3)  # m: beyond this a gap reading is absurd (skids at 6 mm)
 CURRENT_LIMIT = 100.0  # A: absurd coil current reading
@@ -109,12 +109,23 @@ def _propulsion_problem(x: float, edge_age: float) -> str:
     return ""
 
 
-#: what a sample changes, per part: attribute names (the FMU state)
-STATE = {"": ("references", "x_ref", "bad_samples", "landed"),
-         "levitation.": ("x_hat", "xi", "u_prev", "u_applied", "reference", "ramping", "mode",
-                         "active", "started"),
-         "propulsion.": ("x_hat", "cov", "count", "thrust", "started", "integral", "target",
-                         "holding", "ramp", "mass")}
+#: what a sample changes, as one record (`Controller.snapshot`; the FMU state is made of
+#: it and the FMU's compiled step runs on it): per part (the prefix of its fields) its
+#: attributes with dtype and shape; the levitation mode as its position in `MODES`
+STATE = {"": (("references", np.float64, (4,)), ("x_ref", np.float64, ()),
+              ("bad_samples", np.int64, ()), ("landed", np.bool_, ())),
+         "levitation.": (("x_hat", np.float64, (4, 4)), ("xi", np.float64, (4,)),
+                         ("u_prev", np.float64, (4,)), ("u_applied", np.float64, (4,)),
+                         ("reference", np.float64, (4,)), ("ramping", np.bool_, ()),
+                         ("mode", np.int64, ()), ("active", np.bool_, ()),
+                         ("started", np.bool_, ())),
+         "propulsion.": (("x_hat", np.float64, (N_FEED,)), ("cov", np.float64, (N_FEED, N_FEED)),
+                         ("count", np.float64, ()), ("thrust", np.float64, ()),
+                         ("started", np.bool_, ()), ("integral", np.float64, ()),
+                         ("target", np.float64, ()), ("holding", np.bool_, ()),
+                         ("ramp", np.float64, ()), ("mass", np.float64, ()))}
+STATE_DTYPE = np.dtype([(prefix + name, dtype, shape) for prefix, fields in STATE.items()
+                        for name, dtype, shape in fields])
 MODES = ("gap", "zero_power")
 
 
@@ -137,11 +148,14 @@ class Controller:
     def _parts(self) -> dict[str, Any]:
         return {"": self, "levitation.": self.levitation, "propulsion.": self.propulsion}
 
-    def snapshot(self) -> dict[str, Any]:
-        """Everything a sample changes (attributes are rebound, never changed in place,
-        so this is also a cheap undo point)."""
-        return {prefix + name: getattr(part, name) for prefix, part in self._parts().items()
-                for name in STATE[prefix]}
+    def snapshot(self) -> np.ndarray:
+        """Everything a sample changes, as a record of `STATE_DTYPE` (a copy)."""
+        record = np.zeros((), STATE_DTYPE)
+        for prefix, part in self._parts().items():
+            for name, _, _ in STATE[prefix]:
+                value = getattr(part, name)
+                record[prefix + name] = MODES.index(value) if name == "mode" else value
+        return record
 
     def undo_point(self) -> list[tuple[Any, dict[str, Any]]]:
         """What `undo` needs to return to now: each part's attributes (a sample rebinds
@@ -154,17 +168,19 @@ class Controller:
         for part, attributes in point:
             vars(part).update(attributes)
 
-    def restore(self, items: dict[str, Any]) -> None:
-        """Take over a `snapshot` (shapes and finiteness already validated); each value
-        keeps the type of the attribute it replaces."""
+    def restore(self, items: Any) -> None:
+        """Take over a `snapshot` (or a mapping of its fields; shapes and finiteness
+        already validated); each value keeps the type of the attribute it replaces."""
         for prefix, part in self._parts().items():
-            for name in STATE[prefix]:
+            for name, _, _ in STATE[prefix]:
                 value, current = items[prefix + name], getattr(part, name)
-                if isinstance(current, np.ndarray):
+                if name == "mode":
+                    if not 0 <= int(value) < len(MODES):
+                        raise ValueError(f"{prefix}{name} must be a position in {MODES}, "
+                                         f"got {value!r}")
+                    value = MODES[int(value)]
+                elif isinstance(current, np.ndarray):
                     value = np.array(value, dtype=current.dtype).reshape(current.shape)
-                elif isinstance(current, str):
-                    if value not in MODES:
-                        raise ValueError(f"{prefix}{name} must be one of {MODES}, got {value!r}")
                 else:
                     value = type(current)(value)
                 setattr(part, name, value)

@@ -195,6 +195,22 @@ LAW_FIELDS = (
 LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
 
 
+#: everything a step changes, as one record (`Plant.snapshot`): the FMU state is made of
+#: it and the FMU's compiled step runs on it; fields: name, dtype, shape
+STATE_FIELDS = (
+    ("state", np.float64, (N_STATE,)), ("time", np.float64, ()),  # s
+    ("comm", np.int64, (4,)),  # the commutation inputs of the last step
+    ("payload", np.float64, (3,)),  # mass, x, y of the last step
+    ("noise", np.int64, (11,)),  # GapSensors.noise_state
+    ("thrust_average", np.float64, ()), ("edge_age", np.float64, ()),
+    ("outputs", np.float64, (N_REAL_OUTPUTS,)), ("sectors", np.int64, (4,)),
+    ("contact", np.bool_, ()),
+    ("end_force", np.float64, (7,)),  # the local forces at the state, for the next step ...
+    ("end_current", np.bool_, ()),  # ... if they are those of this state
+    ("gap_range", np.float64, (3,)),  # the lowest and highest gap and the fastest gap rate
+)
+STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in STATE_FIELDS])
+
 @kernel
 def local_forces_of(states: np.ndarray, law: Any, cos_c: np.ndarray, sin_c: np.ndarray,
                     contacts: bool, contact_damping: float) -> np.ndarray:
@@ -596,21 +612,23 @@ class Plant:
         return math.ceil(needed)  # the largest of the three counts (ceil is monotonic)
 
     # ----- state as plain numbers (the FMU state) -----
-    def snapshot(self) -> dict[str, Any]:
-        """Everything a step changes, as numbers: `restore` on a plant of the same
-        parameters continues bitwise identically."""
-        out = self.outputs
-        return {"state": self.state, "time": self.time, "comm": self.comm,
-                "payload": np.array([self.payload.mass, self.payload.x, self.payload.y]),
-                "noise": self.sensors.noise_state(), "thrust_average": self._thrust_average,
-                "edge_age": self.edge_age,
-                "outputs": out.real, "sectors": np.asarray(out.sector, dtype=np.int64),
-                "contact": bool(out.contact), "end_force": self._end_force,
-                "end_current": self._end_state is self.state,
-                "gap_range": np.array(self._gap_range)}
+    def snapshot(self) -> np.ndarray:
+        """Everything a step changes, as a record of `STATE_DTYPE` (a copy): `restore` on
+        a plant of the same parameters continues bitwise identically."""
+        out, record = self.outputs, np.zeros((), STATE_DTYPE)
+        for name, value in (
+                ("state", self.state), ("time", self.time), ("comm", self.comm),
+                ("payload", (self.payload.mass, self.payload.x, self.payload.y)),
+                ("noise", self.sensors.noise_state()), ("thrust_average", self._thrust_average),
+                ("edge_age", self.edge_age), ("outputs", out.real), ("sectors", out.sector),
+                ("contact", out.contact), ("end_force", self._end_force),
+                ("end_current", self._end_state is self.state), ("gap_range", self._gap_range)):
+            record[name] = value
+        return record
 
-    def restore(self, items: dict[str, Any]) -> None:
-        """Take over a `snapshot` (already validated: shapes and finiteness)."""
+    def restore(self, items: Any) -> None:
+        """Take over a `snapshot` (or a mapping of its fields; already validated: shapes
+        and finiteness)."""
         self.state = np.array(items["state"], dtype=float)
         self.time = float(items["time"])
         self.comm = np.array(items["comm"], dtype=np.int64)

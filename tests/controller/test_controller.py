@@ -103,5 +103,4 @@ def test_undo_returns_to_the_point_before_the_samples() -> None:
         ours, theirs = controller.step(moving(k)), twin.step(moving(k))
         assert np.array_equal(ours.u_lev, theirs.u_lev) and np.array_equal(ours.u_prop,
                                                                             theirs.u_prop)
-    for name, value in twin.snapshot().items():
-        assert np.array_equal(controller.snapshot()[name], value), name
+    assert controller.snapshot().tobytes() == twin.snapshot().tobytes()  # bit for bit
