@@ -17,6 +17,7 @@ from cosim.loop_analysis import analyse
 from cosim.loops import load_loops
 from cosim.scenario import load_scenario
 from cosim.system import load_system
+from tests.conftest import PYTHONFMU_LOADED
 
 LOOP_FMUS = Path(__file__).with_name("loop_fmus")
 BUILD = ("import sys; from pythonfmu.builder import FmuBuilder; "
@@ -24,9 +25,11 @@ BUILD = ("import sys; from pythonfmu.builder import FmuBuilder; "
 
 
 @pytest.fixture(scope="module")
-def known_loop(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def known_loop(tmp_path_factory: pytest.TempPathFactory, pytestconfig: pytest.Config) -> Path:
     """The double-integrator plant and the PD controller built with pythonfmu, with their
-    system file and loop file, in one folder."""
+    system file and loop file, in one folder (tests/conftest.py: the session then ends
+    without Python's teardown)."""
+    pytestconfig.stash[PYTHONFMU_LOADED] = True
     folder = tmp_path_factory.mktemp("known-loop") / "loop_fmus"
     (folder / "resources").mkdir(parents=True)
     for name in ("LoopPlant", "LoopPD"):  # in a fresh process: pythonfmu's own binaries,
