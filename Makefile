@@ -43,9 +43,10 @@ cleanroom: $(INSTALLED) fmus
 	$(BIN)/python -m pytest -m cleanroom tests/cleanroom
 
 # the unit tests: physics, control law, the master's parts, the docs (no FMU steps), with
-# the kernels as plain Python (compiling them would take longer than the tests)
+# the kernels as plain Python (compiling them would take longer than the tests), on every
+# core (pytest-xdist; worksteal: the longest tests do not end up queued behind each other)
 test-fast: $(INSTALLED) fmus
-	NUMBA_DISABLE_JIT=1 $(BIN)/python -m pytest -m "not slow"
+	NUMBA_DISABLE_JIT=1 $(BIN)/python -m pytest -m "not slow" -n auto --dist worksteal
 
 # ruff (pyflakes, pycodestyle, bugbear, complexity <= 12) everywhere; mypy on src/ and cosim/,
 # then on fmus/ as the FMUs import it (its modules top-level, beside maglev_kernels)

@@ -91,8 +91,9 @@ def test_bumpless_start_from_the_operating_point() -> None:
     assert np.ptp(currents, axis=0).max() < 1e-9
 
 
-@pytest.mark.parametrize("ts, algorithm, delay", [
-    (1e-4, "gauss-seidel", 0), (5e-4, "gauss-seidel", 0), (1e-3, "jacobi", 1)])
+@pytest.mark.parametrize("ts, algorithm, delay", [  # (10 000 samples: `make test` only)
+    pytest.param(1e-4, "gauss-seidel", 0, marks=pytest.mark.slow), (5e-4, "gauss-seidel", 0),
+    (1e-3, "jacobi", 1)])
 def test_z_step_holds_for_other_sample_times_and_masters(ts: float, algorithm: str,
                                                          delay: int) -> None:
     r = run(0.6, lambda t: {**NO_FEED, "z_ref": 1e-3 if t >= 0.2 else 0.0},

@@ -38,10 +38,10 @@ def test_linear_part_is_exact_and_the_quadrature_converges() -> None:
     assert errors[0] / errors[1] > 3.5 and errors[1] / errors[2] > 3.5  # at least 2nd order
 
 
-@pytest.mark.parametrize("model, speed, h", [  # (the 10 s runs: `make test` only)
+@pytest.mark.parametrize("model, speed, h", [  # (the longest: `make test` only)
     pytest.param("linear", 10.0, 1e-3, marks=pytest.mark.slow),
     pytest.param("nonlinear", 10.0, 1e-3, marks=pytest.mark.slow),
-    ("nonlinear", 2.0, 1e-4), ("nonlinear", 0.0, 5e-4)])
+    pytest.param("nonlinear", 2.0, 1e-4, marks=pytest.mark.slow), ("nonlinear", 0.0, 5e-4)])
 def test_step_matches_solve_ivp(model: str, speed: float, h: float) -> None:
     gap_error, x_error = closed_loop_errors(model, speed, h)
     assert gap_error <= 1e-7
