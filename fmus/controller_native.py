@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, step_address, view,
-                           within_time_tolerance)
+from native_memory import (F8, I4, TABLE_FIELDS, TAKEN, NativeContext, build_ahead, problem,
+                           step_address, view, within_time_tolerance)
 
 from controller.compiled import compile_kernels
 from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
@@ -30,30 +30,38 @@ from controller.levitation import levitation_sample
 from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
 from controller.propulsion import N_FEED, propulsion_sample
 
-#: numba's types of the law records and of the state record (`_compiled_names`)
+#: numba's types of the law records, the state record and the context (`_compiled_names`)
 LEVITATION_RECORD: Any = None
 PROPULSION_RECORD: Any = None
 STATE_RECORD: Any = None
+WORK_RECORD: Any = None
 
-#: context slots: the controller's state record, then arrays (F8 unless noted) ...
-(RECORD, SCALARS, COUNTS, REAL_TABLE, BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, LEVITATION_LAWS,
- PROPULSION_LAWS, OUTPUTS, GAPS, CURRENTS, NEW_X_HAT, NEW_XI, NEW_U_PREV, NEW_U_APPLIED,
- NEW_REFERENCE, U_LEV, NEW_FEED_X_HAT, NEW_FEED_COV, U_PROP, NEW_OUTPUTS,
- NEW_REFERENCES) = range(23)
-N_SLOTS = 23
-#: ... SCALARS, by position
-TIME, SAMPLE_TIME = range(2)
-N_SCALARS = 2
-#: ... COUNTS (int64), by position
-STEPS, STEPS_PER_SAMPLE, SAMPLES, N_REAL, N_BOOLEAN = range(5)
-N_COUNTS = 5
-#: ... INPUT_REFS (int64): d_meas (4), i_meas (4), x_meas, x_edge_age, the four references,
-#: x_ref in the Real table; lev_on, prop_on, zero_power in the Boolean table. OUTPUT_REFS:
-#: the Real outputs' value references in `output_vector` order, then the fault's
+#: the inputs the step reads from the tables, as value references in WORK_DTYPE: d_meas
+#: (4), i_meas (4), x_meas, x_edge_age, the four references, x_ref in the Real table;
+#: lev_on, prop_on, zero_power in the Boolean table. The outputs it writes: the Real
+#: outputs in `real_outputs` order, then the fault
 INPUT_NAMES = ([f"d_meas[{k}]" for k in range(1, 5)] + [f"i_meas[{k}]" for k in range(1, 5)]
                + ["x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref",
                   "lev_on", "prop_on", "zero_power"])
-N_INPUT_REFS, N_REAL_OUTPUTS = len(INPUT_NAMES), 15
+N_REAL_OUTPUTS = 15
+#: the native step's context (`NativeContext`), besides the controller's state record:
+#: fields name, dtype, shape
+WORK_FIELDS = (
+    *TABLE_FIELDS,  # addresses: the tables, then the arrays of `load`
+    *((name, np.int64, ()) for name in ("record", "levitation_laws", "propulsion_laws")),
+    ("input_refs", np.int64, (len(INPUT_NAMES),)), ("output_refs", np.int64, (N_REAL_OUTPUTS + 1,)),
+    # the slave's steps, its steps per sample, the samples taken; the end of the last step
+    ("steps", np.int64, ()), ("steps_per_sample", np.int64, ()), ("samples", np.int64, ()),
+    ("time", np.float64, ()), ("sample_time", np.float64, ()),
+    ("outputs", np.float64, (N_REAL_OUTPUTS,)),  # the Real outputs of the last sample
+    # the sample's scratch: its inputs and what the kernels write
+    *((name, np.float64, (4,)) for name in (
+        "gaps", "currents", "new_xi", "new_u_prev", "new_u_applied", "new_reference", "u_lev",
+        "u_prop", "new_references")),
+    ("new_x_hat", np.float64, (4, 4)), ("new_feed_x_hat", np.float64, (N_FEED,)),
+    ("new_feed_cov", np.float64, (N_FEED, N_FEED)), ("new_outputs", np.float64, (N_REAL_OUTPUTS,)),
+)
+WORK_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in WORK_FIELDS])
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
 #: final 1e-13 s remainder), not a step: the controller holds its outputs
 REMAINDER = 1e-6
@@ -89,20 +97,19 @@ def real_outputs(u_lev: Any, u_prop: Any, estimates: Any, x_est: float, v_x_est:
 
 def _step(context_address: Any, t: float, h: float) -> int:
     """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
-    c = view(context_address, N_SLOTS, I8)
-    scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
+    w = view(context_address, 1, WORK_RECORD)[0]
     if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
-            and within_time_tolerance(t, scalars[TIME])):
+            and within_time_tolerance(t, w.time)):
         return NOT_CONTINUING
-    n = steps_per_sample(scalars[SAMPLE_TIME], h, counts[STEPS_PER_SAMPLE])
-    if n < 1 or n != counts[STEPS_PER_SAMPLE]:
+    n = steps_per_sample(w.sample_time, h, w.steps_per_sample)
+    if n < 1 or n != w.steps_per_sample:
         return OTHER_STEP_SIZE
-    if (counts[STEPS] + 1) % n == 0:
-        status = _sample(c, counts)
+    if (w.steps + 1) % n == 0:
+        status = _sample(w)
         if status != TAKEN:
             return status
-    counts[STEPS] += 1
-    scalars[TIME] = t + h
+    w.steps += 1
+    w.time = t + h
     return TAKEN
 
 
@@ -113,16 +120,14 @@ def _running(r: Any, lev_on: bool, gap_mode: bool) -> bool:
                 and gap_mode == (r["levitation.mode"] == 0))
 
 
-def _sample(c: Any, counts: Any) -> int:
+def _sample(w: Any) -> int:
     """`Controller.step`'s fast path on the state record, committed only when its commands
     are finite."""
-    real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
-    boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
-    refs = view(c[INPUT_REFS], N_INPUT_REFS, I8)
-    out_refs = view(c[OUTPUT_REFS], N_REAL_OUTPUTS + 1, I8)
-    r = view(c[RECORD], 1, STATE_RECORD)[0]
-    gaps, currents = view(c[GAPS], 4, F8), view(c[CURRENTS], 4, F8)
-    references = view(c[NEW_REFERENCES], 4, F8)  # Controller.references once committed
+    real_table = view(w.table_real, w.n_real, F8)
+    boolean_table = view(w.table_boolean, w.n_boolean, I4)
+    refs, r = w.input_refs, view(w.record, 1, STATE_RECORD)[0]
+    # (the records' arrays as plain arrays, [:]: the kernels take no numba nested array)
+    gaps, currents, references = w.gaps[:], w.currents[:], w.new_references[:]
     for k in range(4):
         gaps[k], currents[k] = real_table[refs[k]], real_table[refs[4 + k]]
         references[k] = real_table[refs[10 + k]]  # z, alpha, beta, delta
@@ -137,24 +142,22 @@ def _sample(c: Any, counts: Any) -> int:
             and abs(references[2]) <= BETA_LIMIT and abs(references[3]) <= DELTA_LIMIT
             and math.isfinite(x_ref)):
         return IMPLAUSIBLE
-    new_x_hat, new_xi = view(c[NEW_X_HAT], (4, 4), F8), view(c[NEW_XI], 4, F8)
-    new_u_prev, new_u_applied = view(c[NEW_U_PREV], 4, F8), view(c[NEW_U_APPLIED], 4, F8)
-    new_reference = view(c[NEW_REFERENCE], 4, F8)
-    u_lev, u_prop = view(c[U_LEV], 4, F8), view(c[U_PROP], 4, F8)
-    ramping = levitation_sample(  # (the record's arrays as plain arrays, [:], for the kernels)
-        view(c[LEVITATION_LAWS], 1, LEVITATION_RECORD), r["levitation.x_hat"][:],
+    new_x_hat, new_xi, new_u_prev = w.new_x_hat[:], w.new_xi[:], w.new_u_prev[:]
+    new_u_applied, new_reference = w.new_u_applied[:], w.new_reference[:]
+    u_lev, u_prop = w.u_lev[:], w.u_prop[:]
+    ramping = levitation_sample(
+        view(w.levitation_laws, 1, LEVITATION_RECORD), r["levitation.x_hat"][:],
         r["levitation.xi"][:], r["levitation.u_prev"][:], r["levitation.u_applied"][:],
         r["levitation.reference"][:], r["levitation.ramping"], gaps, currents, references,
         gap_mode, new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference, u_lev)
-    new_feed_x_hat = view(c[NEW_FEED_X_HAT], N_FEED, F8)
-    new_feed_cov = view(c[NEW_FEED_COV], (N_FEED, N_FEED), F8)
+    new_feed_x_hat, new_feed_cov = w.new_feed_x_hat[:], w.new_feed_cov[:]
     mass, thrust, integral, target, holding, ramp = propulsion_sample(
-        view(c[PROPULSION_LAWS], 1, PROPULSION_RECORD), r["propulsion.x_hat"][:],
+        view(w.propulsion_laws, 1, PROPULSION_RECORD), r["propulsion.x_hat"][:],
         r["propulsion.cov"][:], r["propulsion.thrust"], r["propulsion.count"],
         r["propulsion.integral"], r["propulsion.target"], r["propulsion.holding"], x_meas,
         edge_age, new_x_hat[0, 3], x_ref, prop_on, new_feed_x_hat, new_feed_cov, u_prop,
         r["propulsion.ramp"])
-    new_outputs = view(c[NEW_OUTPUTS], N_REAL_OUTPUTS, F8)
+    new_outputs = w.new_outputs[:]
     real_outputs(u_lev, u_prop, new_x_hat[:, 0], new_feed_x_hat[0], new_feed_x_hat[1], target,
                  new_outputs)
     if not np.isfinite(new_outputs).all():
@@ -167,8 +170,9 @@ def _sample(c: Any, counts: Any) -> int:
     r["x_ref"], r["propulsion.count"], r["propulsion.thrust"] = x_ref, x_meas, thrust
     r["propulsion.integral"], r["propulsion.target"], r["propulsion.ramp"] = integral, target, ramp
     r["propulsion.mass"], r["bad_samples"] = mass, 0
-    counts[SAMPLES] += 1
-    view(c[OUTPUTS], N_REAL_OUTPUTS, F8)[:] = new_outputs
+    w.samples += 1
+    w.outputs[:] = new_outputs
+    out_refs = w.output_refs
     for k in range(N_REAL_OUTPUTS):
         real_table[out_refs[k]] = new_outputs[k]
     boolean_table[out_refs[N_REAL_OUTPUTS]] = 0  # no fault
@@ -183,6 +187,7 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
     return {"LEVITATION_RECORD": numba.from_dtype(LEVITATION_LAW_DTYPE),
             "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
             "STATE_RECORD": numba.from_dtype(STATE_DTYPE),
+            "WORK_RECORD": numba.from_dtype(WORK_DTYPE),
             "_sample": numba.njit(_sample), "_running": numba.njit(_running),
             "steps_per_sample": numba.njit(steps_per_sample),
             "real_outputs": numba.njit(real_outputs)}
@@ -211,41 +216,30 @@ class ControllerNative:
     def __init__(self, function: int, tables: dict[str, np.ndarray],
                  reference_of: dict[str, int], real_outputs: list[str]) -> None:
         self.function = function  # (`address`)
-        c = self.context = Context(N_SLOTS)
-        self.record = c.put(RECORD, np.zeros(1, STATE_DTYPE))
-        self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
-        self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
-        for slot, name, count in ((REAL_TABLE, "Real", N_REAL),
-                                  (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
-            c.put(slot, tables[name])
-            self.counts[count] = len(tables[name])
         if len(real_outputs) != N_REAL_OUTPUTS:
             raise ValueError(f"{len(real_outputs)} Real outputs, the native step writes "
                              f"{N_REAL_OUTPUTS}")
-        c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
-        c.put(OUTPUT_REFS, np.array([reference_of[n] for n in real_outputs + ["fault"]],
-                                    np.int64))
-        self.outputs = c.put(OUTPUTS, np.zeros(N_REAL_OUTPUTS))
-        for slot, shape in ((GAPS, 4), (CURRENTS, 4), (NEW_X_HAT, (4, 4)), (NEW_XI, 4),
-                            (NEW_U_PREV, 4), (NEW_U_APPLIED, 4), (NEW_REFERENCE, 4), (U_LEV, 4),
-                            (NEW_FEED_X_HAT, N_FEED), (NEW_FEED_COV, (N_FEED, N_FEED)), (U_PROP, 4),
-                            (NEW_OUTPUTS, N_REAL_OUTPUTS), (NEW_REFERENCES, 4)):
-            c.put(slot, np.zeros(shape))
+        self.context = NativeContext(WORK_DTYPE, tables)
+        w = self.work = self.context.fields
+        self.record = self.context.put("record", np.zeros(1, STATE_DTYPE))
+        w["input_refs"] = [reference_of[n] for n in INPUT_NAMES]
+        w["output_refs"] = [reference_of[n] for n in real_outputs + ["fault"]]
 
     def load(self, controller: Controller, steps: int, steps_per_sample: int,
              time: float) -> None:
         """Take over the state of ``controller`` after a step, the slave's ``steps`` and
         ``steps_per_sample``, with ``time`` the end of the instance's last step."""
         self.record[0] = controller.snapshot()
-        self.context.put(LEVITATION_LAWS, controller.levitation.laws)
-        self.context.put(PROPULSION_LAWS, controller.propulsion.laws)
-        self.scalars[:] = time, controller.params.Ts
-        self.counts[:N_REAL] = steps, steps_per_sample, 0
+        self.context.put("levitation_laws", controller.levitation.laws)
+        self.context.put("propulsion_laws", controller.propulsion.laws)
+        w = self.work
+        w["time"], w["sample_time"] = time, controller.params.Ts
+        w["steps"], w["steps_per_sample"], w["samples"] = steps, steps_per_sample, 0
 
     def pull(self) -> tuple[np.ndarray, np.ndarray | None, int, float]:
         """After the native steps: the controller's state record (for `Controller.restore`),
         the Real outputs of the last sample (None if none was taken), the slave's steps and
         the end time of the instance's last step."""
-        outputs = self.outputs.copy() if self.counts[SAMPLES] else None
-        return (self.record[0].copy(), outputs, int(self.counts[STEPS]),
-                float(self.scalars[TIME]))
+        w = self.work
+        outputs = w["outputs"].copy() if w["samples"] else None
+        return self.record[0].copy(), outputs, int(w["steps"]), float(w["time"])

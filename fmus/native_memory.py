@@ -1,11 +1,12 @@
 """Memory for a doStep the FMU's binary takes without Python (fmi2_python.h `NativeStep`).
 
 A model's step compiled as a C function of ``(int64* context, double t, double h) ->
-int32``: ``context`` holds the addresses of the arrays it works on, which the Python
-side owns and keeps alive (`Context`), and `view` turns an address back into an array
-inside compiled code. The function returns `TAKEN` when it took the step and anything
-else to hand the call to Python, having changed nothing then. `TAKEN` is not 0: a
-compiled function that raises returns 0, which so hands the step to Python too.
+int32``: ``context`` is a record (`NativeContext`) of the addresses of the arrays it works
+on, which the Python side owns and keeps alive, its numbers and its scratch arrays, and
+`view` turns an address back into an array inside compiled code. The function returns
+`TAKEN` when it took the step and anything else to hand the call to Python, having
+changed nothing then. `TAKEN` is not 0: a compiled function that raises returns 0, which
+so hands the step to Python too.
 
 It runs without the GIL in the host's thread, so it touches no Python object; it is
 written not to raise (a division or modulo only by a number checked first).
@@ -182,19 +183,29 @@ def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[s
                                step.__module__, StepCC)
 
 
-class Context:
-    """The int64 array a native step gets: per slot the address of an array (kept alive
-    here)."""
+#: the fields every native step's context begins with: the addresses of the shared value
+#: tables (`fmi_shared.Shared.tables`) and their lengths
+TABLE_FIELDS = tuple((f"{kind}_{type_}", np.int64, ()) for kind in ("table", "n")
+                     for type_ in ("real", "integer", "boolean"))
 
-    def __init__(self, slots: int) -> None:
-        self.array = np.zeros(slots, dtype=np.int64)
-        self._arrays: dict[int, np.ndarray] = {}
 
-    def put(self, slot: int, array: np.ndarray) -> np.ndarray:
-        """Point ``slot`` at ``array`` (C-contiguous); returns it."""
+class NativeContext:
+    """The record a native step gets, of a dtype that begins with `TABLE_FIELDS`: the
+    addresses of the arrays it works on (kept alive here), its numbers and its scratch."""
+
+    def __init__(self, dtype: np.dtype, tables: dict[str, np.ndarray]) -> None:
+        self.array = np.zeros(1, dtype)
+        self.fields = self.array[0]  # (a view: setting a field sets it in the array)
+        self._arrays: dict[str, np.ndarray] = {}
+        for type_, table in tables.items():
+            self.put(f"table_{type_.lower()}", table)
+            self.fields[f"n_{type_.lower()}"] = len(table)
+
+    def put(self, name: str, array: np.ndarray) -> np.ndarray:
+        """Point field ``name`` at ``array`` (C-contiguous); returns it."""
         array = np.ascontiguousarray(array)
-        self._arrays[slot] = array
-        self.array[slot] = array.ctypes.data
+        self._arrays[name] = array
+        self.fields[name] = array.ctypes.data
         return array
 
     @property

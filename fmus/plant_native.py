@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from native_memory import (F8, I4, I8, TAKEN, Context, build_ahead, problem, step_address, view,
-                           within_time_tolerance)
+from native_memory import (F8, I4, TABLE_FIELDS, TAKEN, NativeContext, build_ahead, problem, step_address,
+                           view, within_time_tolerance)
 
 from plant import Plant
 from plant.compiled import compile_kernels
@@ -25,103 +25,103 @@ from plant.model import (LAW_DTYPE, MAX_SUBSTEPS, N_REAL_OUTPUTS, N_STATE, REAL_
                          STATE_DTYPE, advance, near_limits, substeps_needed)
 from plant.model import TAKEN as ADVANCED
 
-LAW_RECORD: Any = None  # numba's types of LAW_DTYPE and STATE_DTYPE (`_compiled_names`)
+LAW_RECORD: Any = None  # numba's types of the records (`_compiled_names`)
 STATE_RECORD: Any = None
+WORK_RECORD: Any = None
 
-#: context slots: the plant's state record, then arrays (F8 unless noted) ...
-(RECORD, SCALARS, COUNTS, NOISE, PREDICTOR, CORRECTOR, LAWS, REAL_TABLE, INTEGER_TABLE,
- BOOLEAN_TABLE, INPUT_REFS, OUTPUT_REFS, NEW_STATE, REAL, SECTORS, NEW_END_FORCE, EXTREMES,
- U_LEV, U_PROP, COMM) = range(20)
-N_SLOTS = 20
-#: ... SCALARS, by position: what the step needs besides the record
-TIME, CORNER_ACCELERATION, SKID_GAP, CONTACT_DAMPING, STEP_SIZE = range(5)
-N_SCALARS = 5
-#: ... COUNTS (int64), by position
-(NOISE_ON, NOISE_USED, NOISE_ROWS, SUBSTEPS, PREDICTOR_ROWS, PREDICTOR_COLUMNS,
- CORRECTOR_COLUMNS, N_REAL, N_INTEGER, N_BOOLEAN) = range(10)
-N_COUNTS = 10
-#: ... INPUT_REFS (int64): the value references of these inputs: u_lev, u_prop, payload in
-#: the Real table, comm in the Integer table; OUTPUT_REFS: of the Real outputs in
-#: REAL_OUTPUT_NAMES order, the sectors and the contact
 CORNERS = [f"[{k}]" for k in range(1, 5)]
+#: the inputs the step reads from the tables (u_lev, u_prop, payload from the Real table,
+#: comm from the Integer table) and the outputs it writes (the Real outputs in
+#: REAL_OUTPUT_NAMES order, the sectors and the contact), as value references in WORK_DTYPE
 INPUT_NAMES = ([f"u_lev{k}" for k in CORNERS] + [f"u_prop{k}" for k in CORNERS]
                + ["payload_mass", "payload_x", "payload_y"] + [f"comm{k}" for k in CORNERS])
 OUTPUT_NAMES = list(REAL_OUTPUT_INDEX) + [f"sector{k}" for k in CORNERS] + ["contact"]
-N_INPUT_REFS, N_OUTPUT_REFS = len(INPUT_NAMES), len(OUTPUT_NAMES)
+#: the native step's context (`NativeContext`), besides the plant's state record: fields
+#: name, dtype, shape
+WORK_FIELDS = (
+    *TABLE_FIELDS,  # addresses: the tables, then the arrays of `load`
+    *((name, np.int64, ()) for name in ("record", "noise", "predictor", "corrector", "laws")),
+    ("input_refs", np.int64, (len(INPUT_NAMES),)), ("output_refs", np.int64, (len(OUTPUT_NAMES),)),
+    *((name, np.int64, ()) for name in (
+        "noise_on", "noise_used", "noise_rows", "substeps", "predictor_rows",
+        "predictor_columns", "corrector_columns")),
+    *((name, np.float64, ()) for name in (  # time: the end of the instance's last step
+        "time", "corner_acceleration", "skid_gap", "contact_damping", "step_size")),
+    # the step's scratch: its inputs and what `advance` writes
+    ("u_lev", np.float64, (4,)), ("u_prop", np.float64, (4,)), ("comm", np.int64, (4,)),
+    ("new_state", np.float64, (N_STATE,)), ("real", np.float64, (N_REAL_OUTPUTS,)),
+    ("sectors", np.int64, (4,)), ("new_end_force", np.float64, (7,)),
+    ("extremes", np.float64, (3,)),
+)
+WORK_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in WORK_FIELDS])
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
 NOT_CONTINUING, NEW_PAYLOAD, NEAR_LIMITS, OTHER_SUBSTEPS, NO_NOISE_AHEAD, REFUSED = range(2, 8)
 
 
-def _usual(c: Any, record: Any, scalars: Any, counts: Any, t: float, h: float) -> int:
+def _usual(w: Any, record: Any, real_table: Any, t: float, h: float) -> int:
     """`TAKEN` if the step is one the native step takes, else why not: the checks of
     `Instance.do_step` and those that choose `Plant.step`'s path."""
     if not (math.isfinite(h) and h > 0.0 and math.isfinite(t)
-            and within_time_tolerance(t, scalars[TIME])):
+            and within_time_tolerance(t, w.time)):
         return NOT_CONTINUING
-    real_table, refs = view(c[REAL_TABLE], counts[N_REAL], F8), view(c[INPUT_REFS], N_INPUT_REFS, I8)
     for k in range(3):
-        if real_table[refs[8 + k]] != record.payload[k]:
+        if real_table[w.input_refs[8 + k]] != record.payload[k]:
             return NEW_PAYLOAD
     gap_range = record.gap_range
-    if near_limits(gap_range[0], gap_range[1], gap_range[2], h, scalars[CORNER_ACCELERATION],
-                   scalars[SKID_GAP]):
+    if near_limits(gap_range[0], gap_range[1], gap_range[2], h, w.corner_acceleration,
+                   w.skid_gap):
         return NEAR_LIMITS
     needed = substeps_needed(h, abs(record.state[7]), 0.0)
-    if not (needed <= MAX_SUBSTEPS and math.ceil(needed) == counts[SUBSTEPS]
-            and h == scalars[STEP_SIZE]):
+    if not (needed <= MAX_SUBSTEPS and math.ceil(needed) == w.substeps and h == w.step_size):
         return OTHER_SUBSTEPS
-    if counts[NOISE_ON] and counts[NOISE_USED] >= counts[NOISE_ROWS]:
+    if w.noise_on and w.noise_used >= w.noise_rows:
         return NO_NOISE_AHEAD
     return TAKEN
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
     """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
-    c = view(context_address, N_SLOTS, I8)
-    scalars, counts = view(c[SCALARS], N_SCALARS, F8), view(c[COUNTS], N_COUNTS, I8)
-    record = view(c[RECORD], 1, STATE_RECORD)[0]
-    usual = _usual(c, record, scalars, counts, t, h)
+    w = view(context_address, 1, WORK_RECORD)[0]
+    record = view(w.record, 1, STATE_RECORD)[0]
+    real_table = view(w.table_real, w.n_real, F8)
+    usual = _usual(w, record, real_table, t, h)
     if usual != TAKEN:
         return usual
-    real_table = view(c[REAL_TABLE], counts[N_REAL], F8)
-    integer_table = view(c[INTEGER_TABLE], counts[N_INTEGER], I4)
-    boolean_table = view(c[BOOLEAN_TABLE], counts[N_BOOLEAN], I4)
-    refs, out_refs = view(c[INPUT_REFS], N_INPUT_REFS, I8), view(c[OUTPUT_REFS], N_OUTPUT_REFS, I8)
-    # (views as plain arrays, [:]: the kernels take no numba nested array)
+    integer_table = view(w.table_integer, w.n_integer, I4)
+    boolean_table = view(w.table_boolean, w.n_boolean, I4)
+    # (the records' arrays as plain arrays, [:]: the kernels take no numba nested array)
     state, last_comm, end_force = record.state[:], record.comm[:], record.end_force[:]
+    u_lev, u_prop, comm, refs = w.u_lev[:], w.u_prop[:], w.comm[:], w.input_refs
     noise = np.zeros(4)
-    if counts[NOISE_ON]:
-        noise = view(c[NOISE], (counts[NOISE_ROWS], 4), F8)[counts[NOISE_USED]]
-    u_lev, u_prop, comm = view(c[U_LEV], 4, F8), view(c[U_PROP], 4, F8), view(c[COMM], 4, I8)
+    if w.noise_on:
+        noise = view(w.noise, (w.noise_rows, 4), F8)[w.noise_used]
     for k in range(4):
         u_lev[k], u_prop[k] = real_table[refs[k]], real_table[refs[4 + k]]
-    for k in range(4):
         comm[k] = integer_table[refs[11 + k]]
-    predictor = view(c[PREDICTOR], (counts[PREDICTOR_ROWS], counts[PREDICTOR_COLUMNS]), F8)
-    corrector = view(c[CORRECTOR], (N_STATE, counts[CORRECTOR_COLUMNS]), F8)
-    new_state, real = view(c[NEW_STATE], N_STATE, F8), view(c[REAL], N_REAL_OUTPUTS, F8)
-    sectors, new_end_force = view(c[SECTORS], 4, I8), view(c[NEW_END_FORCE], 7, F8)
-    extremes = view(c[EXTREMES], 3, F8)
+    new_state, real, sectors = w.new_state[:], w.real[:], w.sectors[:]
+    new_end_force, extremes = w.new_end_force[:], w.extremes[:]
     status, thrust_average, edge_age = advance(
-        state, u_lev, u_prop, comm, last_comm, noise, end_force,
-        record.end_current, predictor, corrector, counts[SUBSTEPS],
-        view(c[LAWS], 1, LAW_RECORD), False, scalars[CONTACT_DAMPING], h, record.edge_age,
+        state, u_lev, u_prop, comm, last_comm, noise, end_force, record.end_current,
+        view(w.predictor, (w.predictor_rows, w.predictor_columns), F8),
+        view(w.corrector, (N_STATE, w.corrector_columns), F8), w.substeps,
+        view(w.laws, 1, LAW_RECORD), False, w.contact_damping, h, record.edge_age,
         new_state, real, sectors, new_end_force, extremes)
     if status != ADVANCED or not np.isfinite(real).all():
         return REFUSED
     state[:], last_comm[:], end_force[:] = new_state, comm, new_end_force
     record.gap_range[:] = extremes
     record.end_current = True
-    if counts[NOISE_ROWS] > 0:  # the generator before the block, and the samples used of it
-        counts[NOISE_USED] += 1
-        record.noise[10] = counts[NOISE_USED]
+    if w.noise_rows > 0:  # the generator before the block, and the samples used of it
+        w.noise_used += 1
+        record.noise[10] = w.noise_used
     record.edge_age, record.thrust_average = edge_age, thrust_average
     record.time += h
-    scalars[TIME] = t + h
-    contact = extremes[0] <= 0.0 or extremes[1] >= scalars[SKID_GAP]
+    w.time = t + h
+    contact = extremes[0] <= 0.0 or extremes[1] >= w.skid_gap
     record.contact = contact
     record.outputs[:] = real
     record.sectors[:] = sectors
+    out_refs = w.output_refs
     for k in range(N_REAL_OUTPUTS):
         real_table[out_refs[k]] = real[k]
     for k in range(4):
@@ -136,7 +136,8 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
     if not compile_kernels(cache=False):
         raise RuntimeError("numba does not compile the plant's kernels here")
     return {"LAW_RECORD": numba.from_dtype(LAW_DTYPE),
-            "STATE_RECORD": numba.from_dtype(STATE_DTYPE), "_usual": numba.njit(_usual),
+            "STATE_RECORD": numba.from_dtype(STATE_DTYPE),
+            "WORK_RECORD": numba.from_dtype(WORK_DTYPE), "_usual": numba.njit(_usual),
             "near_limits": numba.njit(inline="always")(near_limits),  # the plant's own
             "substeps_needed": numba.njit(inline="always")(substeps_needed)}
 
@@ -164,22 +165,11 @@ class PlantNative:
     def __init__(self, function: int, tables: dict[str, np.ndarray],
                  reference_of: dict[str, int]) -> None:
         self.function = function  # (`address`)
-        c = self.context = Context(N_SLOTS)
-        self.record = c.put(RECORD, np.zeros(1, STATE_DTYPE))
-        self.scalars = c.put(SCALARS, np.zeros(N_SCALARS))
-        self.counts = c.put(COUNTS, np.zeros(N_COUNTS, np.int64))
-        for slot, size in ((NEW_STATE, N_STATE), (REAL, N_REAL_OUTPUTS), (NEW_END_FORCE, 7),
-                           (EXTREMES, 3), (U_LEV, 4), (U_PROP, 4)):
-            c.put(slot, np.zeros(size))
-        c.put(SECTORS, np.zeros(4, np.int64))
-        c.put(COMM, np.zeros(4, np.int64))
-        for slot, name, count in ((REAL_TABLE, "Real", N_REAL),
-                                  (INTEGER_TABLE, "Integer", N_INTEGER),
-                                  (BOOLEAN_TABLE, "Boolean", N_BOOLEAN)):
-            c.put(slot, tables[name])
-            self.counts[count] = len(tables[name])
-        c.put(INPUT_REFS, np.array([reference_of[n] for n in INPUT_NAMES], np.int64))
-        c.put(OUTPUT_REFS, np.array([reference_of[n] for n in OUTPUT_NAMES], np.int64))
+        self.context = NativeContext(WORK_DTYPE, tables)
+        w = self.work = self.context.fields
+        self.record = self.context.put("record", np.zeros(1, STATE_DTYPE))
+        w["input_refs"] = [reference_of[n] for n in INPUT_NAMES]
+        w["output_refs"] = [reference_of[n] for n in OUTPUT_NAMES]
 
     def load(self, plant: Plant, time: float) -> None:
         """Take over the plant's state after a step (`Plant.last_stepper`), with ``time``
@@ -187,22 +177,22 @@ class PlantNative:
         assert plant.last_stepper is not None
         step_size, substeps, stepper = plant.last_stepper
         self.record[0] = plant.snapshot()
-        lin = plant.linear_part(plant.payload)
-        c, counts = self.context, self.counts
-        self.scalars[:] = (time, lin.corner_acceleration, plant.params.skid_gap,
-                           lin.contact_damping, step_size)
-        predictor = c.put(PREDICTOR, stepper.predictor)
-        c.put(CORRECTOR, stepper.corrector)
-        c.put(LAWS, plant.laws)
-        counts[:N_REAL] = (0, 0, 0, substeps, *predictor.shape, stepper.corrector.shape[1])
+        lin, c, w = plant.linear_part(plant.payload), self.context, self.work
+        w["time"], w["step_size"], w["substeps"] = time, step_size, substeps
+        w["corner_acceleration"], w["contact_damping"] = (lin.corner_acceleration,
+                                                          lin.contact_damping)
+        w["skid_gap"] = plant.params.skid_gap
+        w["predictor_rows"], w["predictor_columns"] = c.put("predictor", stepper.predictor).shape
+        w["corrector_columns"] = c.put("corrector", stepper.corrector).shape[1]
+        c.put("laws", plant.laws)
         ahead = plant.sensors.ahead()
-        counts[NOISE_ON] = ahead is not None
+        w["noise_on"], w["noise_used"], w["noise_rows"] = ahead is not None, 0, 0
         if ahead is not None:  # the samples drawn ahead (none: Python draws them)
-            block, counts[NOISE_USED] = ahead
-            counts[NOISE_ROWS] = len(block)
-            c.put(NOISE, block if len(block) else np.zeros((1, 4)))
+            block, w["noise_used"] = ahead
+            w["noise_rows"] = len(block)
+            c.put("noise", block if len(block) else np.zeros((1, 4)))
 
     def pull(self) -> tuple[np.ndarray, float]:
         """The plant's state record after the native steps (for `Plant.restore`) and the
         end time of the instance's last step."""
-        return self.record[0].copy(), float(self.scalars[TIME])
+        return self.record[0].copy(), float(self.work["time"])
