@@ -84,6 +84,11 @@ class MaglevPlant(TableSlave):
         self.model.restore(items)
         self._take(self.model.outputs)
 
+    def native_pull(self) -> float:
+        time = self.native.pull(self.model)
+        self._take(self.model.outputs)
+        return time
+
     def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
         if self.model is None or self.model.last_stepper is None:
             return None  # (after a step: the native step continues with its step size)

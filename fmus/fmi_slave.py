@@ -63,7 +63,7 @@ class TableSlave(Fmi2Slave):
                        for v in self.inputs + self.parameters}
         self.model: Any = None
         #: the model's native step, made at the first `native_step` that offers one: its
-        #: compiled ``function``, ``context``, and ``pull()`` (`native_pull`)
+        #: compiled ``function`` and ``context`` (`native_step`, `native_pull`)
         self.native: Any = None
         self.changed = True  # values changed since the model was built
         self.report: Callable[..., None] = _no_report
@@ -154,12 +154,9 @@ class TableSlave(Fmi2Slave):
 
     def native_pull(self) -> float:
         """Take over the results of the native steps taken since the last call into the
-        model (and the outputs); return the end time of the last step. Here: the native
-        step's ``pull()`` gives (the model's state for `load_state`, that time); override
-        where it gives more."""
-        state, time = self.native.pull()
-        self.load_state(state)
-        return time
+        model (and the outputs); return the end time of the last step. Override where the
+        model has a native step."""
+        raise NotImplementedError
 
     def output_vector(self, type_: str) -> Any:
         """The outputs of type ``type_`` ("Real", "Integer" or "Boolean") in table order as

@@ -5,9 +5,8 @@ same checks and kernels, so the same bits) and hands to Python every other: a st
 size that is not finite and positive, a communication point that does not continue,
 a new payload, a corner near rail or skids (`near_limits`), a substep count or step size
 other than the last step's, used-up noise samples, a step `advance` refuses, non-finite
-outputs. It runs on the plant's state record (`Plant.snapshot`, `STATE_DTYPE`), which
-`PlantNative.load` copies in and `PlantNative.pull` gives back to `Plant.restore`, so Python
-continues bitwise as if it had taken the steps itself.
+outputs. It runs on the plant's own state record (`Plant.record`, `STATE_DTYPE`), in
+place, so Python continues bitwise as if it had taken the steps itself.
 """
 from __future__ import annotations
 
@@ -47,11 +46,8 @@ WORK_FIELDS = (
         "predictor_columns", "corrector_columns")),
     *((name, np.float64, ()) for name in (  # time: the end of the instance's last step
         "time", "corner_acceleration", "skid_gap", "contact_damping", "step_size")),
-    # the step's scratch: its inputs and what `advance` writes
+    # the step's inputs, as `advance` takes them
     ("u_lev", np.float64, (4,)), ("u_prop", np.float64, (4,)), ("comm", np.int64, (4,)),
-    ("new_state", np.float64, (N_STATE,)), ("real", np.float64, (N_REAL_OUTPUTS,)),
-    ("sectors", np.int64, (4,)), ("new_end_force", np.float64, (7,)),
-    ("extremes", np.float64, (3,)),
 )
 WORK_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in WORK_FIELDS])
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
@@ -82,15 +78,14 @@ def _usual(w: Any, record: Any, real_table: Any, t: float, h: float) -> int:
 def _step(context_address: Any, t: float, h: float) -> int:
     """The native step (compiled by `build_ahead`): `TAKEN`, or why Python is to take it."""
     w = view(context_address, 1, WORK_RECORD)[0]
-    record = view(w.record, 1, STATE_RECORD)[0]
+    records = view(w.record, 1, STATE_RECORD)
+    record = records[0]
     real_table = view(w.table_real, w.n_real, F8)
     usual = _usual(w, record, real_table, t, h)
     if usual != TAKEN:
         return usual
     integer_table = view(w.table_integer, w.n_integer, I4)
     boolean_table = view(w.table_boolean, w.n_boolean, I4)
-    # (the records' arrays as plain arrays, [:]: the kernels take no numba nested array)
-    state, last_comm, end_force = record.state[:], record.comm[:], record.end_force[:]
     u_lev, u_prop, comm, refs = w.u_lev[:], w.u_prop[:], w.comm[:], w.input_refs
     noise = np.zeros(4)
     if w.noise_on:
@@ -98,35 +93,21 @@ def _step(context_address: Any, t: float, h: float) -> int:
     for k in range(4):
         u_lev[k], u_prop[k] = real_table[refs[k]], real_table[refs[4 + k]]
         comm[k] = integer_table[refs[11 + k]]
-    new_state, real, sectors = w.new_state[:], w.real[:], w.sectors[:]
-    new_end_force, extremes = w.new_end_force[:], w.extremes[:]
-    status, thrust_average, edge_age = advance(
-        state, u_lev, u_prop, comm, last_comm, noise, end_force, record.end_current,
-        view(w.predictor, (w.predictor_rows, w.predictor_columns), F8),
-        view(w.corrector, (N_STATE, w.corrector_columns), F8), w.substeps,
-        view(w.laws, 1, LAW_RECORD), False, w.contact_damping, h, record.edge_age,
-        new_state, real, sectors, new_end_force, extremes)
-    if status != ADVANCED or not np.isfinite(real).all():
+    status = advance(records, u_lev, u_prop, comm, noise,
+                     view(w.predictor, (w.predictor_rows, w.predictor_columns), F8),
+                     view(w.corrector, (N_STATE, w.corrector_columns), F8), w.substeps,
+                     view(w.laws, 1, LAW_RECORD), False, w.contact_damping, h)
+    if status != ADVANCED:
         return REFUSED
-    state[:], last_comm[:], end_force[:] = new_state, comm, new_end_force
-    record.gap_range[:] = extremes
-    record.end_current = True
-    if w.noise_rows > 0:  # the generator before the block, and the samples used of it
+    if w.noise_rows > 0:  # (`PlantNative.pull` tells the sensors)
         w.noise_used += 1
-        record.noise[10] = w.noise_used
-    record.edge_age, record.thrust_average = edge_age, thrust_average
-    record.time += h
     w.time = t + h
-    contact = extremes[0] <= 0.0 or extremes[1] >= w.skid_gap
-    record.contact = contact
-    record.outputs[:] = real
-    record.sectors[:] = sectors
     out_refs = w.output_refs
     for k in range(N_REAL_OUTPUTS):
-        real_table[out_refs[k]] = real[k]
+        real_table[out_refs[k]] = record.outputs[k]
     for k in range(4):
-        integer_table[out_refs[N_REAL_OUTPUTS + k]] = sectors[k]
-    boolean_table[out_refs[N_REAL_OUTPUTS + 4]] = contact
+        integer_table[out_refs[N_REAL_OUTPUTS + k]] = record.sectors[k]
+    boolean_table[out_refs[N_REAL_OUTPUTS + 4]] = record.contact
     return TAKEN
 
 
@@ -167,17 +148,16 @@ class PlantNative:
         self.function = function  # (`address`)
         self.context = NativeContext(WORK_DTYPE, tables)
         w = self.work = self.context.fields
-        self.record = self.context.put("record", np.zeros(1, STATE_DTYPE))
         w["input_refs"] = [reference_of[n] for n in INPUT_NAMES]
         w["output_refs"] = [reference_of[n] for n in OUTPUT_NAMES]
 
     def load(self, plant: Plant, time: float) -> None:
-        """Take over the plant's state after a step (`Plant.last_stepper`), with ``time``
-        the end of the instance's last step."""
+        """Continue the plant after a step (`Plant.last_stepper`), with ``time`` the end of
+        the instance's last step: the native steps work on its own `Plant.record`."""
         assert plant.last_stepper is not None
         step_size, substeps, stepper = plant.last_stepper
-        self.record[0] = plant.snapshot()
         lin, c, w = plant.linear_part(plant.payload), self.context, self.work
+        c.put("record", plant.record)
         w["time"], w["step_size"], w["substeps"] = time, step_size, substeps
         w["corner_acceleration"], w["contact_damping"] = (lin.corner_acceleration,
                                                           lin.contact_damping)
@@ -192,7 +172,9 @@ class PlantNative:
             w["noise_rows"] = len(block)
             c.put("noise", block if len(block) else np.zeros((1, 4)))
 
-    def pull(self) -> tuple[np.ndarray, float]:
-        """The plant's state record after the native steps (for `Plant.restore`) and the
-        end time of the instance's last step."""
-        return self.record[0].copy(), float(self.work["time"])
+    def pull(self, plant: Plant) -> float:
+        """After the native steps on ``plant``'s record: tell its sensors the noise samples
+        those used; the end time of the instance's last step."""
+        if self.work["noise_rows"] > 0:
+            plant.sensors.used_ahead(int(self.work["noise_used"]))
+        return float(self.work["time"])

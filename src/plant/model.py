@@ -195,19 +195,20 @@ LAW_FIELDS = (
 LAW_DTYPE = np.dtype([(name, np.float64, shape) for name, shape in LAW_FIELDS])
 
 
-#: everything a step changes, as one record (`Plant.snapshot`): the FMU state is made of
-#: it and the FMU's compiled step runs on it; fields: name, dtype, shape
+#: everything a step changes, as one record (`Plant.record`): the plant's steps, the
+#: FMU's compiled step and the FMU state work on it; fields: name, dtype, shape (the
+#: Booleans last, so that every array field is aligned for the kernels)
 STATE_FIELDS = (
     ("state", np.float64, (N_STATE,)), ("time", np.float64, ()),  # s
     ("comm", np.int64, (4,)),  # the commutation inputs of the last step
     ("payload", np.float64, (3,)),  # mass, x, y of the last step
-    ("noise", np.int64, (11,)),  # GapSensors.noise_state
+    ("noise", np.int64, (11,)),  # GapSensors.noise_state, written by `Plant.snapshot`
     ("thrust_average", np.float64, ()), ("edge_age", np.float64, ()),
     ("outputs", np.float64, (N_REAL_OUTPUTS,)), ("sectors", np.int64, (4,)),
-    ("contact", np.bool_, ()),
     ("end_force", np.float64, (7,)),  # the local forces at the state, for the next step ...
-    ("end_current", np.bool_, ()),  # ... if they are those of this state
     ("gap_range", np.float64, (3,)),  # the lowest and highest gap and the fastest gap rate
+    ("contact", np.bool_, ()),
+    ("end_current", np.bool_, ()),  # ... if end_force is that of this state
 )
 STATE_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in STATE_FIELDS])
 
@@ -307,43 +308,48 @@ def output_vector(state: np.ndarray, laws: np.ndarray, cos_c: np.ndarray, sin_c:
 
 
 #: `advance`'s status: the step was taken; a command is not finite or a commutation state
-#: not 0..5; the state would not be finite (nothing taken in the last two)
+#: not 0..5; the state or the outputs would not be finite (nothing taken in the last two)
 TAKEN, BAD_INPUT, NOT_FINITE = 0, 1, 2
 
 
 @kernel
-def advance(state: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.ndarray,
-            last_comm: np.ndarray, noise: np.ndarray, start_force: np.ndarray,
-            start_force_valid: bool, predictor: np.ndarray, corrector: np.ndarray, n_sub: int,
-            laws: np.ndarray, contacts: bool, contact_damping: float, dt: float,
-            edge_age: float, new_state: np.ndarray, real: np.ndarray, sectors: np.ndarray,
-            end_force: np.ndarray, extremes: np.ndarray) -> tuple[int, float, float]:
-    """One communication step of ``dt`` s in one call: `commands_valid`, the converters'
-    `held_inputs`, `integrate`, the count's `sensors.last_edge_age` along drive 1 and
-    `output_vector` at the end (gap readings with ``noise``), written into the arrays
-    ``new_state`` ... ``extremes`` (`output_vector`'s results) when the step is taken.
-    ``start_force`` is the generalized force at ``state`` for the commutation
-    ``last_comm`` when ``start_force_valid``. Returns (`TAKEN`, `BAD_INPUT` or
-    `NOT_FINITE`, thrust average, edge age)."""
+def advance(records: np.ndarray, u_lev: np.ndarray, u_prop: np.ndarray, comm: np.ndarray,
+            noise: np.ndarray, predictor: np.ndarray, corrector: np.ndarray, n_sub: int,
+            laws: np.ndarray, contacts: bool, contact_damping: float, dt: float) -> int:
+    """One communication step of ``dt`` s on the plant's state record ``records[0]``
+    (`STATE_DTYPE`) in one call: `commands_valid`, the converters' `held_inputs`,
+    `integrate`, the count's `sensors.last_edge_age` along drive 1 and `output_vector` at
+    the end (gap readings with ``noise``), then all of it written into the record (the
+    payload aside: the caller's). The force the record holds at its state (for its
+    commutation) is reused where it is current and the step is away from contacts.
+    Returns `TAKEN`, `BAD_INPUT` or `NOT_FINITE` (the record unchanged in the last two)."""
     if not commands_valid(u_lev, u_prop, comm):
-        return BAD_INPUT, 0.0, 0.0
-    law = laws[0]
-    reuse = start_force_valid and (comm == last_comm).all()
+        return BAD_INPUT
+    r, law = records[0], laws[0]
+    # (the record's arrays as plain arrays, [:]: the kernels take no numba nested array)
+    state, last_comm, end_force = r["state"][:], r["comm"][:], r["end_force"][:]
+    reuse = bool(not contacts and r["end_current"] and (comm == last_comm).all())
     u = held_inputs(u_lev, u_prop, law["lev_limit"], law["prop_limit"])
     cos_c, sin_c = PEAK_COS[comm], PEAK_SIN[comm]
-    s, thrust_average = integrate(state, u, start_force, reuse, predictor, corrector, n_sub,
+    s, thrust_average = integrate(state, u, end_force, reuse, predictor, corrector, n_sub,
                                   laws, cos_c, sin_c, contacts, contact_damping)
     if not np.isfinite(s.sum()):  # a NaN or inf anywhere
-        return NOT_FINITE, 0.0, 0.0
+        return NOT_FINITE
     drive_x = np.ascontiguousarray(law["to_local"][:, 0])  # the count follows drive 1
     age = last_edge_age(np.dot(state[:7], drive_x), np.dot(state[7:14], drive_x),
                         np.dot(s[:7], drive_x), np.dot(s[7:14], drive_x), dt, law["resolution"],
-                        edge_age)
-    outputs, _, sectors_at, force_at, extremes_at = output_vector(s, laws, cos_c, sin_c, noise,
-                                                                  thrust_average, age)
-    new_state[:], real[:], sectors[:], end_force[:], extremes[:] = (
-        s, outputs, sectors_at, force_at, extremes_at)
-    return TAKEN, thrust_average, age
+                        r["edge_age"])
+    outputs, _, sectors_at, force_at, extremes = output_vector(s, laws, cos_c, sin_c, noise,
+                                                               thrust_average, age)
+    if not np.isfinite(outputs).all():
+        return NOT_FINITE
+    state[:], last_comm[:], end_force[:] = s, comm, force_at
+    r["outputs"][:], r["sectors"][:], r["gap_range"][:] = outputs, sectors_at, extremes
+    r["contact"] = extremes[0] <= 0.0 or extremes[1] >= law["skid_gap"]
+    r["end_current"] = True
+    r["edge_age"], r["thrust_average"] = age, thrust_average
+    r["time"] = r["time"] + dt
+    return TAKEN
 
 
 def substeps_needed(dt: float, speed: float, contact_omega: float) -> float:
@@ -448,7 +454,31 @@ class Plant:
                 drag_coefficient=losses.iron_drag(p, 1.0), losses=loss_constants(p)).items():
             self.laws[0][name] = value
         self._linear: dict[Payload, LinearPart] = {}
+        #: the state record, for the plant's life (`reset`), as one element for the kernels
+        self.records = np.zeros(1, STATE_DTYPE)
+        self.record = self.records.reshape(())
         self.reset()
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state s (22, a view into `record`)."""
+        return self.record["state"]
+
+    @property
+    def time(self) -> float:
+        """The time stepped since `reset`, s."""
+        return float(self.record["time"])
+
+    @property
+    def payload(self) -> Payload:
+        """The payload of the last step."""
+        return Payload(*self.record["payload"].tolist())
+
+    @property
+    def outputs(self) -> PlantOutputs:
+        """The outputs after the last step (copies)."""
+        r = self.record
+        return PlantOutputs(r["outputs"].copy(), r["sectors"].copy(), bool(r["contact"]))
 
     # ----- model -----
     def linear_part(self, payload: Payload) -> LinearPart:
@@ -523,12 +553,10 @@ class Plant:
             if not math.isfinite(value):
                 raise InputError(f"{name} must be finite, got {value!r}")
         lin = self.linear_part(payload)
-        self.payload = payload
-        #: the payload inputs of the last step, as Payload, and its linear part
-        self._last_payload: tuple[tuple, Payload, LinearPart] | None = None
+        #: the payload inputs of the last step and their linear part
+        self._last_payload: tuple[tuple, LinearPart] | None = None
         #: the last step's (dt, substeps, stepper), or None
         self.last_stepper: tuple[float, int, ExponentialQuadrature] | None = None
-        self.time = 0.0
         self.sensors.reset()
         s = np.zeros(N_STATE)
         s[0], s[7] = x, speed
@@ -547,12 +575,19 @@ class Plant:
             rest = store.get(key, {"q_lev": (4,)},
                              lambda: {"q_lev": self._skids_rest(s, inputs)})
             s[lev] = rest["q_lev"]
-        self.state = s
-        self.comm = np.zeros(4, dtype=np.int64)
-        self.edge_age = 0.0
-        self._thrust_average = float(self.local_forces(
-            s[None, :], self.drives.commutation(self.comm), False, 0.0)[0, :4].sum())
-        self.outputs = self._outputs()
+        r = self.record
+        r[()] = np.zeros((), STATE_DTYPE)
+        r["state"], r["payload"] = s, (payload.mass, payload.x, payload.y)
+        cos_c, sin_c = self.drives.commutation(r["comm"])
+        r["thrust_average"] = float(self.local_forces(s[None, :], (cos_c, sin_c), False,
+                                                      0.0)[0, :4].sum())
+        real, _, sectors, end_force, extremes = output_vector(
+            r["state"], self.laws, cos_c, sin_c, self.sensors.noise(),
+            float(r["thrust_average"]), 0.0)
+        r["outputs"], r["sectors"], r["end_force"], r["gap_range"] = (real, sectors, end_force,
+                                                                      extremes)
+        r["contact"] = extremes[0] <= 0.0 or extremes[1] >= self.params.skid_gap
+        r["end_current"] = True
         return self.outputs
 
     def step(self, inputs: PlantInputs, dt: float) -> PlantOutputs:
@@ -568,37 +603,26 @@ class Plant:
         if last is None or key != last[0] or not inputs.kernel_typed():
             inputs.check()  # other sequences, or a new payload (the kernel checks commands)
         if last is None or key != last[0]:
-            payload = Payload(*key)
-            last = self._last_payload = (key, payload, self.linear_part(payload))
-        _, payload, lin = last
+            last = self._last_payload = (key, self.linear_part(Payload(*key)))
+        lin = last[1]
         comm = np.asarray(inputs.comm, dtype=np.int64)
-        s = self.state
         contacts = self._near_limits(dt, lin)
-        n_sub = self._substeps(dt, abs(float(s[7])), lin.contact_omega if contacts else 0.0)
+        n_sub = self._substeps(dt, abs(float(self.state[7])),
+                               lin.contact_omega if contacts else 0.0)
         stepper = lin.stepper(dt / n_sub)
-        # the outputs of the last step hold the force at this state (for the same comm)
-        reuse = not contacts and self._end_state is s
-        new_state, real, end_force = np.empty(N_STATE), np.empty(N_REAL_OUTPUTS), np.empty(7)
-        sectors, extremes = np.empty(4, dtype=np.int64), np.empty(3)
-        status, thrust_average, edge_age = advance(
-            s, np.asarray(inputs.u_lev, dtype=float), np.asarray(inputs.u_prop, dtype=float),
-            comm, self.comm, self.sensors.upcoming(), self._end_force, reuse, stepper.predictor,
-            stepper.corrector, n_sub, self.laws, contacts, lin.contact_damping, dt, self.edge_age,
-            new_state, real, sectors, end_force, extremes)
+        status = advance(self.records, np.asarray(inputs.u_lev, dtype=float),
+                         np.asarray(inputs.u_prop, dtype=float), comm, self.sensors.upcoming(),
+                         stepper.predictor, stepper.corrector, n_sub, self.laws, contacts,
+                         lin.contact_damping, dt)
         if status == BAD_INPUT:
             inputs.check()  # raises, naming the input
             raise InputError("a command is not finite or a commutation state is not 0..5")
         if status == NOT_FINITE:
-            raise StepRefused(f"the state would not be finite after the step at t={self.time} s")
+            raise StepRefused(f"the state or the outputs would not be finite after the step at "
+                              f"t={self.time} s")
         self.sensors.consume()
-        self._thrust_average = thrust_average
-        self.edge_age = edge_age
-        self.payload = payload
-        self.state = new_state
-        self.comm = comm
-        self.time += dt
+        self.record["payload"] = key
         self.last_stepper = (dt, n_sub, stepper)
-        self.outputs = self._take_outputs(real, sectors, end_force, extremes)
         return self.outputs
 
     @staticmethod
@@ -613,54 +637,21 @@ class Plant:
 
     # ----- state as plain numbers (the FMU state) -----
     def snapshot(self) -> np.ndarray:
-        """Everything a step changes, as a record of `STATE_DTYPE` (a copy): `restore` on
-        a plant of the same parameters continues bitwise identically."""
-        out, record = self.outputs, np.zeros((), STATE_DTYPE)
-        for name, value in (
-                ("state", self.state), ("time", self.time), ("comm", self.comm),
-                ("payload", (self.payload.mass, self.payload.x, self.payload.y)),
-                ("noise", self.sensors.noise_state()), ("thrust_average", self._thrust_average),
-                ("edge_age", self.edge_age), ("outputs", out.real), ("sectors", out.sector),
-                ("contact", out.contact), ("end_force", self._end_force),
-                ("end_current", self._end_state is self.state), ("gap_range", self._gap_range)):
-            record[name] = value
-        return record
+        """Everything a step changes, as a record of `STATE_DTYPE` (a copy of `record`):
+        `restore` on a plant of the same parameters continues bitwise identically."""
+        self.record["noise"] = self.sensors.noise_state()
+        return self.record.copy()
 
     def restore(self, items: Any) -> None:
         """Take over a `snapshot` (or a mapping of its fields; already validated: shapes
         and finiteness)."""
-        self.state = np.array(items["state"], dtype=float)
-        self.time = float(items["time"])
-        self.comm = np.array(items["comm"], dtype=np.int64)
-        self.payload = Payload(*(float(v) for v in items["payload"]))
+        for name in STATE_DTYPE.names or ():
+            self.record[name] = items[name]
         self._last_payload = None
         self.last_stepper = None
-        self.sensors.set_noise_state(items["noise"])
-        self._thrust_average = float(items["thrust_average"])
-        self.edge_age = float(items["edge_age"])
-        self.outputs = PlantOutputs(np.array(items["outputs"], dtype=float),
-                                    np.array(items["sectors"], dtype=np.int64),
-                                    bool(items["contact"]))
-        self._end_force = np.array(items["end_force"], dtype=float)
-        self._end_state = self.state if items["end_current"] else None
-        self._gap_range = tuple(float(v) for v in items["gap_range"])
+        self.sensors.set_noise_state(self.record["noise"])
 
     def _near_limits(self, dt: float, lin: LinearPart) -> bool:
         """`near_limits` from the gap range at the end of the last step."""
-        low, high, rate = self._gap_range
+        low, high, rate = self.record["gap_range"].tolist()
         return near_limits(low, high, rate, dt, lin.corner_acceleration, self.params.skid_gap)
-
-    def _outputs(self) -> PlantOutputs:
-        cos_c, sin_c = self.drives.commutation(self.comm)
-        real, _, sectors, end_force, extremes = output_vector(
-            self.state, self.laws, cos_c, sin_c, self.sensors.noise(), self._thrust_average,
-            self.edge_age)
-        return self._take_outputs(real, sectors, end_force, extremes)
-
-    def _take_outputs(self, real: np.ndarray, sectors: np.ndarray, end_force: np.ndarray,
-                      extremes: np.ndarray) -> PlantOutputs:
-        """Hold the outputs at ``self.state`` and what the next step reuses of them."""
-        self._end_force, self._end_state = end_force, self.state
-        low, high, rate = extremes.tolist()
-        self._gap_range = (low, high, rate)
-        return PlantOutputs(real, sectors, low <= 0.0 or high >= self.params.skid_gap)

@@ -152,6 +152,11 @@ class GapSensors:
         if self._used < len(self._block):
             self._used += 1
 
+    def used_ahead(self, used: int) -> None:
+        """Take the samples drawn ahead as used up to row ``used`` (by steps taken
+        elsewhere: the FMU's compiled step reads them from `ahead`)."""
+        self._used = min(max(used, self._used), len(self._block))
+
     def noise(self) -> np.ndarray:
         """One noise sample per sensor, m (zeros without noise)."""
         sample = self.upcoming()
