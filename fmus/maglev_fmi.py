@@ -12,6 +12,7 @@ function, each answering an fmi2Status (what each answers, and the state machine
 from __future__ import annotations
 
 import ctypes
+import functools
 import inspect
 import math
 from pathlib import Path
@@ -270,10 +271,16 @@ class Instance:
             self.log(f"fmi2GetFMUstate: {error}", ERROR)
             return None
 
+    @functools.cached_property
+    def _layout(self) -> list[list]:
+        """The layout of this instance's states (the same for every state it writes: a
+        text's length aside, which `fmu_state.decode` does not compare)."""
+        return fmu_state.layout_of(self._items())
+
     def _decode(self, address: int, n: int) -> dict[str, Any]:
         blob = ctypes.string_at(address, n) if n else b""
         try:
-            items = fmu_state.decode(blob, self.guid, fmu_state.layout_of(self._items()))
+            items = fmu_state.decode(blob, self.guid, self._layout)
         except fmu_state.StateError as error:
             raise FmiError(f"state refused, instance unchanged: {error}") from None
         if not 0 <= items["phase"] < len(PHASES):
@@ -297,9 +304,13 @@ class Instance:
             for v in slave.inputs + slave.parameters:
                 slave.values[v.name] = items[f"value.{v.name}"]
             if items["has_model"]:
-                problem = slave.build()
-                if problem:
-                    raise FmiError(f"state refused, instance unchanged: {problem}")
+                # the state replaces all a model's steps change: a model of these
+                # parameters is rebuilt only where it is not the one at hand
+                if (slave.model is None or slave.changed or any(
+                        slave.values[v.name] != old_values[v.name] for v in slave.parameters)):
+                    problem = slave.build()
+                    if problem:
+                        raise FmiError(f"state refused, instance unchanged: {problem}")
                 slave.load_state({k[6:]: v for k, v in items.items() if k.startswith("model.")})
             else:
                 slave.model = None

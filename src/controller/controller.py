@@ -170,14 +170,15 @@ class Controller:
 
     def restore(self, items: Any) -> None:
         """Take over a `snapshot` (or a mapping of its fields; shapes and finiteness
-        already validated); each value keeps the type of the attribute it replaces."""
+        already validated); each value keeps the type of the attribute it replaces. A
+        mode that is no position in `MODES` raises ValueError before anything changes."""
+        mode = items["levitation.mode"]
+        if not 0 <= int(mode) < len(MODES):
+            raise ValueError(f"levitation.mode must be a position in {MODES}, got {mode!r}")
         for prefix, part in self._parts().items():
             for name, _, _ in STATE[prefix]:
                 value, current = items[prefix + name], getattr(part, name)
                 if name == "mode":
-                    if not 0 <= int(value) < len(MODES):
-                        raise ValueError(f"{prefix}{name} must be a position in {MODES}, "
-                                         f"got {value!r}")
                     value = MODES[int(value)]
                 elif isinstance(current, np.ndarray):
                     value = np.array(value, dtype=current.dtype).reshape(current.shape)

@@ -104,3 +104,19 @@ def test_undo_returns_to_the_point_before_the_samples() -> None:
         assert np.array_equal(ours.u_lev, theirs.u_lev) and np.array_equal(ours.u_prop,
                                                                             theirs.u_prop)
     assert controller.snapshot().tobytes() == twin.snapshot().tobytes()  # bit for bit
+
+
+def test_a_state_with_an_unknown_mode_is_refused_before_anything_changes() -> None:
+    """A state record is data a host hands in: a levitation mode that is no position in
+    MODES raises, naming the field, and the controller is as it was."""
+    controller = Controller()
+    for k in range(30):
+        controller.step(sample(x_meas=0.01 * k))
+    before = controller.snapshot()
+    record = before.copy()
+    for name in ("references", "levitation.x_hat", "levitation.xi"):  # (before the mode)
+        record[name] = record[name] + 1e-4
+    record["levitation.mode"] = 7
+    with pytest.raises(ValueError, match=r"levitation\.mode must be a position in"):
+        controller.restore(record)
+    assert controller.snapshot().tobytes() == before.tobytes()
