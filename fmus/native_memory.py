@@ -44,10 +44,9 @@ MODULES = "binaries/linux64"  # where the modules are, in the FMU
 
 #: what a native step is written with: `build_ahead` sets these names in the step's
 #: module to numba's ``view`` (the array of a shape at an address, no copy), its types
-#: float64, int64, int32 and a compiled `within_time_tolerance`
+#: float64 and int32 and a compiled `within_time_tolerance`
 view: Any = None
 F8: Any = None
-I8: Any = None
 I4: Any = None
 _ADDRESSES: dict[Callable[..., int], int] = {}  # per step, once loaded
 #: per step not loaded: the FMU folder it was last tried from, and why it did not load
@@ -140,7 +139,7 @@ def _compiled_names() -> dict[str, Any]:
     def view(address: int, shape: Any, pointee: Any) -> np.ndarray:
         return numba.carray(pointer_to(address, pointee), shape)
 
-    return {"view": view, "F8": types.float64, "I8": types.int64, "I4": types.int32,
+    return {"view": view, "F8": types.float64, "I4": types.int32,
             "within_time_tolerance": numba.njit(inline="always")(within_time_tolerance)}
 
 
