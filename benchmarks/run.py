@@ -277,6 +277,38 @@ def instantiation() -> dict:
     return out
 
 
+def state_round_trip(repeat: int) -> dict:
+    """fmi2GetFMUstate + fmi2SetFMUstate + one doStep of 1 ms of each FMU standing alone, in
+    a fresh process after 20 steps: milliseconds per round, medians of ``repeat`` times 100
+    rounds (what a host that rolls back each step pays)."""
+    out = {}
+    for name in ("MaglevPlant", "MaglevController"):
+        out[name] = in_fresh_process(f"""
+            import json, statistics, time
+            from cosim.fmu import Component
+            c = Component("fmus/{name}.fmu", "rolling back")
+            c.instantiate()
+            c.setup(0.0)
+            c.exit_initialization()
+            t, rounds = 0.0, []
+            for _ in range(20):
+                c.do_step(t, 1e-3)
+                t += 1e-3
+            for _ in range({repeat}):
+                start = time.perf_counter()
+                for _ in range(100):
+                    state = c.get_state()
+                    c.set_state(state)
+                    c.free_state(state)
+                    c.do_step(t, 1e-3)
+                    t += 1e-3
+                rounds.append((time.perf_counter() - start) / 100)
+            c.terminate_and_free()
+            print(json.dumps({{"ms": 1e3 * statistics.median(rounds)}}))
+            """)
+    return out
+
+
 #: the pacer's run: 60 s of the 2 m move (the move, then the vehicle at rest)
 PACED_STOP = 60.0
 
@@ -495,6 +527,7 @@ def main() -> None:
              ("plant accuracy vs solve_ivp", accuracy),
              ("memory", memory),
              ("instantiation", instantiation),
+             ("FMU state round trip", lambda: state_round_trip(r)),
              ("sweeps", lambda: sweeps(r)),
              ("pacer", pacer)]
     if args.only:
@@ -583,6 +616,8 @@ def table(results: dict) -> str:
         target = "< 200 ms / < 50 ms" if name == "MaglevController" else ""
         rows.append(f"| {name}: instantiate + initialize, first / next instances in a process | "
                     f"{t['first_ms']:.0f} ms / {t['next_ms']:.0f} ms | {target} |")
+    for name, t in results["FMU state round trip"].items():
+        rows.append(f"| {name}: get + set FMU state + one doStep | {t['ms']:.1f} ms | |")
     rows += sweep_rows(results["sweeps"])
     rows += pacer_rows(results["pacer"])
     return "\n".join(rows)
