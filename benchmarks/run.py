@@ -187,8 +187,10 @@ def breakdown(repeat: int, stop: float = 4.0) -> dict:
             "seconds": parts, "share": {k: v / total for k, v in parts.items()}}
 
 
-def plant_step_cost(repeat: int) -> dict:
-    """Plant.step at dt = 1 ms in a levitating closed loop, microseconds per step."""
+def step_costs(repeat: int) -> dict:
+    """Plant.step at dt = 1 ms and Controller.step (one sample, Ts = 1 ms) in a levitating
+    closed loop, microseconds each, at standstill and cruising at 10 m/s; the kernels
+    compiled, or plain Python under NUMBA_DISABLE_JIT=1 (set before numba's import)."""
     from verification.twin import controller_inputs, plant_inputs
     from controller import Controller
     from controller.compiled import compile_kernels as compile_controller
@@ -196,20 +198,26 @@ def plant_step_cost(repeat: int) -> dict:
     from plant.compiled import compile_kernels as compile_plant
 
     compile_plant(), compile_controller()
-    out = {}
+    out: dict[str, dict[str, float]] = {"plant": {}, "controller": {}}
     for label, speed in (("standstill", 0.0), ("10 m/s", 10.0)):
-        def go(speed: float = speed) -> float:
+        def go(speed: float = speed) -> tuple[float, float]:
             plant, ctrl = Plant(), Controller()
             y = plant.reset(speed=speed)
-            spent = 0.0
+            spent = [0.0, 0.0]
             for _ in range(2000):
-                u = ctrl.step(controller_inputs(y, {"x_ref": 1e3 if speed else 0.0}))
-                inputs = plant_inputs(u, {})
+                inputs = controller_inputs(y, {"x_ref": 1e3 if speed else 0.0})
                 start = time.perf_counter()
+                u = ctrl.step(inputs)
+                middle = time.perf_counter()
+                inputs = plant_inputs(u, {})
+                begin = time.perf_counter()
                 y = plant.step(inputs, 1e-3)
-                spent += time.perf_counter() - start
-            return spent / 2000 * 1e6
-        out[label] = statistics.median(go() for _ in range(repeat))
+                spent[0] += time.perf_counter() - begin
+                spent[1] += middle - start
+            return spent[0] / 2000 * 1e6, spent[1] / 2000 * 1e6
+        runs = [go() for _ in range(repeat)]
+        out["plant"][label] = statistics.median(r[0] for r in runs)
+        out["controller"][label] = statistics.median(r[1] for r in runs)
     return out
 
 
@@ -523,7 +531,7 @@ def main() -> None:
              ("fmpy simulate_ssp, h = 1 ms", lambda: fmpy_ssp(r)),
              ("pure Python twin, h = 1 ms", lambda: twin(r)),
              ("breakdown of ours, h = 1 ms", lambda: breakdown(r)),
-             ("plant step cost (us)", lambda: plant_step_cost(r)),
+             ("step costs (us)", lambda: step_costs(r)),
              ("plant accuracy vs solve_ivp", accuracy),
              ("memory", memory),
              ("instantiation", instantiation),
@@ -599,8 +607,10 @@ def table(results: dict) -> str:
     ours_us = 1e6 * results["ours, h = 1 ms"]["wall_per_simulated_s"] * 1e-3
     rows.append(f"| compiled step loop: all | {ours_us:.0f} us per macro step (its calls cannot "
                 f"be timed one by one) | <= 40 us |")
-    for label, us in results["plant step cost (us)"].items():
+    for label, us in results["step costs (us)"]["plant"].items():
         rows.append(f"| Plant.step at dt = 1 ms, {label} | {us:.0f} us | tens of us |")
+    for label, us in results["step costs (us)"]["controller"].items():
+        rows.append(f"| Controller.step (a sample), {label} | {us:.0f} us | |")
     for model, acc in results["plant accuracy vs solve_ivp"].items():
         rows.append(f"| plant vs solve_ivp (rtol 1e-10), {model}, 10 m/s, 0.2 s: gap / x error | "
                     f"{acc['gap_error_m']:.1e} m / {acc['position_error_m']:.1e} m | "

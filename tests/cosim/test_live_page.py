@@ -264,14 +264,15 @@ class Visitor:
         self.seen["status"] = self.model("status", "text")
 
 
-@pytest.mark.slow  # FMUs and a browser: about 15 s (40-70 s on a loaded machine)
+@pytest.mark.slow  # FMUs and a browser: about 15 s (up to 2 minutes on a loaded machine)
 def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
         product_system, tmp_path) -> None:
     browser = chromium()
     sessions: list[LiveSession] = []
 
     def new_session() -> LiveSession:
-        sessions.append(LiveSession("live", factor=1.0, stop_time=60.0))
+        # (the page stops the run when it is done: the stop time is only a bound)
+        sessions.append(LiveSession("live", factor=1.0, stop_time=240.0))
         return sessions[-1]
     visitor = Visitor(browser, lambda: sessions[-1].stop("the test's browser failed"))
     try:
@@ -287,8 +288,10 @@ def test_a_browser_drives_a_live_session_and_the_result_holds_what_it_did(
     assert "403" in seen["refused"] and "token" in seen["refused"]
     origin = seen["url"].split("/?")[0]  # http://127.0.0.1:PORT: nothing from elsewhere
     assert seen["resources"] and all(url.startswith(origin + "/") for url in seen["resources"])
-    # every REFRESH_MS (250 ms): 3.7-4 a second here, fewer when other work loads the machine
-    assert 0.5 <= seen["updates_per_s"] <= 1e3 / live.REFRESH_MS + 0.5
+    # every REFRESH_MS (250 ms): 3.7-4 a second here, fewer when other work loads the machine;
+    # a page that fell behind takes its backlog in bursts (6.3 a second seen on a loaded
+    # machine), while one update per recorded row would be 100 a second
+    assert 0.5 <= seen["updates_per_s"] <= 2e3 / live.REFRESH_MS
     assert seen["advanced"] > 0.5  # s of simulated time in those 3 s
     assert "refused: plant.payload_mass: 500.0 is above its maximum 200 kg" in seen["refusal"]
     # the gaps respond: the load at the rear corner (x 0.3 m, y -0.4 m) pulls them down
