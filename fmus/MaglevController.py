@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from controller_native import HOLD, MISFIT, ControllerNative, real_outputs, steps_per_sample
+from controller_native import HOLD, MISFIT, ControllerNative, steps_per_sample
 from fmi_calls import WARNING
 from fmi_shared import Shared
 from fmi_slave import TableSlave
@@ -14,7 +14,7 @@ from fmu_state import items_of
 
 from controller import Controller, ControllerInputs, ControllerOutputs, ControllerParameters
 from controller import store
-from controller.controller import STATE_DTYPE
+from controller.controller import N_REAL_OUTPUTS, STATE_DTYPE, real_outputs
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
@@ -25,7 +25,6 @@ ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
 BUILD = Path(__file__).resolve().parent
 if (BUILD / "slavemodule.txt").is_file():
     store.remember(BUILD / "designs.json")
-N_REAL_OUTPUTS = sum(v.type == "Real" for v in OUTPUTS)
 
 
 def _no_outputs() -> ControllerOutputs:
@@ -148,8 +147,7 @@ class MaglevController(TableSlave):
         return self.native.function, self.native.context.address
 
     def native_pull(self) -> float:
-        record, outputs, self.steps, time = self.native.pull()
-        self.model.restore(record)
+        outputs, self.steps, time = self.native.pull()
         if outputs is not None:  # a sample was taken: its outputs, without a fault
             self._take(ControllerOutputs(outputs[0:4], outputs[4:8], np.zeros(4, np.int64),
                                          outputs[8:12], float(outputs[12]), float(outputs[13]),

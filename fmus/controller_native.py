@@ -2,14 +2,13 @@
 
 It takes the common step exactly as `Instance.do_step`, `MaglevController.advance` and
 `Controller.step` take it (the same checks and kernels, so the same bits): a step
-between samples, or a sample of running levitation and a started feed with plausible
-measurements and references in range (`levitation_sample`, `propulsion_sample`). Every
-other step goes to Python: a step size that is not finite, positive and the sample
-time's fraction of the last step, a communication point that does not continue, an
-implausible input (a fault to report), lift-off, a mode switch, lev_on off, landing,
-non-finite commands. It runs on the controller's state record (`Controller.snapshot`,
-`STATE_DTYPE`), which `ControllerNative.load` copies in and `ControllerNative.pull` gives
-back with the outputs and the steps taken.
+between samples, or a sample that `usual_sample` takes (running levitation, a started
+feed, plausible measurements and references in range, finite commands). Every other
+step goes to Python: a step size that is not finite, positive and the sample time's
+fraction of the last step, a communication point that does not continue, and every
+sample `usual_sample` refuses (a fault to report, lift-off, a mode switch, lev_on off,
+landing, non-finite commands). It runs on the controller's own state record
+(`Controller.records`), in place.
 """
 from __future__ import annotations
 
@@ -22,13 +21,10 @@ from native_memory import (F8, I4, TABLE_FIELDS, TAKEN, NativeContext, build_ahe
                            step_address, view, within_time_tolerance)
 
 from controller.compiled import compile_kernels
-from controller.controller import (ALPHA_LIMIT, BETA_LIMIT, CURRENT_LIMIT, DELTA_LIMIT, GAP_RANGE,
-                                   POSITION_LIMIT, STATE_DTYPE, Z_LIMIT, Controller,
-                                   measurements_plausible)
+from controller.controller import (N_REAL_OUTPUTS, SAMPLED, STATE_DTYPE, Controller,
+                                   usual_sample)
 from controller.levitation import LAW_DTYPE as LEVITATION_LAW_DTYPE
-from controller.levitation import levitation_sample
 from controller.propulsion import LAW_DTYPE as PROPULSION_LAW_DTYPE
-from controller.propulsion import N_FEED, propulsion_sample
 
 #: numba's types of the law records, the state record and the context (`_compiled_names`)
 LEVITATION_RECORD: Any = None
@@ -43,7 +39,6 @@ WORK_RECORD: Any = None
 INPUT_NAMES = ([f"d_meas[{k}]" for k in range(1, 5)] + [f"i_meas[{k}]" for k in range(1, 5)]
                + ["x_meas", "x_edge_age", "z_ref", "alpha_ref", "beta_ref", "delta_ref", "x_ref",
                   "lev_on", "prop_on", "zero_power"])
-N_REAL_OUTPUTS = 15
 #: the native step's context (`NativeContext`), besides the controller's state record:
 #: fields name, dtype, shape
 WORK_FIELDS = (
@@ -54,12 +49,7 @@ WORK_FIELDS = (
     ("steps", np.int64, ()), ("steps_per_sample", np.int64, ()), ("samples", np.int64, ()),
     ("time", np.float64, ()), ("sample_time", np.float64, ()),
     ("outputs", np.float64, (N_REAL_OUTPUTS,)),  # the Real outputs of the last sample
-    # the sample's scratch: its inputs and what the kernels write
-    *((name, np.float64, (4,)) for name in (
-        "gaps", "currents", "new_xi", "new_u_prev", "new_u_applied", "new_reference", "u_lev",
-        "u_prop", "new_references")),
-    ("new_x_hat", np.float64, (4, 4)), ("new_feed_x_hat", np.float64, (N_FEED,)),
-    ("new_feed_cov", np.float64, (N_FEED, N_FEED)), ("new_outputs", np.float64, (N_REAL_OUTPUTS,)),
+    *((name, np.float64, (4,)) for name in ("gaps", "currents", "references")),  # a sample's
 )
 WORK_DTYPE = np.dtype([(name, dtype, shape) for name, dtype, shape in WORK_FIELDS])
 #: a step shorter than this fraction of Ts is a master's accumulated time round-off (a
@@ -69,7 +59,7 @@ REMAINDER = 1e-6
 #: does not fit the sample time
 HOLD, MISFIT = 0, -1
 #: why the native step hands a step to Python (besides native_memory.TAKEN)
-NOT_CONTINUING, OTHER_STEP_SIZE, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(2, 7)
+NOT_CONTINUING, OTHER_STEP_SIZE, NOT_USUAL = range(2, 5)
 
 
 def steps_per_sample(sample_time: float, step: float, known: int) -> int:
@@ -85,14 +75,6 @@ def steps_per_sample(sample_time: float, step: float, known: int) -> int:
     if n < 1 or abs(ratio - n) > 1e-6 * ratio or (known != 0 and n != known):
         return MISFIT
     return n
-
-
-def real_outputs(u_lev: Any, u_prop: Any, estimates: Any, x_est: float, v_x_est: float,
-                 x_target: float, out: np.ndarray) -> None:
-    """Write the controller's Real outputs into ``out`` in the interface table's order
-    (`MaglevController.output_vector`, the native sample and `ControllerNative.pull`)."""
-    out[0:4], out[4:8], out[8:12] = u_lev, u_prop, estimates
-    out[12], out[13], out[14] = x_est, v_x_est, x_target
 
 
 def _step(context_address: Any, t: float, h: float) -> int:
@@ -113,68 +95,26 @@ def _step(context_address: Any, t: float, h: float) -> int:
     return TAKEN
 
 
-def _running(r: Any, lev_on: bool, gap_mode: bool) -> bool:
-    """`Controller.step`'s running_sample conditions (not landed) on the state record."""
-    return bool(lev_on and r["levitation.started"] and r["levitation.active"]
-                and not r["landed"] and r["propulsion.started"]
-                and gap_mode == (r["levitation.mode"] == 0))
-
-
 def _sample(w: Any) -> int:
-    """`Controller.step`'s fast path on the state record, committed only when its commands
-    are finite."""
+    """`Controller.step`'s usual sample (`usual_sample`) on the inputs in the tables;
+    `TAKEN`, or `NOT_USUAL` with nothing changed."""
     real_table = view(w.table_real, w.n_real, F8)
     boolean_table = view(w.table_boolean, w.n_boolean, I4)
-    refs, r = w.input_refs, view(w.record, 1, STATE_RECORD)[0]
-    # (the records' arrays as plain arrays, [:]: the kernels take no numba nested array)
-    gaps, currents, references = w.gaps[:], w.currents[:], w.new_references[:]
+    refs = w.input_refs
+    gaps, currents, references = w.gaps[:], w.currents[:], w.references[:]
     for k in range(4):
         gaps[k], currents[k] = real_table[refs[k]], real_table[refs[4 + k]]
         references[k] = real_table[refs[10 + k]]  # z, alpha, beta, delta
-    x_meas, edge_age, x_ref = real_table[refs[8]], real_table[refs[9]], real_table[refs[14]]
-    lev_on, prop_on = boolean_table[refs[15]] != 0, boolean_table[refs[16]] != 0
-    gap_mode = boolean_table[refs[17]] == 0
-    if not _running(r, lev_on, gap_mode):
-        return NOT_RUNNING
-    if not (measurements_plausible(gaps, currents, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
-                                   x_meas, POSITION_LIMIT, edge_age)
-            and abs(references[0]) <= Z_LIMIT and abs(references[1]) <= ALPHA_LIMIT
-            and abs(references[2]) <= BETA_LIMIT and abs(references[3]) <= DELTA_LIMIT
-            and math.isfinite(x_ref)):
-        return IMPLAUSIBLE
-    new_x_hat, new_xi, new_u_prev = w.new_x_hat[:], w.new_xi[:], w.new_u_prev[:]
-    new_u_applied, new_reference = w.new_u_applied[:], w.new_reference[:]
-    u_lev, u_prop = w.u_lev[:], w.u_prop[:]
-    ramping = levitation_sample(
-        view(w.levitation_laws, 1, LEVITATION_RECORD), r["levitation.x_hat"][:],
-        r["levitation.xi"][:], r["levitation.u_prev"][:], r["levitation.u_applied"][:],
-        r["levitation.reference"][:], r["levitation.ramping"], gaps, currents, references,
-        gap_mode, new_x_hat, new_xi, new_u_prev, new_u_applied, new_reference, u_lev)
-    new_feed_x_hat, new_feed_cov = w.new_feed_x_hat[:], w.new_feed_cov[:]
-    mass, thrust, integral, target, holding, ramp = propulsion_sample(
-        view(w.propulsion_laws, 1, PROPULSION_RECORD), r["propulsion.x_hat"][:],
-        r["propulsion.cov"][:], r["propulsion.thrust"], r["propulsion.count"],
-        r["propulsion.integral"], r["propulsion.target"], r["propulsion.holding"], x_meas,
-        edge_age, new_x_hat[0, 3], x_ref, prop_on, new_feed_x_hat, new_feed_cov, u_prop,
-        r["propulsion.ramp"])
-    new_outputs = w.new_outputs[:]
-    real_outputs(u_lev, u_prop, new_x_hat[:, 0], new_feed_x_hat[0], new_feed_x_hat[1], target,
-                 new_outputs)
-    if not np.isfinite(new_outputs).all():
-        return NOT_FINITE
-    r["levitation.x_hat"][:], r["levitation.xi"][:] = new_x_hat, new_xi
-    r["levitation.u_prev"][:], r["levitation.u_applied"][:] = new_u_prev, new_u_applied
-    r["levitation.reference"][:], r["references"][:] = new_reference, references
-    r["propulsion.x_hat"][:], r["propulsion.cov"][:] = new_feed_x_hat, new_feed_cov
-    r["levitation.ramping"], r["propulsion.holding"] = ramping, holding
-    r["x_ref"], r["propulsion.count"], r["propulsion.thrust"] = x_ref, x_meas, thrust
-    r["propulsion.integral"], r["propulsion.target"], r["propulsion.ramp"] = integral, target, ramp
-    r["propulsion.mass"], r["bad_samples"] = mass, 0
+    if usual_sample(view(w.record, 1, STATE_RECORD), view(w.levitation_laws, 1, LEVITATION_RECORD),
+                    view(w.propulsion_laws, 1, PROPULSION_RECORD), gaps, currents,
+                    real_table[refs[8]], real_table[refs[9]], references, real_table[refs[14]],
+                    boolean_table[refs[15]] != 0, boolean_table[refs[16]] != 0,
+                    boolean_table[refs[17]] != 0, w.outputs[:]) != SAMPLED:
+        return NOT_USUAL
     w.samples += 1
-    w.outputs[:] = new_outputs
     out_refs = w.output_refs
     for k in range(N_REAL_OUTPUTS):
-        real_table[out_refs[k]] = new_outputs[k]
+        real_table[out_refs[k]] = w.outputs[k]
     boolean_table[out_refs[N_REAL_OUTPUTS]] = 0  # no fault
     return TAKEN
 
@@ -188,9 +128,7 @@ def _compiled_names(numba: Any) -> dict[str, Any]:
             "PROPULSION_RECORD": numba.from_dtype(PROPULSION_LAW_DTYPE),
             "STATE_RECORD": numba.from_dtype(STATE_DTYPE),
             "WORK_RECORD": numba.from_dtype(WORK_DTYPE),
-            "_sample": numba.njit(_sample), "_running": numba.njit(_running),
-            "steps_per_sample": numba.njit(steps_per_sample),
-            "real_outputs": numba.njit(real_outputs)}
+            "_sample": numba.njit(_sample), "steps_per_sample": numba.njit(steps_per_sample)}
 
 
 def build_native_ahead(root: Path) -> Path:
@@ -221,25 +159,25 @@ class ControllerNative:
                              f"{N_REAL_OUTPUTS}")
         self.context = NativeContext(WORK_DTYPE, tables)
         w = self.work = self.context.fields
-        self.record = self.context.put("record", np.zeros(1, STATE_DTYPE))
         w["input_refs"] = [reference_of[n] for n in INPUT_NAMES]
         w["output_refs"] = [reference_of[n] for n in real_outputs + ["fault"]]
 
     def load(self, controller: Controller, steps: int, steps_per_sample: int,
              time: float) -> None:
-        """Take over the state of ``controller`` after a step, the slave's ``steps`` and
-        ``steps_per_sample``, with ``time`` the end of the instance's last step."""
-        self.record[0] = controller.snapshot()
-        self.context.put("levitation_laws", controller.levitation.laws)
-        self.context.put("propulsion_laws", controller.propulsion.laws)
-        w = self.work
+        """Continue ``controller`` after a step, with the slave's ``steps`` and
+        ``steps_per_sample`` and ``time`` the end of the instance's last step: the native
+        steps work on its own `Controller.records`."""
+        c, w = self.context, self.work
+        c.put("record", controller.records)
+        c.put("levitation_laws", controller.levitation.laws)
+        c.put("propulsion_laws", controller.propulsion.laws)
         w["time"], w["sample_time"] = time, controller.params.Ts
         w["steps"], w["steps_per_sample"], w["samples"] = steps, steps_per_sample, 0
 
-    def pull(self) -> tuple[np.ndarray, np.ndarray | None, int, float]:
-        """After the native steps: the controller's state record (for `Controller.restore`),
-        the Real outputs of the last sample (None if none was taken), the slave's steps and
-        the end time of the instance's last step."""
+    def pull(self) -> tuple[np.ndarray | None, int, float]:
+        """After the native steps on the controller's record: the Real outputs of the last
+        sample (None if none was taken), the slave's steps and the end time of the
+        instance's last step."""
         w = self.work
         outputs = w["outputs"].copy() if w["samples"] else None
-        return self.record[0].copy(), outputs, int(w["steps"]), float(w["time"])
+        return outputs, int(w["steps"]), float(w["time"])

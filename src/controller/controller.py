@@ -18,9 +18,10 @@ import numpy as np
 
 from . import store
 from .compiled import kernel
-from .levitation import LevitationControl
+from .levitation import MODES, LevitationControl, levitation_sample
 from .parameters import ControllerParameters
-from .propulsion import N_FEED, NO_ADVANCE, PropulsionControl
+from .propulsion import N_FEED, NO_ADVANCE, PropulsionControl, propulsion_sample
+from .record import RecordField, RecordPart
 
 GAP_RANGE = (-1e-3, 20e-3)  # m: beyond this a gap reading is absurd (skids at 6 mm)
 CURRENT_LIMIT = 100.0  # A: absurd coil current reading
@@ -109,27 +110,74 @@ def _propulsion_problem(x: float, edge_age: float) -> str:
     return ""
 
 
-#: what a sample changes, as one record (`Controller.snapshot`; the FMU state is made of
-#: it and the FMU's compiled step runs on it): per part (the prefix of its fields) its
-#: attributes with dtype and shape; the levitation mode as its position in `MODES`
-STATE = {"": (("references", np.float64, (4,)), ("x_ref", np.float64, ()),
-              ("bad_samples", np.int64, ()), ("landed", np.bool_, ())),
-         "levitation.": (("x_hat", np.float64, (4, 4)), ("xi", np.float64, (4,)),
-                         ("u_prev", np.float64, (4,)), ("u_applied", np.float64, (4,)),
-                         ("reference", np.float64, (4,)), ("ramping", np.bool_, ()),
-                         ("mode", np.int64, ()), ("active", np.bool_, ()),
-                         ("started", np.bool_, ())),
-         "propulsion.": (("x_hat", np.float64, (N_FEED,)), ("cov", np.float64, (N_FEED, N_FEED)),
-                         ("count", np.float64, ()), ("thrust", np.float64, ()),
-                         ("started", np.bool_, ()), ("integral", np.float64, ()),
-                         ("target", np.float64, ()), ("holding", np.bool_, ()),
-                         ("ramp", np.float64, ()), ("mass", np.float64, ()))}
-STATE_DTYPE = np.dtype([(prefix + name, dtype, shape) for prefix, fields in STATE.items()
-                        for name, dtype, shape in fields])
-MODES = ("gap", "zero_power")
+@kernel
+def real_outputs(u_lev: np.ndarray, u_prop: np.ndarray, estimates: np.ndarray, x_est: float,
+                 v_x_est: float, x_target: float, out: np.ndarray) -> None:
+    """Write the Real outputs into ``out`` in the interface table's order (the FMU's
+    output vector and `usual_sample`)."""
+    out[0:4], out[4:8], out[8:12] = u_lev, u_prop, estimates
+    out[12], out[13], out[14] = x_est, v_x_est, x_target
 
 
-class Controller:
+#: the Real outputs `real_outputs` writes: u_lev (4), u_prop (4), the estimates (4),
+#: x_est, v_x_est, x_target
+N_REAL_OUTPUTS = 15
+#: what `usual_sample` answers: the sample taken, or why not (nothing changed then)
+SAMPLED, NOT_RUNNING, IMPLAUSIBLE, NOT_FINITE = range(4)
+
+
+@kernel
+def usual_sample(records: np.ndarray, levitation_laws: np.ndarray, propulsion_laws: np.ndarray,
+                 gaps: np.ndarray, currents: np.ndarray, x_meas: float, edge_age: float,
+                 references: np.ndarray, x_ref: float, lev_on: bool, prop_on: bool,
+                 zero_power: bool, outputs: np.ndarray) -> int:
+    """`Controller.step`'s usual sample on its state record (``records``: `STATE_DTYPE`,
+    one element) in one call, as the FMU's compiled step takes it: levitation running in
+    the asked mode and the feed started, not landed, every measurement plausible and
+    every reference in range; then `levitation_sample` and `propulsion_sample`. `SAMPLED`:
+    the record holds the sample's state and ``outputs`` its Real outputs (`real_outputs`);
+    else why not (`NOT_RUNNING`, `IMPLAUSIBLE`, `NOT_FINITE` commands), nothing changed."""
+    r = records[0]
+    gap_mode = not zero_power
+    if not (lev_on and r["levitation.started"] and r["levitation.active"] and not r["landed"]
+            and r["propulsion.started"] and gap_mode == (r["levitation.mode"] == 0)):
+        return NOT_RUNNING
+    if not (measurements_plausible(gaps, currents, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
+                                   x_meas, POSITION_LIMIT, edge_age)
+            and abs(references[0]) <= Z_LIMIT and abs(references[1]) <= ALPHA_LIMIT
+            and abs(references[2]) <= BETA_LIMIT and abs(references[3]) <= DELTA_LIMIT
+            and math.isfinite(x_ref)):
+        return IMPLAUSIBLE
+    # (the record's arrays as plain arrays, [:]: the kernels take no numba nested array)
+    x_hat, xi, u_prev, u_applied = np.empty((4, 4)), np.empty(4), np.empty(4), np.empty(4)
+    reference, u_lev, u_prop, new = np.empty(4), np.empty(4), np.empty(4), np.empty(len(outputs))
+    ramping = levitation_sample(
+        levitation_laws, r["levitation.x_hat"][:], r["levitation.xi"][:],
+        r["levitation.u_prev"][:], r["levitation.u_applied"][:], r["levitation.reference"][:],
+        r["levitation.ramping"], gaps, currents, references, gap_mode, x_hat, xi, u_prev,
+        u_applied, reference, u_lev)
+    feed_x_hat, feed_cov = np.empty(N_FEED), np.empty((N_FEED, N_FEED))
+    mass, thrust, integral, target, holding, ramp = propulsion_sample(
+        propulsion_laws, r["propulsion.x_hat"][:], r["propulsion.cov"][:], r["propulsion.thrust"],
+        r["propulsion.count"], r["propulsion.integral"], r["propulsion.target"],
+        r["propulsion.holding"], x_meas, edge_age, x_hat[0, 3], x_ref, prop_on, feed_x_hat,
+        feed_cov, u_prop, r["propulsion.ramp"])
+    real_outputs(u_lev, u_prop, x_hat[:, 0], feed_x_hat[0], feed_x_hat[1], target, new)
+    if not np.isfinite(new).all():
+        return NOT_FINITE
+    r["levitation.x_hat"][:], r["levitation.xi"][:] = x_hat, xi
+    r["levitation.u_prev"][:], r["levitation.u_applied"][:] = u_prev, u_applied
+    r["levitation.reference"][:], r["references"][:] = reference, references
+    r["propulsion.x_hat"][:], r["propulsion.cov"][:] = feed_x_hat, feed_cov
+    r["levitation.ramping"], r["propulsion.holding"] = ramping, holding
+    r["x_ref"], r["propulsion.count"], r["propulsion.thrust"] = x_ref, x_meas, thrust
+    r["propulsion.integral"], r["propulsion.target"], r["propulsion.ramp"] = integral, target, ramp
+    r["propulsion.mass"], r["bad_samples"] = mass, 0
+    outputs[:] = new
+    return SAMPLED
+
+
+class Controller(RecordPart):
     """The controller of paper IV: its gains come from `store` (designed with
     python-control once per parameter set).
 
@@ -138,77 +186,76 @@ class Controller:
     params : ControllerParameters, optional
     """
 
+    references = RecordField(np.float64, (4,))  # the last valid ones
+    x_ref = RecordField(np.float64)
+    bad_samples = RecordField(np.int64)  # in a row
+    landed = RecordField(np.bool_)
+
     def __init__(self, params: ControllerParameters | None = None) -> None:
         self.params = params if params is not None else ControllerParameters()
         self.design = store.get(self.params)
-        self.levitation = LevitationControl(self.params, self.design)
-        self.propulsion = PropulsionControl(self.params)
+        #: everything a sample changes (`STATE_DTYPE`), one element for the controller's
+        #: life; ``record`` is its 0-d view, where the parts keep their state
+        self.records = np.zeros(1, STATE_DTYPE)
+        self.use_record(self.records.reshape(()))
+        self.levitation = LevitationControl(self.params, self.design, self.record)
+        self.propulsion = PropulsionControl(self.params, self.record)
         self.reset()
 
-    def _parts(self) -> dict[str, Any]:
-        return {"": self, "levitation.": self.levitation, "propulsion.": self.propulsion}
-
     def snapshot(self) -> np.ndarray:
-        """Everything a sample changes, as a record of `STATE_DTYPE` (a copy)."""
-        record = np.zeros((), STATE_DTYPE)
-        for prefix, part in self._parts().items():
-            for name, _, _ in STATE[prefix]:
-                value = getattr(part, name)
-                record[prefix + name] = MODES.index(value) if name == "mode" else value
-        return record
+        """Everything a sample changes: a copy of the record."""
+        return self.record.copy()
 
-    def undo_point(self) -> list[tuple[Any, dict[str, Any]]]:
-        """What `undo` needs to return to now: each part's attributes (a sample rebinds
-        them, never changes them in place), cheaper than a `snapshot`."""
-        return [(part, vars(part).copy()) for part in (self, self.levitation, self.propulsion)]
+    def undo_point(self) -> np.ndarray:
+        """What `undo` needs to return to now."""
+        return self.records.copy()
 
-    @staticmethod
-    def undo(point: list[tuple[Any, dict[str, Any]]]) -> None:
+    def undo(self, point: np.ndarray) -> None:
         """Return to an `undo_point`."""
-        for part, attributes in point:
-            vars(part).update(attributes)
+        self.records[:] = point
 
     def restore(self, items: Any) -> None:
         """Take over a `snapshot` (or a mapping of its fields; shapes and finiteness
-        already validated); each value keeps the type of the attribute it replaces. A
-        mode that is no position in `MODES` raises ValueError before anything changes."""
+        already validated). A mode that is no position in `MODES` raises ValueError
+        before anything changes."""
         mode = items["levitation.mode"]
         if not 0 <= int(mode) < len(MODES):
             raise ValueError(f"levitation.mode must be a position in {MODES}, got {mode!r}")
-        for prefix, part in self._parts().items():
-            for name, _, _ in STATE[prefix]:
-                value, current = items[prefix + name], getattr(part, name)
-                if name == "mode":
-                    value = MODES[int(value)]
-                elif isinstance(current, np.ndarray):
-                    value = np.array(value, dtype=current.dtype).reshape(current.shape)
-                else:
-                    value = type(current)(value)
-                setattr(part, name, value)
+        record = self.record.copy()
+        for name in STATE_DTYPE.names or ():
+            record[name] = items[name]
+        self.record[()] = record
 
     def reset(self) -> None:
         self.levitation.reset()
         self.propulsion.reset()
-        self.references = np.zeros(4)
-        self.x_ref = 0.0
-        self.bad_samples = 0
-        self.landed = False
+        self.clear()
 
     def step(self, inputs: ControllerInputs) -> ControllerOutputs:
         """One sample: check inputs, estimate, control."""
-        problems = []
         d, i = inputs.d_meas, inputs.i_meas
         x_meas, edge_age = float(inputs.x_meas), float(inputs.x_edge_age)
-        if (type(d) is np.ndarray and type(i) is np.ndarray
-                and d.dtype == i.dtype == np.float64
-                and measurements_plausible(d, i, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
-                                           x_meas, POSITION_LIMIT, edge_age)):
-            lev_problem = prop_problem = ""  # the fast path: all plausible
+        arrays = (type(d) is np.ndarray and type(i) is np.ndarray
+                  and d.dtype == i.dtype == np.float64 and d.shape == i.shape == (4,))
+        if arrays:  # the usual sample first, in one compiled call
+            out = np.empty(N_REAL_OUTPUTS)
+            references = np.array((inputs.z_ref, inputs.alpha_ref, inputs.beta_ref,
+                                   inputs.delta_ref), dtype=float)
+            if usual_sample(self.records, self.levitation.laws, self.propulsion.laws, d, i,
+                            x_meas, edge_age, references, float(inputs.x_ref), bool(inputs.lev_on),
+                            bool(inputs.prop_on), bool(inputs.zero_power), out) == SAMPLED:
+                return ControllerOutputs(out[0:4], out[4:8], NO_ADVANCE, out[8:12],
+                                         float(out[12]), float(out[13]), float(out[14]),
+                                         False, "")
+        problems = []
+        if arrays and measurements_plausible(d, i, GAP_RANGE[0], GAP_RANGE[1], CURRENT_LIMIT,
+                                             x_meas, POSITION_LIMIT, edge_age):
+            lev_problem = prop_problem = ""  # all plausible
         else:
             lev_problem = _levitation_problem(d, i)
             prop_problem = _propulsion_problem(x_meas, edge_age)
         refs = (inputs.z_ref, inputs.alpha_ref, inputs.beta_ref, inputs.delta_ref)
-        if (abs(refs[0]) <= Z_LIMIT and abs(refs[1]) <= ALPHA_LIMIT  # the fast path
+        if (abs(refs[0]) <= Z_LIMIT and abs(refs[1]) <= ALPHA_LIMIT
                 and abs(refs[2]) <= BETA_LIMIT and abs(refs[3]) <= DELTA_LIMIT):
             self.references = np.array(refs, dtype=float)
         else:
@@ -265,3 +312,10 @@ class Controller:
                                 "and on to lift off again")
             return lev.land()
         return lev.step(self.references, bool(inputs.lev_on), bool(inputs.zero_power))
+
+
+#: everything a sample changes, as one record (`Controller.record`: the fields of the
+#: controller and of its parts), the Booleans last so that the arrays stay aligned
+STATE_DTYPE = np.dtype(sorted(
+    Controller.record_fields() + LevitationControl.record_fields()
+    + PropulsionControl.record_fields(), key=lambda field: field[1] is np.bool_))

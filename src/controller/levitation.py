@@ -23,6 +23,7 @@ import numpy as np
 from .compiled import kernel
 from .design import MEASURED, J_lev_AB, J_lev_BA, LevitationDesign, geometry_factors
 from .parameters import ControllerParameters
+from .record import RecordField, RecordPart
 
 MEASURED_T = np.ascontiguousarray(MEASURED.T)
 
@@ -148,10 +149,35 @@ def _gain_fields(mode: str, designs: tuple) -> dict[str, np.ndarray]:
             f"ku_{mode}": k[:, 4] if k.shape[1] > 4 else np.zeros(4)}
 
 
-class LevitationControl:
-    """State and control law of the four levitation DOFs (z, alpha, beta, delta)."""
+#: the levitation's modes; the state record holds the position of one
+MODES = ("gap", "zero_power")
 
-    def __init__(self, p: ControllerParameters, design: LevitationDesign) -> None:
+
+class LevitationControl(RecordPart):
+    """State and control law of the four levitation DOFs (z, alpha, beta, delta).
+
+    Parameters
+    ----------
+    p : ControllerParameters
+    design : LevitationDesign
+    record : numpy.ndarray, optional
+        Where the state is kept (`RecordPart.use_record`): the controller's record.
+    """
+
+    PREFIX = "levitation."
+    x_hat = RecordField(np.float64, (4, 4))  # (q, q', Theta, F_d) per DOF
+    xi = RecordField(np.float64, (4,))
+    u_prev = RecordField(np.float64, (4,))  # last DOF command (the delay state)
+    u_applied = RecordField(np.float64, (4,))  # what the plant holds in the coming sample
+    reference = RecordField(np.float64, (4,))
+    mode_index = RecordField(np.int64, name="mode")  # the position of `mode` in `MODES`
+    ramping = RecordField(np.bool_)
+    active = RecordField(np.bool_)
+    started = RecordField(np.bool_)
+
+    def __init__(self, p: ControllerParameters, design: LevitationDesign,
+                 record: np.ndarray | None = None) -> None:
+        self.use_record(record)
         self.p = p
         self.jab, self.jba = J_lev_AB(p), J_lev_BA(p)
         self.ad = np.array([d.estimator_a for d in design.gap])
@@ -173,16 +199,16 @@ class LevitationControl:
             self.laws[0][name] = value
         self.reset()
 
+    @property
+    def mode(self) -> str:
+        return MODES[int(self.mode_index)]
+
+    @mode.setter
+    def mode(self, mode: str) -> None:
+        self.mode_index = MODES.index(mode)
+
     def reset(self) -> None:
-        self.x_hat = np.zeros((4, 4))  # (q, q', Theta, F_d) per DOF
-        self.xi = np.zeros(4)
-        self.u_prev = np.zeros(4)  # last DOF command (the delay state)
-        self.u_applied = np.zeros(4)  # what the plant holds during the coming sample
-        self.reference = np.zeros(4)
-        self.ramping = False
-        self.mode = "gap"
-        self.active = False
-        self.started = False
+        self.clear()  # (mode 0: gap)
 
     def measure(self, gaps: np.ndarray, currents: np.ndarray) -> np.ndarray:
         """(q~, Theta~) per DOF, 4x2 (eq. 17)."""

@@ -45,6 +45,7 @@ import numpy as np
 
 from .compiled import kernel
 from .parameters import ControllerParameters
+from .record import RecordField, RecordPart
 
 NO_ADVANCE = np.zeros(4, dtype=np.int64)  # commutation advance of the drive electronics
 HOLD_COUNTS = 1.5  # counts from the target within which the drives stay off once holding
@@ -320,10 +321,30 @@ def propulsion_sample(laws: np.ndarray, x_hat: np.ndarray, cov: np.ndarray, thru
     return mass, thrust, integral, target, holding, ramp
 
 
-class PropulsionControl:
-    """State and control law of the feed x."""
+class PropulsionControl(RecordPart):
+    """State and control law of the feed x.
 
-    def __init__(self, p: ControllerParameters) -> None:
+    Parameters
+    ----------
+    p : ControllerParameters
+    record : numpy.ndarray, optional
+        Where the state is kept (`RecordPart.use_record`): the controller's record.
+    """
+
+    PREFIX = "propulsion."
+    x_hat = RecordField(np.float64, (N_FEED,))  # x, v, a_d, gain, cogging
+    cov = RecordField(np.float64, (N_FEED, N_FEED))
+    count = RecordField(np.float64)  # m: the count of the last sample
+    thrust = RecordField(np.float64)  # N: commanded in the last sample, held until this one
+    integral = RecordField(np.float64)
+    target = RecordField(np.float64)
+    ramp = RecordField(np.float64)  # m/s: the speed reference of the last sample
+    mass = RecordField(np.float64)  # kg: the vehicle and what it carries
+    started = RecordField(np.bool_)
+    holding = RecordField(np.bool_)
+
+    def __init__(self, p: ControllerParameters, record: np.ndarray | None = None) -> None:
+        self.use_record(record)
         self.p = p
         self.resolution = p.electrical_period / 6.0
         self.a, self.b, self.drives = feed_model(p)
@@ -348,16 +369,9 @@ class PropulsionControl:
         self.reset()
 
     def reset(self) -> None:
-        self.x_hat = np.array([0.0, 0.0, 0.0, 1.0, 1.0])  # x, v, a_d, gain, cogging
-        self.cov = self.initial_cov
-        self.count = 0.0  # m: the count of the last sample
-        self.thrust = 0.0  # N: commanded in the last sample, held until this one
-        self.started = False
-        self.integral = 0.0
-        self.target = 0.0
-        self.holding = False
-        self.ramp = 0.0  # m/s: the speed reference of the last sample
-        self.mass = self.p.mass  # kg: the vehicle and what it carries
+        self.clear()
+        self.x_hat, self.cov = np.array([0.0, 0.0, 0.0, 1.0, 1.0]), self.initial_cov
+        self.mass = self.p.mass
 
     @property
     def well_omega(self) -> float:
