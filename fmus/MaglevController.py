@@ -18,7 +18,6 @@ from controller.controller import N_REAL_OUTPUTS, STATE_DTYPE, real_outputs
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
 
 FIELDS = [f.name for f in dataclasses.fields(ControllerParameters)]
-ESTIMATES = ("z_est", "alpha_est", "beta_est", "delta_est")
 #: the design of the default parameters, made when the FMU was built: read at import in a
 #: build (its slavemodule.txt beside this file), not where this module is imported from
 #: fmus/, so that instances with those parameters skip the design
@@ -46,13 +45,6 @@ class MaglevController(TableSlave):
         super().__init__(**kwargs)
 
     def output_getter(self, name: str) -> Callable[[], Any]:
-        stem, _, index = name.partition("[")
-        if index:
-            element = int(index[:-1]) - 1
-            return lambda: getattr(self.out, stem)[element]
-        if name in ESTIMATES:
-            position = ESTIMATES.index(name)
-            return lambda: self.out.estimates[position]
         return lambda: getattr(self.out, name)
 
     def _take(self, out: ControllerOutputs) -> None:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from fmi_shared import Shared
@@ -37,15 +37,6 @@ class MaglevPlant(TableSlave):
     def __init__(self, **kwargs: Any) -> None:
         self._take(PlantOutputs(np.zeros(len(REAL_OUTPUT_INDEX)), np.zeros(4, dtype=int), False))
         super().__init__(**kwargs)
-
-    def output_getter(self, name: str) -> Callable[[], Any]:
-        if name in REAL_OUTPUT_INDEX:
-            position = REAL_OUTPUT_INDEX[name]
-            return lambda: self.out.real[position]
-        if name == "contact":
-            return lambda: self.out.contact
-        position = int(name[len("sector["):-1]) - 1
-        return lambda: self.out.sector[position]
 
     def _take(self, out: PlantOutputs) -> None:
         """Hold ``out`` as the outputs, with the Boolean one as an array."""

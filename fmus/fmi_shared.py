@@ -112,15 +112,10 @@ class Shared:
             for stem, names, dtype in slave.input_groups
             if slave.table[names[0]].type in column_of]
         self.inputs_in_table = len(self.input_plan) == len(slave.input_groups)
-        #: per column with outputs: its type, and the outputs' positions in the slave's
-        #: `output_vector` of that type (None: read through the getters)
-        self.output_columns = []
-        for column in self.columns:
-            positions = slave.output_positions.get(column.type, {})
-            if column.output_names:
-                self.output_columns.append((column, _index(
-                    [positions[n] for n in column.output_names])
-                    if all(n in positions for n in column.output_names) else None))
+        #: per column with outputs: the outputs' positions in the slave's `output_vector`
+        self.output_columns = [(column, _index([slave.output_positions[column.type][n]
+                                                for n in column.output_names]))
+                               for column in self.columns if column.output_names]
 
     @property
     def address(self) -> int:
@@ -148,11 +143,7 @@ class Shared:
         if not stepping:
             return
         for column, positions in self.output_columns:
-            if positions is not None:
-                column.value[column.output_refs] = slave.output_vector(column.type)[positions]
-            else:
-                column.value[column.output_refs] = [slave.getters[n]()
-                                                    for n in column.output_names]
+            column.value[column.output_refs] = slave.output_vector(column.type)[positions]
         if inputs:
             for column in self.columns:
                 column.value[column.input_refs] = [slave.values[n] for n in column.input_names]

@@ -50,7 +50,8 @@ def _no_report(message: str, status: int = ERROR) -> None:
 
 class TableSlave(Fmi2Slave):
     """A slave declared by tables of variables. Subclasses set the tables and
-    implement `create`, `advance`, `output_getter`, `state_items` and `load_state`."""
+    implement `create`, `advance`, `output_vector`, `state_items` and `load_state` (and
+    `output_getter` for String outputs)."""
 
     inputs: list = []
     outputs: list = []
@@ -80,19 +81,19 @@ class TableSlave(Fmi2Slave):
         #: while a step runs: the input record's fields from the value table
         #: (`Shared.input_fields`), else None (from `values`)
         self.table_inputs: Callable[[], dict[str, Any]] | None = None
-        #: per type with an `output_vector`: output name -> position in it
+        #: per type but String: output name -> position in the `output_vector` of the type
         self.output_positions: dict[str, dict[str, int]] = {}
         for type_ in ("Real", "Integer", "Boolean"):
-            if self.output_vector(type_) is not None:
-                names = [v.name for v in self.outputs if v.type == type_]
-                self.output_positions[type_] = dict(zip(names, range(len(names))))
+            names = [v.name for v in self.outputs if v.type == type_]
+            self.output_positions[type_] = dict(zip(names, range(len(names))))
         for v in self.inputs + self.parameters:
             self.register_variable(TYPES[v.type](
                 v.name, causality=getattr(Fmi2Causality, v.causality),
                 variability=_variability(v.causality, v.type), description=v.description,
                 getter=lambda name=v.name: self.values[name], setter=lambda value: None))
         for v in self.outputs:
-            self.getters[v.name] = self.output_getter(v.name)
+            self.getters[v.name] = (self.output_getter(v.name) if v.type == "String" else
+                                    self._vector_getter(v.type, self.output_positions[v.type][v.name]))
             self.register_variable(TYPES[v.type](
                 v.name, causality=Fmi2Causality.output,
                 variability=_variability("output", v.type), description=v.description,
@@ -106,6 +107,9 @@ class TableSlave(Fmi2Slave):
         v = self.values
         return record(**{stem: np.array(take(v), dtype) if dtype else take(v)
                          for stem, take, dtype in self._pickers})
+
+    def _vector_getter(self, type_: str, position: int) -> Callable[[], Any]:
+        return lambda: self.output_vector(type_)[position]
 
     def build(self) -> str:
         """Build the model from the values; '' or why the values are invalid."""
@@ -131,8 +135,14 @@ class TableSlave(Fmi2Slave):
         refuses it, leaving the model as it was."""
         raise NotImplementedError
 
+    def output_vector(self, type_: str) -> np.ndarray:
+        """The outputs of type ``type_`` ("Real", "Integer" or "Boolean") in table order,
+        as one array."""
+        raise NotImplementedError
+
     def output_getter(self, name: str) -> Callable[[], Any]:
-        """A getter for output ``name`` that cannot raise."""
+        """A getter for the String output ``name`` that cannot raise. Override where the
+        model has String outputs."""
         raise NotImplementedError
 
     def native_step(self, time: float, shared: Shared) -> tuple[int, int] | None:
@@ -158,19 +168,9 @@ class TableSlave(Fmi2Slave):
         model has a native step."""
         raise NotImplementedError
 
-    def output_vector(self, type_: str) -> Any:
-        """The outputs of type ``type_`` ("Real", "Integer" or "Boolean") in table order as
-        one array, or None (then each is read through its getter). Override where the
-        model holds them in arrays."""
-        return None
-
     def outputs_finite(self) -> bool:
         """Are all Real outputs finite? Called after every step."""
-        vector = self.output_vector("Real")
-        if vector is not None:
-            return all_finite(vector)
-        return all(math.isfinite(self.getters[v.name]()) for v in self.outputs
-                   if v.type == "Real")
+        return all_finite(self.output_vector("Real"))
 
     def state_items(self) -> dict[str, Any]:
         """Everything that changes while stepping, as plain numbers and text."""
