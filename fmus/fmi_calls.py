@@ -77,14 +77,14 @@ def fmi_call(allowed: tuple[str, ...]) -> Callable:
         name = FMI_NAMES.get(method.__name__) or "fmi2" + "".join(
             p.capitalize() for p in method.__name__.split("_"))
 
-        # what it may change of the values; doStep takes its inputs from the table
+        # a doStep changes no input: the table holds them after it
         outputs_only = method.__name__ == "do_step"
         keeps_model = method.__name__ in KEEPS_MODEL
 
         @functools.wraps(method)  # (its signature: fmi_shared.contract_problem reads it)
         def call(self: Instance, *args: Any) -> int:
             shared = self.shared
-            if shared.layout.dirty and not outputs_only:
+            if shared.layout.dirty:
                 shared.take_inputs(self.slave)
             if self.phase not in allowed:
                 return self.refuse(f"{name} is not allowed in {self.phase}"
@@ -101,8 +101,6 @@ def fmi_call(allowed: tuple[str, ...]) -> Callable:
                 self.log(f"{name}: {error}", error.status)
                 if error.poison:
                     self.fail(str(error))
-                if shared.layout.dirty:  # a refused doStep did not take them
-                    shared.take_inputs(self.slave)
                 shared.publish(self.slave, self.phase == STEPPING, inputs=True)
                 self.offer_native_step()
                 return error.status

@@ -14,7 +14,7 @@ from __future__ import annotations
 import ctypes
 import inspect
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from fmi_values import Spec
@@ -83,9 +83,8 @@ class Shared:
     """The inputs and outputs the FMU's binary answers gets and sets of without calling
     Python (fmi2_python.h), in memory this object owns. `Instance` keeps them current:
     after every call that ends in stepping mode it writes the outputs (and the inputs)
-    here and allows the binary to serve them (``fast``); before every call but doStep it
-    takes the inputs the binary was given (``dirty``), while a doStep reads the model's
-    inputs from here (`input_fields`). Sets the binary serves are exactly those
+    here and allows the binary to serve them (``fast``); before every call it takes the
+    inputs the binary was given (``dirty``). Sets the binary serves are exactly those
     `Instance` would accept: inputs, each value within its declared range (not NaN)."""
 
     def __init__(self, slave: TableSlave) -> None:
@@ -100,18 +99,9 @@ class Shared:
         self.columns = [_Column(t, specs, getattr(self.layout, t.lower()))
                         for t, specs in by_type.items()]
         self.input_columns = [column for column in self.columns if column.input_names]
-        #: per input quantity of the slave: (stem, column values, index, array dtype, cast)
-        column_of = {column.type: column for column in self.columns}
         #: the value reference of each variable, and the values per type (by reference)
-        self.reference_of = reference_of = {var.name: vr for vr, var in slave.vars.items()}
+        self.reference_of = {var.name: vr for vr, var in slave.vars.items()}
         self.tables = {column.type: column.value for column in self.columns}
-        self.input_plan = [
-            (stem, column_of[slave.table[names[0]].type].value,
-             _index([reference_of[n] for n in names]) if dtype else reference_of[names[0]],
-             dtype, slave.table[names[0]].cast)
-            for stem, names, dtype in slave.input_groups
-            if slave.table[names[0]].type in column_of]
-        self.inputs_in_table = len(self.input_plan) == len(slave.input_groups)
         #: per column with outputs: the outputs' positions in the slave's `output_vector`
         self.output_columns = [(column, _index([slave.output_positions[column.type][n]
                                                 for n in column.output_names]))
@@ -128,13 +118,6 @@ class Shared:
         for column in self.input_columns:
             taken = column.value[column.input_refs].tolist()
             values.update(zip(column.input_names, map(bool, taken) if column.boolean else taken))
-
-    def input_fields(self) -> dict[str, Any]:
-        """The fields of the slave's input record (as `TableSlave.input_record` makes them
-        from its values), from the table. Valid in stepping mode, where the table holds the
-        inputs: the values published and those the binary took since."""
-        return {stem: values[index].astype(dtype) if dtype else cast(values[index])
-                for stem, values, index, dtype, cast in self.input_plan}
 
     def publish(self, slave: TableSlave, stepping: bool, inputs: bool) -> None:
         """Write the outputs (and with ``inputs`` the inputs) here; serve them while

@@ -69,18 +69,14 @@ class TableSlave(Fmi2Slave):
         self.changed = True  # values changed since the model was built
         self.report: Callable[..., None] = _no_report
         self.getters: dict[str, Callable[[], Any]] = {}
-        #: the inputs by quantity, in table order: (stem, names, array dtype or None)
+        #: the inputs by quantity, in table order: (stem, picker, array dtype or None)
         groups: dict[str, list] = {}
         for v in self.inputs:
             groups.setdefault(v.name.partition("[")[0], []).append(v)
-        self.input_groups = [(stem, [v.name for v in vs], None if "[" not in vs[0].name
-                              else np.float64 if vs[0].type == "Real" else np.int64)
-                             for stem, vs in groups.items()]
-        self._pickers = [(stem, _picker(names, dtype is not None), dtype)
-                         for stem, names, dtype in self.input_groups]
-        #: while a step runs: the input record's fields from the value table
-        #: (`Shared.input_fields`), else None (from `values`)
-        self.table_inputs: Callable[[], dict[str, Any]] | None = None
+        self._pickers = [(stem, _picker([v.name for v in vs], "[" in vs[0].name),
+                          None if "[" not in vs[0].name
+                          else np.float64 if vs[0].type == "Real" else np.int64)
+                         for stem, vs in groups.items()]
         #: per type but String: output name -> position in the `output_vector` of the type
         self.output_positions: dict[str, dict[str, int]] = {}
         for type_ in ("Real", "Integer", "Boolean"):
@@ -102,8 +98,6 @@ class TableSlave(Fmi2Slave):
     def input_record(self, record: Callable[..., Any]) -> Any:
         """``record`` (the model's input dataclass, one field per input of the table: a
         quantity with corners [1..4] as one array) filled from the values."""
-        if self.table_inputs is not None:
-            return record(**self.table_inputs())
         v = self.values
         return record(**{stem: np.array(take(v), dtype) if dtype else take(v)
                          for stem, take, dtype in self._pickers})

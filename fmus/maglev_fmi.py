@@ -162,18 +162,11 @@ class Instance:
         if not (math.isfinite(t) and within_time_tolerance(t, self.time)):
             raise FmiError(f"communication point t={t!r} s is not the end of the previous "
                            f"step ({self.time!r} s)")
-        slave = self.slave
-        if self.shared.inputs_in_table:  # the table holds the inputs (stepping mode)
-            slave.table_inputs = self.shared.input_fields
-        elif self.shared.layout.dirty:
-            self.shared.take_inputs(slave)
         try:
-            slave.advance(t, h)
+            self.slave.advance(t, h)
         except (ValueError, ArithmeticError) as error:  # the model refused; it is unchanged
             self.phase = STEP_FAILED
             raise FmiError(f"step at t={t} s discarded: {error}", DISCARD) from None
-        finally:
-            slave.table_inputs = None
         bad = self._non_finite_outputs()
         if bad:  # cannot happen by construction; never hand out such a value
             raise FmiError(f"step at t={t} s gave non-finite outputs ({bad})", poison=True)
