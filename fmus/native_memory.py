@@ -43,8 +43,8 @@ EXTENSION = importlib.machinery.EXTENSION_SUFFIXES[0]
 MODULES = "binaries/linux64"  # where the modules are, in the FMU
 
 #: what a native step is written with: `build_ahead` sets these names in the step's
-#: module to numba's ``view`` (the array of a shape at an address, no copy), its types
-#: float64 and int32 and a compiled `within_time_tolerance`
+#: module to a compiled ``view`` (the array of a shape at an address, no copy), numba's
+#: types float64 and int32 and a compiled `within_time_tolerance`
 view: Any = None
 F8: Any = None
 I4: Any = None
@@ -118,68 +118,22 @@ def _tag(extension: str) -> str:
     return extension.strip(".").removesuffix(".so")
 
 
-def _compiled_names() -> dict[str, Any]:
-    """The names `build_ahead` sets (see above)."""
-    import numba
-    from numba import types
-    from numba.extending import intrinsic
-
-    @intrinsic
-    def pointer_to(typingctx: Any, address: Any, pointee: Any) -> Any:
-        """The int64 ``address`` as a pointer to ``pointee`` (a numba type, or a NumPy
-        record dtype) in compiled code."""
-        target = pointee.instance_type if hasattr(pointee, "instance_type") else pointee.dtype
-        signature = types.CPointer(target)(address, pointee)
-
-        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-            return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
-        return signature, codegen
-
-    @numba.njit(inline="always")
-    def view(address: int, shape: Any, pointee: Any) -> np.ndarray:
-        return numba.carray(pointer_to(address, pointee), shape)
-
-    return {"view": view, "F8": types.float64, "I4": types.int32,
-            "within_time_tolerance": numba.njit(inline="always")(within_time_tolerance)}
-
-
 def build_ahead(step: Callable[..., int], compiled_names: Callable[[Any], dict[str, Any]],
                 root: Path) -> Path:
     """Compile ``step`` into an extension module at `module_path` in the FMU at ``root``,
-    exporting its C wrapper as `AHEAD_SYMBOL` (numba's pycc and a C compiler: the FMU's
-    build, in a process of its own). Before numba compiles it, the names it is written
-    with become compiled code in its module: those above, and ``compiled_names(numba)``
-    (the model's own: its kernels, compiled)."""
+    exporting its C wrapper as `AHEAD_SYMBOL` (`maglev_kernels.ahead.build_c_function`:
+    the FMU's build, in a process of its own). Before numba compiles it, the names it is
+    written with become compiled code in its module: ``view``, F8, I4 and
+    `within_time_tolerance`, and ``compiled_names(numba)`` (the model's own: its kernels,
+    compiled)."""
     import numba
-    pycc = ahead_of_time.pycc()
-    step.__globals__.update(_compiled_names(), **compiled_names(numba))
-
-    module_compiler: Any = pycc.compiler.ModuleCompiler  # numba's, made at its import
-    c_compiler: Any = pycc.CC
-
-    class StepCompiler(module_compiler):
-        def _cull_exports(self) -> Any:
-            """Also export the step's C wrapper (numba's cfunc ABI), under AHEAD_SYMBOL."""
-            library = super()._cull_exports()
-            wrappers = [fn for fn in library.get_defined_functions()
-                        if fn.name.startswith("cfunc.")
-                        and f"{len(step.__name__)}{step.__name__}B" in fn.name]
-            if len(wrappers) != 1:
-                raise RuntimeError(f"no single C wrapper of {step.__name__}: {wrappers}")
-            wrappers[0].name, wrappers[0].visibility = AHEAD_SYMBOL, "default"
-            return library
-
-    class StepCC(c_compiler):
-        def _compile_object_files(self, build_dir: str) -> tuple[list[str], list[str]]:
-            module = StepCompiler(self._export_entries, self._basename, self._use_nrt,
-                                  cpu_name=self._target_cpu)
-            module.external_init_function = self._init_function
-            obj = os.path.join(build_dir, f"{self._basename}.o")
-            module.write_native_object(obj, wrap=True)
-            return [obj], module.dll_exports
-
-    return ahead_of_time.build(module_path(step, root), {"step": ("i4(i8, f8, f8)", step)},
-                               step.__module__, StepCC)
+    step.__globals__.update(view=ahead_of_time.compiled_view(), F8=numba.types.float64,
+                            I4=numba.types.int32,
+                            within_time_tolerance=numba.njit(inline="always")(
+                                within_time_tolerance),
+                            **compiled_names(numba))
+    return ahead_of_time.build_c_function(module_path(step, root), step, "i4(i8, f8, f8)",
+                                          AHEAD_SYMBOL)
 
 
 #: the fields every native step's context begins with: the addresses of the shared value

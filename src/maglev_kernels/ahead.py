@@ -1,6 +1,7 @@
 """Extension modules compiled ahead of time with numba's pycc: built reproducibly when
 the FMUs are built, and checked and loaded without numba when they run (the FMUs' native
-steps, `fmus/native_memory.py`; the master's step loop, `cosim/compiled_steps.py`).
+steps, `fmus/native_memory.py`, whose C functions `build_c_function` exports; the master's
+step loop, `cosim/compiled_steps.py`).
 
 A module is loaded only after its size and SHA-256 match what its build recorded
 (`check`): a truncated extension module maps segments past the end of its file, and
@@ -135,3 +136,59 @@ def build(target: Path, exports: dict[str, tuple[Any, Callable[..., Any]]], sour
         cc.compile()
         os.replace(os.path.join(staging, target.name), target)
     return target
+
+
+def compiled_view() -> Callable[..., Any]:
+    """``view(address, shape, pointee)`` for compiled code: the array of ``shape`` at the
+    int64 ``address`` (no copy), of ``pointee`` (a numba type, or a record type made
+    from a NumPy dtype)."""
+    import numba
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def pointer_to(typingctx: Any, address: Any, pointee: Any) -> Any:
+        target = pointee.instance_type if hasattr(pointee, "instance_type") else pointee.dtype
+        signature = types.CPointer(target)(address, pointee)
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+        return signature, codegen
+
+    @numba.njit(inline="always")
+    def view(address: int, shape: Any, pointee: Any) -> Any:
+        return numba.carray(pointer_to(address, pointee), shape)
+
+    return view
+
+
+def build_c_function(target: Path, function: Callable[..., Any], signature: str,
+                     symbol: str) -> Path:
+    """`build` ``function`` of ``signature`` into the extension module at ``target``, its
+    C wrapper (numba's cfunc ABI) exported as ``symbol``: a C function a C caller takes
+    from the module with dlsym."""
+    module_compiler: Any = pycc().compiler.ModuleCompiler  # numba's, made at its import
+    c_compiler: Any = pycc().CC
+    name = function.__name__
+
+    class FunctionCompiler(module_compiler):
+        def _cull_exports(self) -> Any:
+            """Also export the function's C wrapper, under ``symbol``."""
+            library = super()._cull_exports()
+            wrappers = [fn for fn in library.get_defined_functions()
+                        if fn.name.startswith("cfunc.") and f"{len(name)}{name}B" in fn.name]
+            if len(wrappers) != 1:
+                raise RuntimeError(f"no single C wrapper of {name}: {wrappers}")
+            wrappers[0].name, wrappers[0].visibility = symbol, "default"
+            return library
+
+    class FunctionCC(c_compiler):
+        def _compile_object_files(self, build_dir: str) -> tuple[list[str], list[str]]:
+            module = FunctionCompiler(self._export_entries, self._basename, self._use_nrt,
+                                      cpu_name=self._target_cpu)
+            module.external_init_function = self._init_function
+            obj = os.path.join(build_dir, f"{self._basename}.o")
+            module.write_native_object(obj, wrap=True)
+            return [obj], module.dll_exports
+
+    return build(target, {"step": (signature, function)}, function.__module__, FunctionCC)
