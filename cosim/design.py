@@ -44,6 +44,7 @@ from controller import ControllerParameters, store
 from controller.design import MEASURED, DofDesign, DofModel, integral_output
 from controller.errors import ControllerError
 from controller.interface import INPUTS, OUTPUTS, parameter_variables
+from controller.levitation import MODES  # the levitation modes the design covers
 
 from .catalog import did_you_mean
 from .checks import ValueCheckError, checked_value
@@ -55,7 +56,6 @@ if TYPE_CHECKING:
 
 COMPONENT = "controller"  # the controller's component name in the product system
 PREFIX = COMPONENT + "."
-MODES = ("gap", "zero_power")
 GRID_POINTS = 2000
 GRID_LOW_HZ = 0.1  # Hz
 NYQUIST_FRACTION = 0.999  # the grid's top, of the Nyquist frequency 1 / (2 Ts)
